@@ -39,11 +39,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="default")
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run")
-    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        help="NODE.PARAM=VALUE passed to every launch; repeatable")
+    parser.add_argument("--mode", choices=("both", "separate", "composed"), default="both")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per mode (the VM's timings scatter)")
     args = parser.parse_args()
     extra = [a for s in args.overrides for a in ("--set", s)]
     print(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
-    for composed in (False, True):
+    modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
+    for composed in [m for m in modes for _ in range(args.repeat)]:
         r = run_once(args.scenario, args.duration, composed, extra)
         label = "composed (one process)" if composed else "separate processes    "
         print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "

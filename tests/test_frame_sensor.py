@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wavedriver_wfs.frame_sensor import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
-from wavedriver_wfs.noise_study import linear_theory_sigma
+from wavedriver_wfs.noise_study import image_response, linear_theory_sigma
 from wavedriver_wfs.sensor import make_sensor
 
 
@@ -51,3 +51,21 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
     np.testing.assert_allclose(coarse.images(a).sum(), fine.images(a).sum(), rtol=1e-12)
     clean = FrameSensor(coarse).measure(a[0], 1e9, None)[1]
     np.testing.assert_allclose(clean, a[0], rtol=0.05)
+
+
+@pytest.mark.parametrize("kind,pupil,modes,pixels", [("zwfs", "eac1", "segments", 24), ("pl-achromatic", "circular",
+                                                                                           "ttf", None)])
+def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels):
+    """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise, 3e-6 of the signal."""
+    sensor = make_sensor(kind, pupil, modes, pixels)
+    frame = FrameSensor(sensor)
+    rng = np.random.default_rng(5)
+    a = 50e-12 * rng.standard_normal(frame.n_modes)
+    photons = 1e8
+    noisy, clean, counts = frame.measure(a, photons, rng, return_counts=True)
+    expected = np.clip(sensor.reference_image + image_response(sensor) @ a, 0.0, None) * photons
+    ref_clean, ref_noisy = sensor.reconstructor.reconstruct(np.stack((expected, counts)), photons)
+    noise = np.std(ref_noisy - ref_clean)
+    assert noise > 0
+    np.testing.assert_allclose(clean, ref_clean, rtol=0, atol=1e-4 * noise + 3e-6 * np.abs(ref_clean).max())
+    np.testing.assert_allclose(noisy - clean, ref_noisy - ref_clean, rtol=0, atol=1e-4 * noise)

@@ -13,6 +13,7 @@ pytest.importorskip("rclpy")
 
 from graph_runs import FAST_NGS, band_rms, launch, read_bag, start  # noqa: E402
 from wavedriver_control.budget import BudgetParams, open_loop_wfe_pm, output_wfe_pm  # noqa: E402
+from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
 
 GAIN, LEAK = 0.5, 0.99
 
@@ -70,6 +71,14 @@ def test_wavedriver_graph_separate_and_composed_record_the_same_run(tmp_path, ro
     assert res.shape == (300, 114)
     # WaveDriver's 100 Hz loop corrects what the 10 Hz M1 loop leaves: the residual is far below the input.
     assert np.std(res[100:, :111]) < 0.5 * np.std(dist[100:, :111])
+    # HBDM telemetry at the default 10 Hz: each message summarises the 10 loop frames it closes.
+    store = typestore()
+    tel = sorted((store.deserialize_cdr(data, t) for _, t, _, data in iter_raw(tmp_path / "sep", ["/hbdm/telemetry"])),
+                 key=lambda m: m.frame)
+    assert [m.frame for m in tel] == list(range(9, 300, 10)) and {m.n_frames for m in tel} == {10}
+    commands = a.streams["/hbdm/command"].values.reshape(30, 10, -1)
+    np.testing.assert_allclose([m.command_rms for m in tel], np.sqrt(np.mean(np.sum(commands**2, axis=2), axis=1)),
+                               rtol=1e-12)
 
 
 def _wait_until_running(proc, extra_s: float = 1.0) -> None:
@@ -153,7 +162,7 @@ def test_hbdm_loop_equals_the_single_process_reference_loop(tmp_path, ros_env):
     from wavedriver_control.controllers.integrator import LeakyIntegrator
     from wavedriver_control.loop_sim import LoopTiming, simulate
     from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel
-    from wavedriver_wfs.frame_sensor import FrameSensor
+    from wavedriver_wfs.noise_study import image_response
     from wavedriver_wfs.sensor import make_sensor
 
     run = launch(ros_env, tmp_path / "bag", "default", "--duration", "4", *FAST_NGS,
@@ -169,8 +178,9 @@ def test_hbdm_loop_equals_the_single_process_reference_loop(tmp_path, ros_env):
     ref = simulate(LeakyIntegrator(111, gain=1.0, leak=0.97), disturbance, LoopTiming(0.01, 10, 1.5e-3))
     reference = ref.residual.reshape(-1, 10, 111).mean(axis=1)
 
-    sensor = FrameSensor(make_sensor("zwfs", "eac1", "segments", 24))
-    seen = sensor.reconstructor.linear.command_matrix @ sensor.response  # ~ identity but for global piston
-    # Measured: agreement to ~5e-14 of the residual's rms (float64 round-off).
-    np.testing.assert_allclose(graph @ seen.T, reference @ seen.T, rtol=0, atol=1e-9 * np.std(reference))
+    sensor = make_sensor("zwfs", "eac1", "segments", 24)
+    seen = sensor.reconstructor.linear.command_matrix @ image_response(sensor)  # ~ identity but global piston
+    # Measured: agreement to 5e-6 of the residual's rms, the round-off of the WFS frame path's
+    # single-precision matrices (5e-14 when they were double); a frame's slip would be ~1e-1.
+    np.testing.assert_allclose(graph @ seen.T, reference @ seen.T, rtol=0, atol=3e-5 * np.std(reference))
     assert np.std(graph @ seen.T) < 0.3 * np.std(disturbance)

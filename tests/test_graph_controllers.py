@@ -172,3 +172,18 @@ def test_nn_weights_that_do_not_fit_are_refused(tmp_path):
     torch.save(blob, tmp_path / "history.pt")
     with pytest.raises(InputError, match="history length n_history=5"):
         load_nn(str(tmp_path / "history.pt"), 111)
+
+
+def test_telemetry_window_summarises_the_frames_it_closes():
+    """One message per ``every`` frames: the last frame, the frame count, rms over frames of the quadrature sums."""
+    from wavedriver_control.nodes.loop_common import TelemetryWindow
+
+    ctrl = LoopController("integrator", 2, loop_timing(TS, TAU), gain=0.5, leak=0.99, identify_frames=IDENTIFY)
+    window = TelemetryWindow("hbdm", ctrl, 100.0, every=3)
+    measured = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])  # quadrature sums 25, 0, 1, 4
+    out = [window.add((0, k), k, m, 2 * m) for k, m in enumerate(measured)]
+    assert out[0] is None and out[1] is None and out[3] is None
+    msg = out[2]
+    assert (msg.frame, msg.n_frames, msg.loop_id, msg.rate_hz) == (2, 3, "hbdm", 100.0)
+    assert msg.measured_rms == pytest.approx(np.sqrt(26 / 3)) and msg.command_rms == pytest.approx(2 * np.sqrt(26 / 3))
+    assert list(msg.gain) == [0.5, 0.5] and list(msg.leak) == [0.99, 0.99]

@@ -12,10 +12,29 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
 
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import BY_NAME, node_class
-from wavedriver_sim.nodes.ros_common import shutdown
+from wavedriver_sim.nodes.ros_common import Finishing, shutdown, spin_until
+
+
+def spin_until_finished(executor, finishing: dict[str, Finishing]) -> int:
+    """Spin until every finishing node (telescope, recorder) is done, or one fails: 0 or 1."""
+    all_done, failed = Future(), []
+
+    def on_done(name: str, future: Future) -> None:
+        if future.result():
+            failed.append(name)
+        if (failed or all(n.done.done() for n in finishing.values())) and not all_done.done():
+            all_done.set_result(None)
+
+    for name, node in finishing.items():
+        node.done.add_done_callback(lambda f, name=name: on_done(name, f))
+    spin_until(executor, all_done)
+    if failed:
+        print(f"composed: node {failed[0]} failed", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,14 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             nodes[name] = node_class(BY_NAME[name])()
             executor.add_node(nodes[name])
-        watched = [n for n in ("telescope", "recorder") if n in nodes]
-        while rclpy.ok() and not all(getattr(nodes[n], "finished", False) for n in watched):
-            executor.spin_once(timeout_sec=0.1)
-            failed = [n for n, node in nodes.items() if getattr(node, "exit_code", 0)]
-            if failed:
-                print(f"composed: node {failed[0]} failed", file=sys.stderr)
-                code = 1
-                break
+        code = spin_until_finished(executor, {n: node for n, node in nodes.items() if isinstance(node, Finishing)})
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)
         code = 2

@@ -29,6 +29,8 @@ radial displacement from the Gaussian beam); we could not check their numeric ze
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wavedriver_sim.errors import require
@@ -42,25 +44,25 @@ V_BANDWIDTH_M = 88e-9  # assumed top-hat width of V
 
 def v_zero_photon_flux(bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Photon flux of a V = 0 star (photons s^-1 m^-2) over the V band (flat f_lambda)."""
-    require(np.isfinite(bandwidth_m) and bandwidth_m > 0.0, f"bandwidth_m must be > 0 m, got {bandwidth_m}")
+    require(math.isfinite(bandwidth_m) and bandwidth_m > 0.0, f"bandwidth_m must be > 0 m, got {bandwidth_m}")
     return V_FLAM_ZERO_W_M2_M * bandwidth_m * V_LAMBDA_EFF_M / (H_PLANCK * C_LIGHT)
 
 
 def collecting_area(diameter_m: float = 6.0, obscuration: float = 0.0) -> float:
     """Collecting area (m^2) of a circular pupil with a central obscuration (fraction of D)."""
-    require(np.isfinite(diameter_m) and diameter_m > 0.0, f"diameter_m must be > 0 m, got {diameter_m}")
-    require(np.isfinite(obscuration) and 0.0 <= obscuration < 1.0,
+    require(math.isfinite(diameter_m) and diameter_m > 0.0, f"diameter_m must be > 0 m, got {diameter_m}")
+    require(math.isfinite(obscuration) and 0.0 <= obscuration < 1.0,
             f"obscuration must be in [0, 1) (fraction of the diameter), got {obscuration}")
-    return np.pi * diameter_m**2 * (1.0 - obscuration**2) / 4.0
+    return math.pi * diameter_m**2 * (1.0 - obscuration**2) / 4.0
 
 
 def photons_per_frame(mv: float, exposure_s: float = 0.1, diameter_m: float = 6.0,
                       obscuration: float = 0.0, throughput: float = 0.1,
                       bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Detected V-band photons in one frame from a source of V magnitude ``mv``."""
-    require(np.isfinite(mv), f"mv (V magnitude) must be a finite number, got {mv}")
-    require(np.isfinite(exposure_s) and exposure_s > 0.0, f"exposure_s must be > 0 s, got {exposure_s}")
-    require(np.isfinite(throughput) and 0.0 < throughput <= 1.0, f"throughput must be in (0, 1], got {throughput}")
+    require(math.isfinite(mv), f"mv (V magnitude) must be a finite number, got {mv}")
+    require(math.isfinite(exposure_s) and exposure_s > 0.0, f"exposure_s must be > 0 s, got {exposure_s}")
+    require(math.isfinite(throughput) and 0.0 < throughput <= 1.0, f"throughput must be in (0, 1], got {throughput}")
     return (v_zero_photon_flux(bandwidth_m) * 10.0 ** (-0.4 * mv) * collecting_area(diameter_m, obscuration)
             * throughput * exposure_s)
 
@@ -102,25 +104,25 @@ def laser_irradiance(power_w: float, divergence_full_rad: float, range_m: float,
     divergence_full_rad: full angle (1/e^2 intensity for "gaussian", edge for "tophat").
     pointing_error_rad: angle between the beam axis and the telescope direction.
     """
-    require(np.isfinite(power_w) and power_w > 0.0, f"power_w must be > 0 W, got {power_w}")
-    require(np.isfinite(divergence_full_rad) and divergence_full_rad > 0.0,
+    require(math.isfinite(power_w) and power_w > 0.0, f"power_w must be > 0 W, got {power_w}")
+    require(math.isfinite(divergence_full_rad) and divergence_full_rad > 0.0,
             f"divergence_full_rad must be > 0 rad, got {divergence_full_rad}")
-    require(np.isfinite(range_m) and range_m > 0.0, f"range_m must be > 0 m, got {range_m}")
-    require(np.isfinite(pointing_error_rad), f"pointing_error_rad must be finite, got {pointing_error_rad}")
+    require(math.isfinite(range_m) and range_m > 0.0, f"range_m must be > 0 m, got {range_m}")
+    require(math.isfinite(pointing_error_rad), f"pointing_error_rad must be finite, got {pointing_error_rad}")
     require(beam in ("gaussian", "tophat"), f"beam must be 'gaussian' or 'tophat', got {beam!r}")
     half = 0.5 * divergence_full_rad
     w = range_m * half
     if beam == "gaussian":
-        return 2.0 * power_w / (np.pi * w**2) * np.exp(-2.0 * (pointing_error_rad / half) ** 2)
-    return power_w / (np.pi * w**2) if abs(pointing_error_rad) <= half else 0.0
+        return 2.0 * power_w / (math.pi * w**2) * math.exp(-2.0 * (pointing_error_rad / half) ** 2)
+    return power_w / (math.pi * w**2) if abs(pointing_error_rad) <= half else 0.0
 
 
 def laser_magnitude(power_w: float, wavelength_m: float, divergence_full_rad: float, range_m: float, *,
                     beam: str = "gaussian", pointing_error_rad: float = 0.0,
                     bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Apparent V magnitude (photon-rate equivalent) of the LGS laser seen by the telescope."""
-    require(np.isfinite(wavelength_m) and wavelength_m > 0.0, f"wavelength_m must be > 0 m, got {wavelength_m}")
+    require(math.isfinite(wavelength_m) and wavelength_m > 0.0, f"wavelength_m must be > 0 m, got {wavelength_m}")
     irr = laser_irradiance(power_w, divergence_full_rad, range_m, beam=beam, pointing_error_rad=pointing_error_rad)
     require(irr > 0.0, "the telescope is outside the laser beam (pointing_error_rad beyond the top-hat edge)")
     photon_flux = irr * wavelength_m / (H_PLANCK * C_LIGHT)
-    return float(-2.5 * np.log10(photon_flux / v_zero_photon_flux(bandwidth_m)))
+    return float(-2.5 * math.log10(photon_flux / v_zero_photon_flux(bandwidth_m)))

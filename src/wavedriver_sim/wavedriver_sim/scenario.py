@@ -29,6 +29,8 @@ SHARED = (
           0.0, 5000.0),
     Param("m1_rate_hz", 10.0, "M1 laser-metrology loop frame rate, Hz", 0.01, 1000.0),
     Param("pl_rate_hz", 1.0, "photonic-lantern NGS WFS frame rate, Hz", 0.001, 1000.0),
+    Param("telemetry_rate_hz", 10.0, "loop telemetry rate, Hz (each message summarises the loop frames since "
+          "the last; one per frame for a slower loop)", 1e-3, 5000.0),
     Param("pupil", "eac1", "telescope pupil (sets the segment modes)", choices=tuple(SEGMENT_MODES)),
     Param("wall_timeout_s", 10.0, "wall-clock time the lockstep waits for a command before declaring a stall, s",
           0.5, 3600.0),
@@ -69,6 +71,11 @@ def n_frames(shared: Mapping[str, Any]) -> int:
     """Base frames in the run (see telescope_model.run_frames)."""
     r = rates(shared)
     return run_frames(shared["duration_s"], r.base_rate_hz, r.m1_ratio)
+
+
+def telemetry_every(loop_rate_hz: float, shared: Mapping[str, Any]) -> int:
+    """Loop frames per telemetry message (>= 1)."""
+    return max(1, round(loop_rate_hz / shared["telemetry_rate_hz"]))
 
 
 def n_segment_modes(shared: Mapping[str, Any]) -> int:

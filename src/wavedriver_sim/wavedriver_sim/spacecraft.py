@@ -42,6 +42,7 @@ time configurable): flux relative to nominal = (R0/R)^2 exp(-2 |e|^2 / (theta/2)
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -182,20 +183,20 @@ class LGSFormation:
                 self._burn()
         self._propagate((t_end - self._t_ns) / NS)
         c = self.config
-        if (np.any(np.abs(self._p[:2]) > c.box_half_width_m)
-                or abs(self._p[2]) > c.range_box_half_width_m):
+        x, y, z = self._p
+        if max(abs(x), abs(y)) > c.box_half_width_m or abs(z) > c.range_box_half_width_m:
             self._burn()
-        phi = np.exp(-step_ns / NS / c.pointing_corr_s)
-        self._e = phi * self._e + np.sqrt(1.0 - phi * phi) * c.pointing_jitter_rad * self._rng_point.standard_normal(2)
+        phi = math.exp(-step_ns / NS / c.pointing_corr_s)
+        self._e = phi * self._e + math.sqrt(1.0 - phi * phi) * c.pointing_jitter_rad * self._rng_point.standard_normal(2)
         self._t_ns = t_end
         return self.state()
 
     def state(self) -> FormationState:
         c = self.config
-        r = self._r0 + self._p[2]
+        r = self._r0 + float(self._p[2])
         tt = tip_tilt_from_offset(self._p[:2], r, c.diameter_m)
         focus = focus_change(r, self._r0, c.diameter_m)
-        e = float(np.hypot(*self._e))
+        e = math.hypot(*self._e)
         irr = photometry.laser_irradiance(c.laser_power_w, c.laser_divergence_full_rad, r, pointing_error_rad=e)
         mag = photometry.laser_magnitude(c.laser_power_w, c.laser_wavelength_m, c.laser_divergence_full_rad, r,
                                          pointing_error_rad=e)

@@ -9,7 +9,11 @@ the ``linear`` path of :mod:`wavedriver_wfs.noise_study`, one frame at a time.
 Speed (this runs once per frame on the lockstep's critical path): pixels expecting at least
 ``GAUSSIAN_MIN_COUNTS`` photons draw from the normal distribution with the Poisson mean and
 variance (its skewness 1/sqrt(lambda) is then below 1 %, far below anything a PSD resolves);
-fainter pixels draw exact Poisson deviates.
+fainter pixels draw exact Poisson deviates.  The two large matrices (the image response and the
+reconstructor's command matrix) are applied in single precision: together they then fit the
+CPU's cache, which halves the frame time, and the products keep a relative precision of about
+1e-6 (the reference image is subtracted in double precision before the command matrix acts on
+the small signal), far below photon noise.
 """
 from __future__ import annotations
 
@@ -27,9 +31,10 @@ class FrameSensor:
 
     def __init__(self, sensor: WavefrontSensor):
         self.sensor = sensor
-        self.response = image_response(sensor)
         self.reference = np.asarray(sensor.reference_image, dtype=float)
         self.reconstructor = sensor.reconstructor
+        self._response32 = np.ascontiguousarray(image_response(sensor), dtype=np.float32)
+        self._command_t32 = np.ascontiguousarray(self.reconstructor.linear.command_matrix.T, dtype=np.float32)
 
     @property
     def n_modes(self) -> int:
@@ -45,11 +50,21 @@ class FrameSensor:
         coeffs = np.asarray(coeffs, dtype=float)
         require(coeffs.shape == (self.n_modes,), f"frame has {coeffs.size} modes, sensor expects {self.n_modes}")
         require(photons > 0, f"photons per frame must be > 0, got {photons}")
-        expected = np.clip(self.reference + self.response @ coeffs, 0.0, None) * photons
-        noiseless = self.reconstructor.reconstruct(expected[None], photons)[0]
-        counts = expected if rng is None else photon_counts(expected, rng)
-        noisy = noiseless if rng is None else self.reconstructor.reconstruct(counts[None], photons)[0]
+        expected = self.reference + self._response32 @ coeffs.astype(np.float32)
+        np.maximum(expected, 0.0, out=expected)
+        expected *= photons
+        if rng is None:
+            noiseless = noisy = self._reconstruct(expected[None], photons)[0]
+            counts = expected
+        else:  # both images through the reconstructor in one matrix product
+            counts = photon_counts(expected, rng)
+            noiseless, noisy = self._reconstruct(np.stack((expected, counts)), photons)
         return (noisy, noiseless, counts) if return_counts else (noisy, noiseless)
+
+    def _reconstruct(self, images: np.ndarray, photons: float) -> np.ndarray:
+        """The sensor reconstructor's result (n, n_modes), m rms, its VMM in single precision."""
+        signals = self.reconstructor.normalise(images, photons) - self.reconstructor.reference
+        return (signals.astype(np.float32) @ self._command_t32).astype(float)
 
 
 def photon_counts(expected: np.ndarray, rng: np.random.Generator) -> np.ndarray:

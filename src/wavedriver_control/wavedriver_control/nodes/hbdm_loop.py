@@ -23,10 +23,10 @@ from rclpy.node import Node
 from wavedriver_msgs.msg import ActuatorCommand, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, command_msg,
-                                                  controller_params, loop_timing, publishers, telemetry_msg)
+                                                  TelemetryWindow, controller_params, loop_timing, publishers)
 from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
 from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes, rates
+from wavedriver_sim.scenario import n_segment_modes, rates, telemetry_every
 from wavedriver_sim.telescope_model import N_TTF, basis_names
 
 NAME = "hbdm_loop"
@@ -57,6 +57,7 @@ class HbdmLoop(Node):
         self.lgs: dict[int, WfsMeasurement] = {}
         self.pl: dict[int, WfsMeasurement] = {}
         self.next_frame = 0
+        self.telemetry = TelemetryWindow("hbdm", self.seg, self.rate_hz, telemetry_every(self.rate_hz, p))
         self.pub_cmd, self.pub_tel = publishers(self, "/hbdm/command", "/hbdm/telemetry", DATA_QOS)
         subs = [self.create_subscription(WfsMeasurement, "/lgs_wfs/measurement", self._on_lgs, DATA_QOS)]
         if self.ttf_from_pl:
@@ -91,7 +92,9 @@ class HbdmLoop(Node):
             command = np.concatenate((seg_command, self.ttf_command))
             stamp = divmod(round((k + 1) * 1e9 / self.rate_hz), 1_000_000_000)
             self.pub_cmd.publish(command_msg(stamp, ActuatorCommand.HBDM, k, self.basis, command))
-            self.pub_tel.publish(telemetry_msg(stamp, "hbdm", self.seg, k, self.rate_hz, lgs, command))
+            telemetry = self.telemetry.add(stamp, k, lgs, command)
+            if telemetry is not None:
+                self.pub_tel.publish(telemetry)
             self.next_frame += 1
 
 

@@ -45,6 +45,7 @@ from wavedriver_control.controllers import KINDS, Controller
 from wavedriver_control.controllers.integrator import LeakyIntegrator
 from wavedriver_control.loop_sim import LoopTiming
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.nodes.ros_common import float64_field
 from wavedriver_sim.params import Param
 
 
@@ -244,20 +245,36 @@ def stamp_of(msg) -> tuple[int, int]:
 
 
 def command_msg(stamp, actuator: int, frame: int, basis: str, command: np.ndarray) -> ActuatorCommand:
-    msg = ActuatorCommand(actuator=actuator, frame=frame, basis=basis, first_mode=0, command=command.tolist())
+    msg = ActuatorCommand(actuator=actuator, frame=frame, basis=basis, first_mode=0, command=float64_field(command))
     msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
     return msg
 
 
-def telemetry_msg(stamp, loop_id: str, controller: LoopController, frame: int, rate_hz: float,
-                  measured: np.ndarray, command: np.ndarray) -> LoopTelemetry:
-    gain, leak = controller.telemetry_gains()
-    msg = LoopTelemetry(loop_id=loop_id, controller_type=controller.kind, frame=frame, rate_hz=rate_hz,
-                        gain=gain, leak=leak,
-                        measured_rms=float(np.sqrt(np.sum(measured**2))),
-                        command_rms=float(np.sqrt(np.sum(command**2))))
-    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
-    return msg
+class TelemetryWindow:
+    """LoopTelemetry once every ``every`` loop frames, summarising them (rms over the frames)."""
+
+    def __init__(self, loop_id: str, controller: LoopController, rate_hz: float, every: int):
+        self.loop_id, self.controller, self.rate_hz, self.every = loop_id, controller, rate_hz, every
+        self._reset()
+
+    def _reset(self) -> None:
+        self._n, self._measured_sq, self._command_sq = 0, 0.0, 0.0
+
+    def add(self, stamp, frame: int, measured: np.ndarray, command: np.ndarray) -> LoopTelemetry | None:
+        """Account loop frame ``frame``; the message when it closes a window, else None."""
+        self._n += 1
+        self._measured_sq += float(measured @ measured)
+        self._command_sq += float(command @ command)
+        if (frame + 1) % self.every:
+            return None
+        gain, leak = self.controller.telemetry_gains()
+        msg = LoopTelemetry(loop_id=self.loop_id, controller_type=self.controller.kind, frame=frame,
+                            n_frames=self._n, rate_hz=self.rate_hz, gain=gain, leak=leak,
+                            measured_rms=float(np.sqrt(self._measured_sq / self._n)),
+                            command_rms=float(np.sqrt(self._command_sq / self._n)))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+        self._reset()
+        return msg
 
 
 def publishers(node: Node, command_topic: str, telemetry_topic: str, qos):

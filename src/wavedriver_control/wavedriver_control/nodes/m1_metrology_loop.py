@@ -15,10 +15,10 @@ from rclpy.node import Node
 from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients
 
 from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, command_msg, loop_timing,
-                                                  publishers, stamp_of, telemetry_msg)
+                                                  TelemetryWindow, publishers, stamp_of)
 from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
 from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes
+from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 
 NAME = "m1_metrology_loop"
 SUMMARY = "internal laser-metrology loop on M1 segment modes (default 10 Hz)"
@@ -39,6 +39,8 @@ class M1MetrologyLoop(Node):
             p["controller"], self.n_modes, loop_timing(1.0 / self.rate_hz, p["tau_s"]), gain=p["gain"],
             leak=p["leak"], identify_frames=p["identify_frames"], noise_var=self.noise_m**2,
             nn_weights=p["nn_weights"], logger=self.get_logger(), name=NAME)
+        self.telemetry = TelemetryWindow("m1_metrology", self.controller, self.rate_hz,
+                                         telemetry_every(self.rate_hz, p))
         self.pub_cmd, self.pub_tel = publishers(self, "/m1/command", "/m1/telemetry", DATA_QOS)
         sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_error, DATA_QOS)
         self.ready = ReadyAnnouncer(self, [sub])
@@ -49,8 +51,9 @@ class M1MetrologyLoop(Node):
         command = self.controller.observe(measured)
         stamp = stamp_of(msg)
         self.pub_cmd.publish(command_msg(stamp, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command))
-        self.pub_tel.publish(telemetry_msg(stamp, "m1_metrology", self.controller, msg.frame, self.rate_hz,
-                                           measured, command))
+        telemetry = self.telemetry.add(stamp, msg.frame, measured, command)
+        if telemetry is not None:
+            self.pub_tel.publish(telemetry)
 
 
 def main(argv=None) -> int:

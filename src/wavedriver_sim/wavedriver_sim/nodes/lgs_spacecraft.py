@@ -3,7 +3,9 @@
 One state per base frame.  The motion does not depend on the loop, so the node publishes
 ``lookahead_frames`` states ahead of the telescope (frame k + lookahead when the telescope's
 frame k arrives): the LGS WFS has the state before the residual, which keeps the spacecraft off
-the lockstep's critical path.  Deterministic for a seed; never more states than frames.
+the lockstep's critical path.  Deterministic for a seed; never more states than frames.  The
+residual subscription is raw: pacing needs only the frame's stamp (its end time), read from the
+CDR bytes without deserialising the coefficients.
 """
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ from geometry_msgs.msg import Vector3
 from rclpy.node import Node
 from wavedriver_msgs.msg import LgsState, ModalCoefficients
 
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
+from wavedriver_sim.bag_io import cdr_leading_stamp_ns
+from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_frames, rates
@@ -60,12 +63,13 @@ class LgsSpacecraftNode(Node):
         self.lookahead = p["lookahead_frames"]
         self.next_frame = 0
         self.pub = self.create_publisher(LgsState, "/lgs/state", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/residual", self._on_frame, DATA_QOS)
+        sub = self.create_subscription(ModalCoefficients, "/telescope/residual", self._on_frame, DATA_QOS, raw=True)
         self.ready = ReadyAnnouncer(self, [sub])
         self._publish_until(self.lookahead - 1)  # transient-local: late subscribers still get these
 
-    def _on_frame(self, frame: ModalCoefficients) -> None:
-        self._publish_until(frame.frame + self.lookahead)
+    def _on_frame(self, residual_cdr: bytes) -> None:
+        frame = round(cdr_leading_stamp_ns(residual_cdr) * self.base_rate_hz / 1e9) - 1  # stamp: the frame's end
+        self._publish_until(frame + self.lookahead)
 
     def _publish_until(self, last: int) -> None:
         while self.next_frame <= min(last, self.n_frames - 1):
@@ -74,7 +78,7 @@ class LgsSpacecraftNode(Node):
                            range=s.range_m, apparent_magnitude=float(s.lgs_magnitude),
                            photon_flux=float(photons_per_frame(s.lgs_magnitude, exposure_s=1.0,
                                                                throughput=self.throughput)),
-                           tip_tilt_focus=s.zernike_m.tolist())
+                           tip_tilt_focus=float64_field(s.zernike_m))
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(round((k + 1) * 1e9 / self.base_rate_hz),
                                                                     1_000_000_000)
             msg.header.frame_id = "pupil"

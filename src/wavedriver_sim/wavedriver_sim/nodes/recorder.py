@@ -32,14 +32,15 @@ from std_msgs.msg import String
 from wavedriver_sim import bag_io
 from wavedriver_sim.errors import require
 from wavedriver_sim.nodes.ros_common import (CLOCK_QOS, DATA_QOS, DONE_TOPIC, LATCHED_QOS, READY_TOPIC, SCENARIO_TOPIC,
-                                             steady_clock, ReadyAnnouncer, declare, run)
+                                             Finishing, ReadyAnnouncer, declare, run, steady_clock)
 from wavedriver_sim.params import Param
 
 NAME = "recorder"
 SUMMARY = "record the graph's topics (raw CDR) into a rosbag2 MCAP bag"
 _W = "wavedriver_msgs/msg/"
+# /clock is not among them: every bag timestamp is already simulated time (``ros2 bag play
+# --clock`` regenerates it); add "/clock:rosgraph_msgs/msg/Clock" to ``topics`` to record it.
 M1_TOPICS = (
-    "/clock:rosgraph_msgs/msg/Clock",
     f"{SCENARIO_TOPIC}:std_msgs/msg/String",
     f"{READY_TOPIC}:std_msgs/msg/String",
     f"{DONE_TOPIC}:std_msgs/msg/String",
@@ -111,7 +112,7 @@ def _bag_qos(qos: QoSProfile):
                avoid_ros_namespace_conventions=False)
 
 
-class RecorderNode(Node):
+class RecorderNode(Finishing, Node):
     def __init__(self, **kwargs):
         super().__init__(NAME, **kwargs)
         p = declare(self, TABLE)
@@ -124,7 +125,6 @@ class RecorderNode(Node):
         if SCENARIO_TOPIC not in {name for name, _ in topics}:  # the scenario is always recorded
             topics.append((SCENARIO_TOPIC, "std_msgs/msg/String"))
         self.done_timeout_s = p["done_timeout_s"]
-        self.finished, self.exit_code = False, 0
         self.interrupted: str | None = None
         self._writing = False
         self.expected: dict[str, int] | None = None
@@ -219,12 +219,12 @@ class RecorderNode(Node):
             return
         short = self._short()
         if not short:
-            self.finished = True
+            self.finish(0)
         elif time.monotonic() > self.done_deadline:
             self.get_logger().warning(
                 f"run done but after {self.done_timeout_s:g} s still short: "
                 + ", ".join(f"{t} {got}/{n}" for t, (got, n) in sorted(short.items())))
-            self.finished = True
+            self.finish(0)
 
     def _report_waiting(self) -> None:
         if self.started_wait is None or time.monotonic() - self.started_wait < 5.0:

@@ -1,11 +1,13 @@
 """rclpy glue every WaveDriver node shares: parameters, QoS, readiness, the main() wrapper."""
 from __future__ import annotations
 
+import array
 import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -13,6 +15,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_msgs.msg import String
 
 from wavedriver_sim.errors import InputError
@@ -32,9 +35,45 @@ DONE_TOPIC = "/wavedriver/done"
 SCENARIO_TOPIC = "/wavedriver/scenario"
 
 
+def float64_field(values) -> array.array:
+    """A float64[] message field from an array-like: the array.array rclpy keeps as is (no per-item copy)."""
+    return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
+
+
 def steady_clock() -> Clock:
     """A wall (steady) clock for watchdog timers: they must tick before /clock exists."""
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+# The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
+SPIN_SLICE_S = 0.5
+
+
+class Finishing:
+    """Mixin of nodes that end the run themselves (telescope, recorder): ``finish(code)`` once.
+
+    ``done`` is an rclpy Future the executor spins until (in C++, no Python loop per event).
+    """
+
+    finished = False
+    exit_code = 0
+
+    def finish(self, code: int = 0) -> None:
+        self.finished, self.exit_code = True, code
+        if not self.done.done():
+            self.done.set_result(code)
+
+    @property
+    def done(self) -> Future:
+        if "_done" not in self.__dict__:
+            self._done = Future()
+        return self._done
+
+
+def spin_until(executor, future: Future) -> None:
+    """Spin ``executor`` until ``future`` completes or rclpy shuts down (Ctrl-C, SIGTERM)."""
+    while rclpy.ok() and not future.done():
+        executor.spin_until_future_complete(future, timeout_sec=SPIN_SLICE_S)
 
 
 def declare(node: Node, table: Sequence[Param]) -> dict[str, Any]:
@@ -92,8 +131,7 @@ def run(make_node: Callable[[], Node], name: str, summary: str, table: Sequence[
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        while rclpy.ok() and not getattr(node, "finished", False):
-            executor.spin_once(timeout_sec=0.1)
+        spin_until(executor, node.done if isinstance(node, Finishing) else Future())
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0

@@ -18,9 +18,9 @@ from std_msgs.msg import String
 from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients
 
 from wavedriver_sim.nodes.ros_common import (CLOCK_QOS, DATA_QOS, DONE_TOPIC, LATCHED_QOS, READY_TOPIC, SCENARIO_TOPIC,
-                                             steady_clock, declare, run)
+                                             Finishing, declare, float64_field, run, steady_clock)
 from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes, rates
+from wavedriver_sim.scenario import n_segment_modes, rates, telemetry_every
 from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel, basis_names
 
 NAME = "telescope"
@@ -43,7 +43,7 @@ TOPIC_M1_COMMAND = "/m1/command"
 TOPIC_HBDM_COMMAND = "/hbdm/command"
 
 
-class TelescopeNode(Node):
+class TelescopeNode(Finishing, Node):
     def __init__(self, **kwargs):
         super().__init__(NAME, **kwargs)
         p = declare(self, TABLE)
@@ -74,8 +74,6 @@ class TelescopeNode(Node):
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), LATCHED_QOS)
         self.waiting: dict[tuple[str, int], str] = {}
         self.started = False
-        self.finished = False
-        self.exit_code = 0
         self.last_progress = time.monotonic()
         self.frames_done = 0
         self.create_timer(0.05, self._watchdog, clock=steady_clock())
@@ -98,7 +96,7 @@ class TelescopeNode(Node):
 
     def _fail(self, message: str) -> None:
         self.get_logger().error(message)
-        self.exit_code, self.finished = 3, True
+        self.finish(3)
 
     def _start(self) -> None:
         self.started = True
@@ -128,7 +126,7 @@ class TelescopeNode(Node):
         self.last_progress = time.monotonic()
 
     def _modal(self, frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray) -> ModalCoefficients:
-        msg = ModalCoefficients(frame=frame, basis=basis, first_mode=0, coefficients=coeffs.tolist())
+        msg = ModalCoefficients(frame=frame, basis=basis, first_mode=0, coefficients=float64_field(coeffs))
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         msg.header.frame_id = "pupil"
         return msg
@@ -143,7 +141,7 @@ class TelescopeNode(Node):
         if not self.waiting:
             self.frames_done = self.model.frame
             if self.model.done:
-                self._finish()
+                self._complete_run()
             else:
                 self._advance()
 
@@ -153,13 +151,15 @@ class TelescopeNode(Node):
     def _on_hbdm(self, msg: ActuatorCommand) -> None:
         self._on_command(TOPIC_HBDM_COMMAND, msg, self.model.apply_hbdm)
 
-    def _finish(self) -> None:
+    def _complete_run(self) -> None:
         n, r = self.model.n_frames, self.rates
         m1 = n // r.m1_ratio
+        p = self.params
         expected = {TOPIC_DISTURBANCE: n, TOPIC_RESIDUAL: n, TOPIC_M1_ERROR: m1, TOPIC_M1_COMMAND: m1,
-                    "/m1/telemetry": m1}
+                    "/m1/telemetry": m1 // telemetry_every(p["m1_rate_hz"], p)}
         if r.hbdm:
-            expected.update({TOPIC_HBDM_COMMAND: n, "/hbdm/telemetry": n, "/lgs/state": n,
+            expected.update({TOPIC_HBDM_COMMAND: n, "/hbdm/telemetry": n // telemetry_every(r.base_rate_hz, p),
+                             "/lgs/state": n,
                              "/lgs_wfs/measurement": n, "/pl_wfs/measurement": n // r.pl_ratio})
         self.pub_done.publish(String(data=json.dumps({"frames": n, "expected": expected})))
         # Stay until every subscriber (the recorder above all) has every sample: a publisher that
@@ -172,7 +172,7 @@ class TelescopeNode(Node):
         sim = n / r.base_rate_hz
         self.get_logger().info(f"run complete: {n} frames, {sim:g} s simulated in {wall:.2f} s wall after start-up "
                                f"(real-time factor {sim / wall:.1f}x, {1e3 * wall / n:.2f} ms per lockstep frame)")
-        self.finished = True
+        self.finish(0)
 
 
 def main(argv=None) -> int:

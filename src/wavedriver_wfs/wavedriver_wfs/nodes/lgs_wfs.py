@@ -17,7 +17,7 @@ from sensor_msgs.msg import Image
 from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
+from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_segment_modes, rates
@@ -84,8 +84,8 @@ class LgsWfsNode(Node):
                                                              return_counts=True)
         ttf_noisy, ttf_clean = self.ttf.measure(lgs_ttf, photons, self.rng)
         msg = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=frame, basis=res.basis, first_mode=0,
-                             coefficients=np.concatenate((seg_noisy, ttf_noisy)).tolist(),
-                             noiseless_coefficients=np.concatenate((seg_clean, ttf_clean)).tolist(),
+                             coefficients=float64_field(np.concatenate((seg_noisy, ttf_noisy))),
+                             noiseless_coefficients=float64_field(np.concatenate((seg_clean, ttf_clean))),
                              photons_per_frame=float(photons), exposure_time=self.exposure_s,
                              photon_noise=self.rng is not None)
         msg.header = res.header

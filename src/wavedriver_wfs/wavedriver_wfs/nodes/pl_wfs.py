@@ -12,7 +12,7 @@ import numpy as np
 from rclpy.node import Node
 from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
+from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_segment_modes, rates
@@ -61,8 +61,8 @@ class PlWfsNode(Node):
         truth, self.acc = self.acc / self.ratio, np.zeros(3)
         noisy, clean = self.sensor.measure(truth, self.photons, self.rng)
         out = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=(msg.frame + 1) // self.ratio - 1,
-                             basis="zernike_noll", first_mode=2, coefficients=noisy.tolist(),
-                             noiseless_coefficients=clean.tolist(), photons_per_frame=float(self.photons),
+                             basis="zernike_noll", first_mode=2, coefficients=float64_field(noisy),
+                             noiseless_coefficients=float64_field(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
         out.header = msg.header
         self.pub.publish(out)
