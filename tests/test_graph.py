@@ -71,14 +71,23 @@ def test_wavedriver_graph_separate_and_composed_record_the_same_run(tmp_path, ro
     assert res.shape == (300, 114)
     # WaveDriver's 100 Hz loop corrects what the 10 Hz M1 loop leaves: the residual is far below the input.
     assert np.std(res[100:, :111]) < 0.5 * np.std(dist[100:, :111])
+    # The PL sees the tip/tilt/focus residual averaged over its 1 s exposure (100 frames) and reconstructs it.
+    ngs = a.streams["/telescope/ngs_residual"].values
+    np.testing.assert_allclose(ngs, res[:, 111:].reshape(3, 100, 3).mean(axis=1), rtol=1e-12)
+    pl_clean = np.array([m.noiseless_coefficients for m in _messages(tmp_path / "sep", "/pl_wfs/measurement")])
+    np.testing.assert_allclose(pl_clean, ngs, rtol=0, atol=0.05 * np.abs(ngs).max())
     # HBDM telemetry at the default 10 Hz: each message summarises the 10 loop frames it closes.
-    store = typestore()
-    tel = sorted((store.deserialize_cdr(data, t) for _, t, _, data in iter_raw(tmp_path / "sep", ["/hbdm/telemetry"])),
-                 key=lambda m: m.frame)
+    tel = _messages(tmp_path / "sep", "/hbdm/telemetry")
     assert [m.frame for m in tel] == list(range(9, 300, 10)) and {m.n_frames for m in tel} == {10}
     commands = a.streams["/hbdm/command"].values.reshape(30, 10, -1)
     np.testing.assert_allclose([m.command_rms for m in tel], np.sqrt(np.mean(np.sum(commands**2, axis=2), axis=1)),
                                rtol=1e-12)
+
+
+def _messages(bag: Path, topic: str) -> list:
+    """A topic's messages, deserialised, in frame order."""
+    store = typestore()
+    return sorted((store.deserialize_cdr(data, t) for _, t, _, data in iter_raw(bag, [topic])), key=lambda m: m.frame)
 
 
 def _wait_until_running(proc, extra_s: float = 1.0) -> None:

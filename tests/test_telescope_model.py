@@ -45,6 +45,18 @@ def test_m1_frames_average_the_segment_error_and_m1_corrects_only_segments():
     np.testing.assert_array_equal((out.disturbance - out.residual)[6:], 0.0)
 
 
+def test_ngs_frames_average_the_tip_tilt_focus_residual_over_their_exposure():
+    model = TelescopeModel(config(ngs_ratio=4))
+    outs = []
+    for _ in range(8):
+        outs.append(model.step())
+        model.apply_hbdm(outs[-1].frame, np.full(9, 1e-11))
+    assert [o.ngs_frame for o in outs] == [None, None, None, 0, None, None, None, 1]
+    for o, frames in ((outs[3], outs[:4]), (outs[7], outs[4:])):
+        np.testing.assert_allclose(o.ngs_residual, np.mean([f.residual[6:] for f in frames], axis=0), rtol=1e-12)
+    assert TelescopeModel(config()).step().ngs_frame is None  # no NGS sensor: never
+
+
 def test_bad_commands_and_runs_are_refused():
     model = TelescopeModel(config())
     with pytest.raises(InputError, match="HBDM command has 3 modes"):

@@ -19,6 +19,9 @@ from wavedriver_sim.params import Param, validate
 from wavedriver_sim.telescope_model import run_frames
 
 SEGMENT_MODES = {"eac1": 111, "eac3": 102}  # piston/tip/tilt per segment: 37 hexagons, 34 keystones
+# The LGS spacecraft publishes up to an M1 frame (+ lookahead_frames <= 400) of states ahead of the
+# telescope; that must stay within the topics' history depth (ros_common.DATA_QOS: 1000).
+MAX_M1_RATIO = 500
 
 SHARED = (
     Param("duration_s", 600.0, "simulated run length, s", 0.1, 86400.0),
@@ -62,6 +65,9 @@ def rates(shared: Mapping[str, Any]) -> Rates:
     base = shared["hbdm_rate_hz"] if hbdm else shared["m1_rate_hz"]
     m1_ratio = _ratio(base, shared["m1_rate_hz"], "m1_rate_hz")
     pl_ratio = _ratio(base, shared["pl_rate_hz"], "pl_rate_hz") if hbdm else 0
+    require(not hbdm or m1_ratio <= MAX_M1_RATIO,
+            f"hbdm_rate_hz / m1_rate_hz = {m1_ratio} base frames per M1 frame; at most {MAX_M1_RATIO} are "
+            "supported (the LGS spacecraft publishes an M1 frame of states ahead, within the topics' history)")
     require(shared["tau_s"] < 1.0 / base, f"tau_s={shared['tau_s']} s must be shorter than a base frame "
             f"(1/{base:g} Hz)")
     return Rates(base, m1_ratio, pl_ratio, hbdm)

@@ -53,6 +53,7 @@ class TelescopeConfig:
     alpha: float
     psd_form: str = "gui"
     band_max_hz: float = 5.0  # the input WFE is normalised over [1/600 s, band_max_hz]
+    ngs_ratio: int = 0        # base frames per NGS (photonic-lantern) frame; 0: no NGS sensor
 
     @property
     def n_modes(self) -> int:
@@ -77,6 +78,8 @@ class FrameOutput:
     residual: np.ndarray
     m1_frame: int | None       # index of the M1 frame that ended with this base frame, if any
     m1_error: np.ndarray | None
+    ngs_frame: int | None = None      # index of the NGS frame that ended with this base frame, if any
+    ngs_residual: np.ndarray | None = None  # its tip/tilt/focus residual, averaged over the NGS frame
 
 
 class _HeldCommand:
@@ -129,6 +132,7 @@ class TelescopeModel:
         require(c.n_segment_modes >= 1, f"n_segment_modes must be >= 1, got {c.n_segment_modes}")
         require(c.subframes >= 1, f"subframes must be >= 1, got {c.subframes}")
         require(c.m1_ratio >= 1, f"m1_ratio must be >= 1, got {c.m1_ratio}")
+        require(c.ngs_ratio >= 0, f"ngs_ratio must be >= 0, got {c.ngs_ratio}")
         require(c.tau_s >= 0, f"tau_s must be >= 0 s, got {c.tau_s}")
         require(c.n_frames >= 1, f"duration_s={c.duration_s} is shorter than one M1 frame")
         self.config = c
@@ -145,6 +149,7 @@ class TelescopeModel:
         self.hbdm = _HeldCommand(c.n_modes)
         self.frame = 0
         self._m1_acc = np.zeros(c.n_segment_modes)
+        self._ngs_acc = np.zeros(N_TTF)
 
     @property
     def n_frames(self) -> int:
@@ -174,6 +179,12 @@ class TelescopeModel:
             out.m1_frame = (k + 1) // c.m1_ratio - 1
             out.m1_error = self._m1_acc / (c.m1_ratio * n)
             self._m1_acc = np.zeros(c.n_segment_modes)
+        if c.ngs_ratio:
+            self._ngs_acc += out.residual[c.n_segment_modes:]
+            if (k + 1) % c.ngs_ratio == 0:
+                out.ngs_frame = (k + 1) // c.ngs_ratio - 1
+                out.ngs_residual = self._ngs_acc / c.ngs_ratio
+                self._ngs_acc = np.zeros(N_TTF)
         self.frame += 1
         return out
 

@@ -1,11 +1,11 @@
 """LGS spacecraft node: WaveDriver's relative motion and its LGS-minus-NGS tip/tilt/focus and flux.
 
-One state per base frame.  The motion does not depend on the loop, so the node publishes
-``lookahead_frames`` states ahead of the telescope (frame k + lookahead when the telescope's
-frame k arrives): the LGS WFS has the state before the residual, which keeps the spacecraft off
-the lockstep's critical path.  Deterministic for a seed; never more states than frames.  The
-residual subscription is raw: pacing needs only the frame's stamp (its end time), read from the
-CDR bytes without deserialising the coefficients.
+One state per base frame.  The motion does not depend on the loop, so the node publishes states
+ahead of the telescope, which keeps the spacecraft off the lockstep's critical path: it paces
+itself on the telescope's M1 frames (/telescope/m1_error, raw: only the stamp is read) and, when
+M1 frame j ends with base frame k, publishes up to frame k + m1_ratio + ``lookahead_frames``;
+the LGS WFS therefore always holds the state before the residual.  Deterministic for a seed;
+never more states than frames.
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ TABLE = (
     Param("pointing_jitter_rad", _D.pointing_jitter_rad, "laser pointing jitter per axis (1 sigma), rad",
           0.0, 1.0),
     Param("throughput", 0.1, "system throughput to the LGS WFS detector", 1e-6, 1.0),
-    Param("lookahead_frames", 10, "states published ahead of the telescope's frames", 1, 900),
+    Param("lookahead_frames", 10, "states published ahead of the telescope's next M1 frame", 1, 400),
 )
 SEED_OFFSET = 401
 
@@ -60,15 +60,16 @@ class LgsSpacecraftNode(Node):
         self.model = LGSFormation(cfg, np.random.default_rng(p["seed"] + SEED_OFFSET))
         self.n_frames = n_frames(p)
         self.base_rate_hz = rates(p).base_rate_hz
-        self.lookahead = p["lookahead_frames"]
+        self.lookahead = rates(p).m1_ratio + p["lookahead_frames"]  # within DATA_QOS depth: see scenario.rates
         self.next_frame = 0
         self.pub = self.create_publisher(LgsState, "/lgs/state", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/residual", self._on_frame, DATA_QOS, raw=True)
+        sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_m1_frame, DATA_QOS,
+                                       raw=True)
         self.ready = ReadyAnnouncer(self, [sub])
         self._publish_until(self.lookahead - 1)  # transient-local: late subscribers still get these
 
-    def _on_frame(self, residual_cdr: bytes) -> None:
-        frame = round(cdr_leading_stamp_ns(residual_cdr) * self.base_rate_hz / 1e9) - 1  # stamp: the frame's end
+    def _on_m1_frame(self, m1_error_cdr: bytes) -> None:
+        frame = round(cdr_leading_stamp_ns(m1_error_cdr) * self.base_rate_hz / 1e9) - 1  # stamp: the frame's end
         self._publish_until(frame + self.lookahead)
 
     def _publish_until(self, last: int) -> None:

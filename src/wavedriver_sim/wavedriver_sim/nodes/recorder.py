@@ -51,6 +51,7 @@ M1_TOPICS = (
     f"/m1/telemetry:{_W}LoopTelemetry",
 )
 WAVEDRIVER_TOPICS = (
+    f"/telescope/ngs_residual:{_W}ModalCoefficients",
     f"/lgs/state:{_W}LgsState",
     f"/lgs_wfs/measurement:{_W}WfsMeasurement",
     f"/pl_wfs/measurement:{_W}WfsMeasurement",

@@ -1,7 +1,8 @@
 """Telescope node: owns the simulated clock, the disturbances and the correctors (lockstep).
 
-Each base frame it publishes /clock, the open-loop and residual wavefronts and, at the end of
-an M1 frame, the M1 segment error, then waits until the commands answering that frame have
+Each base frame it publishes /clock, the open-loop and residual wavefronts, at the end of an
+M1 frame the M1 segment error (averaged over that frame) and, with WaveDriver, at the end of a
+photonic-lantern frame the tip/tilt/focus residual the NGS saw (averaged over it); then it waits until the commands answering that frame have
 arrived before simulating the next one.  A command that does not come within
 ``wall_timeout_s`` of wall time stops the run with an error naming the missing loop.
 """
@@ -39,6 +40,8 @@ TABLE = (
 TOPIC_DISTURBANCE = "/telescope/disturbance"
 TOPIC_RESIDUAL = "/telescope/residual"
 TOPIC_M1_ERROR = "/telescope/m1_error"
+TOPIC_NGS_RESIDUAL = "/telescope/ngs_residual"
+NGS_BASIS = "zernike_noll"  # coefficients of Noll 2, 3, 4 (first_mode 2)
 TOPIC_M1_COMMAND = "/m1/command"
 TOPIC_HBDM_COMMAND = "/hbdm/command"
 
@@ -54,7 +57,8 @@ class TelescopeNode(Finishing, Node):
             n_segment_modes=n_segment_modes(p), base_rate_hz=r.base_rate_hz, subframes=p["subframes"],
             m1_ratio=r.m1_ratio, hbdm=r.hbdm, tau_s=p["tau_s"], duration_s=p["duration_s"], seed=p["seed"],
             segment_wfe_m=p["segment_wfe_in_pm"] * 1e-12, ttf_wfe_m=p["ttf_wfe_in_pm"] * 1e-12,
-            f0_hz=p["f0_hz"], alpha=p["alpha"], psd_form=p["psd_form"], band_max_hz=p["band_max_hz"])
+            f0_hz=p["f0_hz"], alpha=p["alpha"], psd_form=p["psd_form"], band_max_hz=p["band_max_hz"],
+            ngs_ratio=r.pl_ratio)
         self.params = p
         self.get_logger().info(f"generating {cfg.n_frames * cfg.subframes} subframes x {cfg.n_modes} modes")
         self.model = TelescopeModel(cfg)
@@ -66,6 +70,7 @@ class TelescopeNode(Finishing, Node):
         self.pub_dist = self.create_publisher(ModalCoefficients, TOPIC_DISTURBANCE, DATA_QOS)
         self.pub_res = self.create_publisher(ModalCoefficients, TOPIC_RESIDUAL, DATA_QOS)
         self.pub_m1e = self.create_publisher(ModalCoefficients, TOPIC_M1_ERROR, DATA_QOS)
+        self.pub_ngs = self.create_publisher(ModalCoefficients, TOPIC_NGS_RESIDUAL, DATA_QOS)
         self.pub_scenario = self.create_publisher(String, SCENARIO_TOPIC, LATCHED_QOS)
         self.pub_done = self.create_publisher(String, DONE_TOPIC, LATCHED_QOS)
         self.create_subscription(ActuatorCommand, TOPIC_M1_COMMAND, self._on_m1, DATA_QOS)
@@ -123,10 +128,13 @@ class TelescopeNode(Finishing, Node):
         if out.m1_frame is not None:
             self.pub_m1e.publish(self._modal(out.m1_frame, stamp_ns, self.segment_basis, out.m1_error))
             self.waiting[(TOPIC_M1_COMMAND, out.m1_frame)] = "m1_metrology_loop"
+        if out.ngs_frame is not None:
+            self.pub_ngs.publish(self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
         self.last_progress = time.monotonic()
 
-    def _modal(self, frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray) -> ModalCoefficients:
-        msg = ModalCoefficients(frame=frame, basis=basis, first_mode=0, coefficients=float64_field(coeffs))
+    def _modal(self, frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0
+               ) -> ModalCoefficients:
+        msg = ModalCoefficients(frame=frame, basis=basis, first_mode=first_mode, coefficients=float64_field(coeffs))
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         msg.header.frame_id = "pupil"
         return msg
@@ -159,12 +167,13 @@ class TelescopeNode(Finishing, Node):
                     "/m1/telemetry": m1 // telemetry_every(p["m1_rate_hz"], p)}
         if r.hbdm:
             expected.update({TOPIC_HBDM_COMMAND: n, "/hbdm/telemetry": n // telemetry_every(r.base_rate_hz, p),
-                             "/lgs/state": n,
-                             "/lgs_wfs/measurement": n, "/pl_wfs/measurement": n // r.pl_ratio})
+                             "/lgs/state": n, "/lgs_wfs/measurement": n,
+                             TOPIC_NGS_RESIDUAL: n // r.pl_ratio, "/pl_wfs/measurement": n // r.pl_ratio})
         self.pub_done.publish(String(data=json.dumps({"frames": n, "expected": expected})))
         # Stay until every subscriber (the recorder above all) has every sample: a publisher that
         # exits takes its unacknowledged samples with it.
-        for pub in (self.pub_clock, self.pub_dist, self.pub_res, self.pub_m1e, self.pub_scenario, self.pub_done):
+        for pub in (self.pub_clock, self.pub_dist, self.pub_res, self.pub_m1e, self.pub_ngs, self.pub_scenario,
+                    self.pub_done):
             if not pub.wait_for_all_acked(Duration(seconds=self.timeout_s)):
                 self.get_logger().warning(f"{pub.topic_name}: not acknowledged by every subscriber "
                                           f"within {self.timeout_s:g} s")

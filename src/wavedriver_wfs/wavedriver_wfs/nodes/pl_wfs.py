@@ -1,8 +1,8 @@
 """Photonic-lantern NGS WFS node: tip/tilt/focus of the science residual at the PL frame rate.
 
-It integrates the residual's Zernike tip/tilt/focus over ``pl_ratio`` base frames (the PL
-exposure), then reconstructs the frame through the lantern model's linear path with photon
-noise at the NGS magnitude.  ``wfs: zwfs`` swaps in the achromatic ZWFS comparison sensor.
+Each PL frame the telescope publishes the residual's Zernike tip/tilt/focus averaged over that
+exposure (/telescope/ngs_residual); the node reconstructs the frame through the sensor model's
+linear path with photon noise at the NGS magnitude.  ``wfs: zwfs`` swaps in the achromatic ZWFS comparison sensor.
 """
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
-from wavedriver_sim.scenario import n_segment_modes, rates
 from wavedriver_wfs.frame_sensor import FrameSensor
 from wavedriver_wfs.sensor import make_sensor
 
@@ -36,9 +35,6 @@ class PlWfsNode(Node):
         super().__init__(NAME, **kwargs)
         p = declare(self, TABLE)
         self.p = p
-        r = rates(p)
-        self.n_seg = n_segment_modes(p)
-        self.ratio = r.pl_ratio
         self.exposure_s = 1.0 / p["pl_rate_hz"]
         pixels = p["zwfs_pixels_per_pupil"] if p["wfs"] == "zwfs" else None
         pupil = "circular" if p["wfs"] == "zwfs" else p["pupil"]
@@ -49,19 +45,14 @@ class PlWfsNode(Node):
         self.sensor = FrameSensor(make_sensor(p["wfs"], pupil, "ttf", pixels, **extra))
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
-        self.acc = np.zeros(3)
         self.pub = self.create_publisher(WfsMeasurement, "/pl_wfs/measurement", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/residual", self._on_residual, DATA_QOS)
+        sub = self.create_subscription(ModalCoefficients, "/telescope/ngs_residual", self._on_residual, DATA_QOS)
         self.ready = ReadyAnnouncer(self, [sub])
 
     def _on_residual(self, msg: ModalCoefficients) -> None:
-        self.acc += np.asarray(msg.coefficients[self.n_seg:])
-        if (msg.frame + 1) % self.ratio:
-            return
-        truth, self.acc = self.acc / self.ratio, np.zeros(3)
-        noisy, clean = self.sensor.measure(truth, self.photons, self.rng)
-        out = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=(msg.frame + 1) // self.ratio - 1,
-                             basis="zernike_noll", first_mode=2, coefficients=float64_field(noisy),
+        noisy, clean = self.sensor.measure(np.asarray(msg.coefficients), self.photons, self.rng)
+        out = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=msg.frame, basis=msg.basis,
+                             first_mode=msg.first_mode, coefficients=float64_field(noisy),
                              noiseless_coefficients=float64_field(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
         out.header = msg.header
