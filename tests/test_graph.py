@@ -45,6 +45,18 @@ def test_m1_loop_rejection_matches_the_1d_budget(m1_bag):
     assert closed < open_
 
 
+def test_metrology_sigma_n_is_measured_from_the_bag(tmp_path, ros_env):
+    """The M1 loop publishes its noisy and noiseless measurement: the analysis recovers metrology_noise_pm."""
+    from wavedriver_sim.bag_analysis import analyse
+
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "30",
+                 "--set", "m1_metrology_loop.metrology_noise_pm=2.0")
+    assert run.returncode == 0, run.stderr
+    loop = analyse(read_bag(tmp_path / "bag")).loops["m1_metrology"]
+    # White noise, 300 frames x 111 modes: the band-integrated estimate scatters by ~1 %.
+    assert loop.sigma_n * 1e12 == pytest.approx(2.0, rel=0.05) and loop.sigma_n_source == "/m1/measurement"
+
+
 def test_same_seed_gives_identical_streams(m1_bag, tmp_path, ros_env):
     run = launch(ros_env, tmp_path / "again", "m1_only", "--duration", "120",
                  "--set", "m1_metrology_loop.metrology_noise_pm=0.0",

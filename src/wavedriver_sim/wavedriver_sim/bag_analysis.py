@@ -16,7 +16,8 @@ Hann PSD of each mode over the frame-index-ordered series (wavedriver_sim.psd.on
 averaged over the group's modes, integrated from f_min to the loop's Nyquist frequency,
 square root: a per-mode rms.  ``*_total`` adds the modes' variances instead (quadrature sum).
 f_min is 1/(10 min), or 1/duration for a run shorter than 10 minutes (no lower bin exists).
-sigma_n comes from the WFS topics (noisy minus noiseless reconstruction, psd.noise_sigma).
+sigma_n comes from the sensor topics (noisy minus noiseless reconstruction, psd.noise_sigma): the
+LGS and PL WFSs for ``hbdm``, the laser metrology (/m1/measurement) for ``m1_metrology``.
 """
 from __future__ import annotations
 
@@ -36,8 +37,9 @@ RESIDUAL = "/telescope/residual"
 M1_ERROR = "/telescope/m1_error"
 LGS_WFS = "/lgs_wfs/measurement"
 PL_WFS = "/pl_wfs/measurement"
+M1_METROLOGY = "/m1/measurement"
 HBDM_COMMAND = "/hbdm/command"
-TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS)  # what analyse() reads
+TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY)  # what analyse() reads
 
 
 @dataclass(frozen=True)
@@ -297,11 +299,9 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
             except InputError as exc:
                 notes.append(f"loop m1_metrology not analysed: {exc}")
             else:
-                loop.notes.append("sigma_n: the metrology sensing noise is not published as noisy/noiseless "
-                                  "pairs, so it is not measured from the bag")
                 loops["m1_metrology"] = loop
 
-    for topic, key, loop_name in ((LGS_WFS, "base_rate_hz", "hbdm"), (PL_WFS, "pl_rate_hz", "hbdm")):
+    for topic, key in ((LGS_WFS, "base_rate_hz"), (PL_WFS, "pl_rate_hz"), (M1_METROLOGY, "m1_rate_hz")):
         if topic not in s:
             continue
         stream = s[topic]
@@ -316,8 +316,16 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
         if result is None:
             notes.append(f"{topic}: no noiseless coefficients (or < 4 frames): sigma_n not measured")
             continue
-        sensors[topic.split("/")[1]] = result
+        sensors["m1_metrology" if topic == M1_METROLOGY else topic.split("/")[1]] = result
 
+    m1, metrology = loops.get("m1_metrology"), sensors.get("m1_metrology")
+    if m1 is not None:
+        if metrology is not None:
+            m1.sigma_n, m1.sigma_n_source = metrology.sigma_n, M1_METROLOGY
+            for name in set(m1.groups) & set(metrology.groups):
+                m1.groups[name] = _with_sigma(m1.groups[name], metrology.groups[name])
+        else:
+            m1.notes.append(f"sigma_n: no {M1_METROLOGY} noisy/noiseless pairs in the bag (an older recording?)")
     hb = loops.get("hbdm")
     if hb is not None:
         lgs, pl = sensors.get("lgs_wfs"), sensors.get("pl_wfs")

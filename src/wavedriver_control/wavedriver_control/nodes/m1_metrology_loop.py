@@ -1,8 +1,9 @@
 """M1 laser-metrology loop: senses the M1 segment error at the M1 rate, commands the segments.
 
 Input /telescope/m1_error (true segment error averaged over the metrology frame) plus white
-metrology noise (``metrology_noise_pm`` rms per mode per frame, seeded); output /m1/command
-and /m1/telemetry.  Controller per ``controller`` (see :mod:`.loop_common`), at Ts = 1/m1_rate_hz
+metrology noise (``metrology_noise_pm`` rms per mode per frame, seeded); output /m1/command,
+/m1/telemetry and /m1/measurement (what the metrology measured, with the noiseless truth, so the
+analysis measures its sigma_n as for the WFSs).  Controller per ``controller`` (see :mod:`.loop_common`), at Ts = 1/m1_rate_hz
 with the run's latency tau_s; the LQG uses the known metrology noise variance
 (metrology_noise_pm)^2 per mode.
 """
@@ -12,11 +13,11 @@ import sys
 
 import numpy as np
 from rclpy.node import Node
-from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients
+from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, command_msg, loop_timing,
                                                   TelemetryWindow, publishers, stamp_of)
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
+from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 
@@ -42,6 +43,7 @@ class M1MetrologyLoop(Node):
         self.telemetry = TelemetryWindow("m1_metrology", self.controller, self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd, self.pub_tel = publishers(self, "/m1/command", "/m1/telemetry", DATA_QOS)
+        self.pub_meas = self.create_publisher(WfsMeasurement, "/m1/measurement", DATA_QOS)
         sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_error, DATA_QOS)
         self.ready = ReadyAnnouncer(self, [sub])
 
@@ -51,6 +53,12 @@ class M1MetrologyLoop(Node):
         command = self.controller.observe(measured)
         stamp = stamp_of(msg)
         self.pub_cmd.publish(command_msg(stamp, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command))
+        meas = WfsMeasurement(sensor_id="m1_metrology", wfs_type="laser_metrology", frame=msg.frame, basis=msg.basis,
+                              first_mode=msg.first_mode, coefficients=float64_field(measured),
+                              noiseless_coefficients=float64_field(truth), photons_per_frame=0.0,
+                              exposure_time=1.0 / self.rate_hz, photon_noise=False)
+        meas.header = msg.header
+        self.pub_meas.publish(meas)
         telemetry = self.telemetry.add(stamp, msg.frame, measured, command)
         if telemetry is not None:
             self.pub_tel.publish(telemetry)

@@ -49,6 +49,7 @@ M1_TOPICS = (
     f"/telescope/m1_error:{_W}ModalCoefficients",
     f"/m1/command:{_W}ActuatorCommand",
     f"/m1/telemetry:{_W}LoopTelemetry",
+    f"/m1/measurement:{_W}WfsMeasurement",
 )
 WAVEDRIVER_TOPICS = (
     f"/telescope/ngs_residual:{_W}ModalCoefficients",

@@ -164,6 +164,7 @@ class TelescopeNode(Finishing, Node):
         m1 = n // r.m1_ratio
         p = self.params
         expected = {TOPIC_DISTURBANCE: n, TOPIC_RESIDUAL: n, TOPIC_M1_ERROR: m1, TOPIC_M1_COMMAND: m1,
+                    "/m1/measurement": m1,
                     "/m1/telemetry": m1 // telemetry_every(p["m1_rate_hz"], p)}
         if r.hbdm:
             expected.update({TOPIC_HBDM_COMMAND: n, "/hbdm/telemetry": n // telemetry_every(r.base_rate_hz, p),
