@@ -172,6 +172,11 @@ def test_nn_weights_that_do_not_fit_are_refused(tmp_path):
     torch.save(blob, tmp_path / "history.pt")
     with pytest.raises(InputError, match="history length n_history=5"):
         load_nn(str(tmp_path / "history.pt"), 111)
+    timed = tmp_path / "timed.pt"  # the trainings record the loop timing they learned
+    NNController(3, n_history=4, hidden=(8,), trained_for=loop_timing(TS, TAU)).save(timed)
+    assert load_nn(str(timed), 111, timing=loop_timing(TS, TAU)).trained_for.frame_period == TS
+    with pytest.raises(InputError, match="trained for a 10 Hz loop with tau 1.5 ms; this loop runs at 100 Hz"):
+        load_nn(str(timed), 111, timing=loop_timing(0.01, TAU))
 
 
 def test_telemetry_window_summarises_the_frames_it_closes():

@@ -56,6 +56,8 @@ def test_supervised_loss_falls_and_weights_round_trip(tmp_path):
     path = tmp_path / "policy.pt"
     ctrl.save(path)
     again = NNController.load(path, 2)
+    assert (again.trained_for.frame_period, again.trained_for.latency) == (LoopTiming().frame_period,
+                                                                           LoopTiming().latency)
     m = np.array([3e-11, -2e-11])
     np.testing.assert_allclose(again.observe(m), ctrl.observe(m), rtol=1e-6)
     res = simulate(ctrl, d, LoopTiming(), settle_frames=50)

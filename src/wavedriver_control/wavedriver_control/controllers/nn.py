@@ -105,8 +105,9 @@ class NNController(Controller):
     kind = "nn"
 
     def __init__(self, n_modes: int, policy: nn.Module | None = None, *, scale: float = 1e-10,
-                 n_history: int = 100, hidden=(256, 256), seed: int = 0):
+                 n_history: int = 100, hidden=(256, 256), seed: int = 0, trained_for: LoopTiming | None = None):
         super().__init__(n_modes)
+        self.trained_for = trained_for  # the loop timing the network learned (saved with the weights)
         require(scale > 0, f"scale must be > 0 m, got {scale}")
         self.n_history = int(n_history)
         self.hidden = tuple(int(h) for h in hidden)
@@ -138,13 +139,18 @@ class NNController(Controller):
 
     def save(self, path) -> None:
         """Write the weights (state_dict) and the metadata needed to rebuild the controller."""
+        timing = {} if self.trained_for is None else {
+            "frame_period_s": self.trained_for.frame_period, "latency_s": self.trained_for.latency}
         torch.save({"state_dict": self.policy.state_dict(), "scale": self.scale,
-                    "n_history": self.n_history, "hidden": list(self.hidden)}, path)
+                    "n_history": self.n_history, "hidden": list(self.hidden), **timing}, path)
 
     @classmethod
     def load(cls, path, n_modes: int) -> "NNController":
         blob = torch.load(path, weights_only=True)
-        ctrl = cls(n_modes, scale=blob["scale"], n_history=blob["n_history"], hidden=blob["hidden"])
+        trained_for = (LoopTiming(frame_period=blob["frame_period_s"], latency=blob["latency_s"])
+                       if "frame_period_s" in blob else None)
+        ctrl = cls(n_modes, scale=blob["scale"], n_history=blob["n_history"], hidden=blob["hidden"],
+                   trained_for=trained_for)
         ctrl.policy.load_state_dict(blob["state_dict"])
         ctrl.policy.eval()
         return ctrl
@@ -250,7 +256,7 @@ def train_supervised(disturbance: np.ndarray, timing: LoopTiming, behaviour: Con
             raise InputError(f"behaviour loop diverged in round {rnd + 1}; use a stable behaviour controller")
         if ctrl is None:
             ctrl = NNController(d.shape[1], scale=_telemetry_scale(res), n_history=n,
-                                hidden=config.hidden, seed=config.seed)
+                                hidden=config.hidden, seed=config.seed, trained_for=timing)
         feats = loop_features(res.measurements, res.commands, n)  # frames n .. F-1
         k = np.arange(n, n + feats.shape[0])
         ok = k < target.shape[0]
@@ -288,7 +294,8 @@ def train_ddpg(disturbance: np.ndarray, timing: LoopTiming, behaviour: Controlle
             print(f" {log.notes[-1]}", file=sys.stderr)
             break
         if ctrl is None:
-            ctrl = NNController(d.shape[1], scale=scale, n_history=n, hidden=config.hidden, seed=config.seed)
+            ctrl = NNController(d.shape[1], scale=scale, n_history=n, hidden=config.hidden, seed=config.seed,
+                                trained_for=timing)
         feats = loop_features(res.measurements, res.commands, n)[:-1]  # states k = n .. F-2
         k = np.arange(n, n + feats.shape[0])
         states.append(feats.reshape(-1, feats.shape[2]) / scale)

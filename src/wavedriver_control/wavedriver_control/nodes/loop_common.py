@@ -112,7 +112,7 @@ class LoopController:
         self._pol: list[np.ndarray] = []
         self._noise_sq: list[np.ndarray] = []
         if kind == "nn":
-            self.active: Controller = load_nn(nn_weights, n_modes, name)
+            self.active: Controller = load_nn(nn_weights, n_modes, name, timing)
             self._info(f"{name}: NN controller from {nn_weights}: {describe_nn(self.active)}")
         else:
             self.active = LeakyIntegrator(n_modes, gain=gain, leak=leak)
@@ -202,9 +202,12 @@ def describe_lqg(lqg, noise_source: str) -> str:
             f"Kalman gain {_spread(lqg.state['kalman_gain'][:, 0])}")
 
 
-def load_nn(path: str, n_modes: int, name: str = "loop"):
+def load_nn(path: str, n_modes: int, name: str = "loop", timing: LoopTiming | None = None):
     """NNController from a file of NNController.save; InputError if torch or the file is missing or wrong.
 
+    A network learns one loop timing (its history is in frames, its plant has the latency): when
+    the file records the frame period and latency it was trained for, a loop with other ``timing``
+    is refused.
     The library's network is one MLP shared by every mode (input: one mode's measurement and
     command history, output: that mode's command), so the file holds no mode count: the same
     network is applied to each of the loop's ``n_modes`` modes.
@@ -230,14 +233,24 @@ def load_nn(path: str, n_modes: int, name: str = "loop"):
     require(last.shape[0] == 1, f"{name}: {path}: the network outputs {last.shape[0]} values; the library's "
             "per-mode network outputs 1 command (one mode)")
     try:
-        return NNController.load(path, n_modes)
+        ctrl = NNController.load(path, n_modes)
     except Exception as exc:
         raise InputError(f"{name}: {path}: weights do not fit the saved architecture: {exc}") from exc
+    trained = ctrl.trained_for
+    if timing is not None and trained is not None:
+        require(np.isclose(trained.frame_period, timing.frame_period, rtol=1e-9, atol=0)
+                and np.isclose(trained.latency, timing.latency, rtol=1e-9, atol=1e-12),
+                f"{name}: {path} was trained for a {1 / trained.frame_period:g} Hz loop with tau "
+                f"{trained.latency * 1e3:g} ms; this loop runs at {1 / timing.frame_period:g} Hz with tau "
+                f"{timing.latency * 1e3:g} ms (retrain it: ./wavedriver controllers)")
+    return ctrl
 
 
 def describe_nn(ctrl) -> str:
+    trained = ("" if ctrl.trained_for is None else
+               f", trained at {1 / ctrl.trained_for.frame_period:g} Hz, tau {ctrl.trained_for.latency * 1e3:g} ms")
     return (f"one MLP {list(ctrl.hidden)} shared by the {ctrl.n_modes} modes, history {ctrl.n_history} frames, "
-            f"scale {ctrl.scale * 1e12:.3g} pm")
+            f"scale {ctrl.scale * 1e12:.3g} pm{trained}")
 
 
 def stamp_of(msg) -> tuple[int, int]:
