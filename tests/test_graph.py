@@ -57,6 +57,16 @@ def test_metrology_sigma_n_is_measured_from_the_bag(tmp_path, ros_env):
     assert loop.sigma_n * 1e12 == pytest.approx(2.0, rel=0.05) and loop.sigma_n_source == "/m1/measurement"
 
 
+def test_telescope_ticks_clock_for_a_sim_time_subscriber(tmp_path, ros_env):
+    """/clock is not recorded by default; a recorder asked for it gets one tick per frame, at the frame's end."""
+    topics = '["/clock:rosgraph_msgs/msg/Clock", "/telescope/residual:wavedriver_msgs/msg/ModalCoefficients"]'
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "3", "--set", f"recorder.topics={topics}")
+    assert run.returncode == 0, run.stderr
+    stamps = {topic: [ts for _, _, ts, _ in iter_raw(tmp_path / "bag", [topic])]
+              for topic in ("/clock", "/telescope/residual")}
+    assert len(stamps["/clock"]) == 30 and sorted(stamps["/clock"]) == sorted(stamps["/telescope/residual"])
+
+
 def test_same_seed_gives_identical_streams(m1_bag, tmp_path, ros_env):
     run = launch(ros_env, tmp_path / "again", "m1_only", "--duration", "120",
                  "--set", "m1_metrology_loop.metrology_noise_pm=0.0",

@@ -10,8 +10,10 @@ WaveDriver flies, else the M1 metrology frame).
 
 Time is held as integer subframe counts and the latency as a fraction of a subframe, so a
 10-minute run has no float drift.  A command answering the frame that ended at t is applied
-at t + tau and then held (zero-order hold); the subframe in which it lands sees the
-time-weighted mean of the old and new commands (exact for a ZOH with fractional delay).
+at t + tau and then held (zero-order hold).  Every output is a mean over a frame, and the
+wavefront is linear in the disturbance and the commands, so a frame's mean is the subframe
+disturbance's mean minus each corrector's exact time-mean over the frame (its old and new
+commands weighted by when the switch lands: a ZOH with fractional delay).
 """
 from __future__ import annotations
 
@@ -93,31 +95,17 @@ class _HeldCommand:
         self.pending.append((t_apply, np.asarray(command, dtype=float)))
         self.pending.sort(key=lambda p: p[0])
 
-    def mean_over(self, start: int) -> np.ndarray:
-        """Time-mean of the held command over subframe [start, start + 1)."""
-        mean = np.zeros_like(self.value)
-        t = float(start)
-        while self.pending and self.pending[0][0] < start + 1:
+    def mean(self, t0: float, t1: float) -> np.ndarray:
+        """Time-mean of the held command over [t0, t1) (subframe units), applying updates due by t1."""
+        total = np.zeros_like(self.value)
+        t = float(t0)
+        while self.pending and self.pending[0][0] < t1:
             t_apply, cmd = self.pending.pop(0)
             t_apply = max(t_apply, t)
-            mean += (t_apply - t) * self.value
+            total += (t_apply - t) * self.value
             t, self.value = t_apply, cmd
-        mean += (start + 1 - t) * self.value
-        return mean
-
-    def block_mean(self, start: int, n: int) -> np.ndarray:
-        """Time-means (n, n_modes) over subframes start .. start + n - 1 (held stretches broadcast)."""
-        out = np.empty((n, self.value.size))
-        i = 0
-        while i < n:
-            if self.pending and self.pending[0][0] < start + i + 1:
-                out[i] = self.mean_over(start + i)
-                i += 1
-            else:
-                held_until = n if not self.pending else min(n, int(np.floor(self.pending[0][0] - start)))
-                out[i:held_until] = self.value
-                i = held_until
-        return out
+        total += (t1 - t) * self.value
+        return total / (t1 - t0)
 
 
 class TelescopeModel:
@@ -167,17 +155,17 @@ class TelescopeModel:
         """Simulate the next base frame subframe by subframe."""
         require(not self.done, "the run is over: no frames left")
         c, k, n = self.config, self.frame, self.n_sub
-        dist = self.disturbance[k * n:(k + 1) * n].astype(float)
-        m1 = self.m1.block_mean(k * n, n)
-        hb = self.hbdm.block_mean(k * n, n) if c.hbdm else 0.0
-        m1_error = dist[:, :c.n_segment_modes] - m1
-        residual = dist - hb
-        residual[:, :c.n_segment_modes] -= m1
-        self._m1_acc += m1_error.sum(axis=0)
-        out = FrameOutput(k, self.frame_end_ns(k), dist.mean(axis=0), residual.mean(axis=0), None, None)
+        # Everything below is linear in the subframe values, so frame means are enough: the
+        # residual's mean is the disturbance's minus the correctors' (exact for the ZOH).
+        dist = self.disturbance[k * n:(k + 1) * n].mean(axis=0, dtype=float)
+        m1 = self.m1.mean(k * n, (k + 1) * n)
+        residual = dist - (self.hbdm.mean(k * n, (k + 1) * n) if c.hbdm else 0.0)
+        residual[:c.n_segment_modes] -= m1
+        self._m1_acc += dist[:c.n_segment_modes] - m1
+        out = FrameOutput(k, self.frame_end_ns(k), dist, residual, None, None)
         if (k + 1) % c.m1_ratio == 0:
             out.m1_frame = (k + 1) // c.m1_ratio - 1
-            out.m1_error = self._m1_acc / (c.m1_ratio * n)
+            out.m1_error = self._m1_acc / c.m1_ratio
             self._m1_acc = np.zeros(c.n_segment_modes)
         if c.ngs_ratio:
             self._ngs_acc += out.residual[c.n_segment_modes:]

@@ -69,10 +69,8 @@ class FrameSensor:
 
 def photon_counts(expected: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Photon-noise draw of ``expected`` counts: Poisson, normal approximation above GAUSSIAN_MIN_COUNTS."""
-    if expected.min() >= GAUSSIAN_MIN_COUNTS:  # the usual LGS case: skip the masking
-        return expected + np.sqrt(expected) * rng.standard_normal(expected.size)
-    bright = expected >= GAUSSIAN_MIN_COUNTS
-    counts = np.empty_like(expected)
-    counts[bright] = expected[bright] + np.sqrt(expected[bright]) * rng.standard_normal(int(bright.sum()))
-    counts[~bright] = rng.poisson(expected[~bright])
+    counts = expected + np.sqrt(expected) * rng.standard_normal(expected.size)
+    faint = np.flatnonzero(expected < GAUSSIAN_MIN_COUNTS)
+    if faint.size:
+        counts[faint] = rng.poisson(expected[faint])
     return counts

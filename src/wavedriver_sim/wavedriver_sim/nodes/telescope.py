@@ -1,6 +1,6 @@
 """Telescope node: owns the simulated clock, the disturbances and the correctors (lockstep).
 
-Each base frame it publishes /clock, the open-loop and residual wavefronts, at the end of an
+Each base frame it publishes /clock (while anything subscribes to it), the open-loop and residual wavefronts, at the end of an
 M1 frame the M1 segment error (averaged over that frame) and, with WaveDriver, at the end of a
 photonic-lantern frame the tip/tilt/focus residual the NGS saw (averaged over it); then it waits until the commands answering that frame have
 arrived before simulating the next one.  A command that does not come within
@@ -116,20 +116,22 @@ class TelescopeNode(Finishing, Node):
         self._advance()
 
     def _advance(self) -> None:
+        """Simulate the next frame and publish it: what the sensors wait for first, the records last."""
         out = self.model.step()
         stamp_ns = out.t_end_ns
-        clock = ClockMsg()
-        clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
-        self.pub_clock.publish(clock)
-        self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
-        self.pub_res.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.residual))
         if self.rates.hbdm:
             self.waiting[(TOPIC_HBDM_COMMAND, out.frame)] = "hbdm_loop"
+        self.pub_res.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.residual))
         if out.m1_frame is not None:
-            self.pub_m1e.publish(self._modal(out.m1_frame, stamp_ns, self.segment_basis, out.m1_error))
             self.waiting[(TOPIC_M1_COMMAND, out.m1_frame)] = "m1_metrology_loop"
+            self.pub_m1e.publish(self._modal(out.m1_frame, stamp_ns, self.segment_basis, out.m1_error))
         if out.ngs_frame is not None:
             self.pub_ngs.publish(self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
+        self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
+        if self.pub_clock.get_subscription_count():  # ticks for whoever uses sim time (none in the graph)
+            clock = ClockMsg()
+            clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+            self.pub_clock.publish(clock)
         self.last_progress = time.monotonic()
 
     def _modal(self, frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0
