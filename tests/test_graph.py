@@ -161,6 +161,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     ("lgs_wfs.wfs=shwfs", "lgs_wfs.wfs"),
     ("/**.m1_rate_hz=7.0", "m1_rate_hz"),
     ("hbdm_loop.gian=0.3", "gian"),
+    ("/**.m1_rate_hz=0.1", "at most 500 are supported"),
 ])
 def test_bad_scenario_values_are_refused_before_any_node_starts(tmp_path, ros_env, override, message):
     run = launch(ros_env, tmp_path / "bag", "default", "--set", override, timeout=60)
