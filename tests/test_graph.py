@@ -1,6 +1,7 @@
 """The closed-loop node graph over real DDS, every node its own process, recorded and analysed."""
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -146,10 +147,11 @@ def test_killed_node_stops_the_run_naming_it_and_keeps_a_readable_bag(tmp_path, 
 
 def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000")
-    _wait_until_running(proc)
+    _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    assert re.search(r"\[launch\] running: frame [1-9]\d* of 30000 \(\d+ of 3000 s simulated\)", err), err
     bag = read_bag(tmp_path / "bag")
     n = bag.streams["/telescope/residual"].n_frames
     assert n > 0

@@ -11,6 +11,7 @@ import argparse
 import datetime as dt
 import fcntl
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -175,6 +176,18 @@ class Supervisor:
                 proc.wait()
 
 
+PROGRESS = re.compile(r"progress: (frame \d+ of \d+ \([^)]*\))")
+
+
+def latest_progress(log: Path) -> str | None:
+    """The telescope's latest "progress:" note in a node log ("frame k of n (...)"), if any."""
+    try:
+        found = PROGRESS.findall(log.read_text(errors="replace"))
+    except OSError:
+        return None
+    return found[-1] if found else None
+
+
 def supervise(sup: Supervisor, order: list[str], main_name: str, progress_every_s: float = 5.0) -> int:
     """Wait for ``main_name`` (telescope or the composed process) to finish; stop the rest."""
     rest = [n for n in order if n not in ("recorder", main_name)]
@@ -200,7 +213,9 @@ def supervise(sup: Supervisor, order: list[str], main_name: str, progress_every_
                 sup.stop([n for n in order if n != name and n not in recorder] + recorder)
                 return 1
             if time.monotonic() > next_note:
-                print(f"[launch] running ({time.monotonic() - t0:.0f} s wall)", file=sys.stderr)
+                done = latest_progress(sup.logs[main_name])
+                print(f"[launch] running: {done or 'starting up'}, {time.monotonic() - t0:.0f} s wall",
+                      file=sys.stderr)
                 next_note += progress_every_s
             time.sleep(0.05)
     except KeyboardInterrupt:

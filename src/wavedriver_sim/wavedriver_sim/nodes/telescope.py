@@ -37,6 +37,8 @@ TABLE = (
     Param("required_nodes", ["recorder"], "nodes whose readiness the run waits for before frame 0"),
 )
 
+PROGRESS_EVERY_S = 2.0  # wall time between "progress:" log lines (the launcher shows the latest)
+
 TOPIC_DISTURBANCE = "/telescope/disturbance"
 TOPIC_RESIDUAL = "/telescope/residual"
 TOPIC_M1_ERROR = "/telescope/m1_error"
@@ -81,6 +83,7 @@ class TelescopeNode(Finishing, Node):
         self.started = False
         self.last_progress = time.monotonic()
         self.frames_done = 0
+        self.next_progress_log = 0.0
         self.create_timer(0.05, self._watchdog, clock=steady_clock())
 
     # --- lockstep ------------------------------------------------------------------------
@@ -94,7 +97,13 @@ class TelescopeNode(Finishing, Node):
                 self._fail(f"nodes not ready after {self.startup_timeout_s:g} s: "
                            f"{', '.join(sorted(self.required - self.ready))}")
             return
-        if self.waiting and time.monotonic() - self.last_progress > self.timeout_s:
+        now = time.monotonic()
+        if now >= self.next_progress_log:
+            n, rate = self.model.n_frames, self.rates.base_rate_hz
+            self.get_logger().info(f"progress: frame {self.frames_done} of {n} "
+                                   f"({self.frames_done / rate:.0f} of {n / rate:g} s simulated)")
+            self.next_progress_log = now + PROGRESS_EVERY_S
+        if self.waiting and now - self.last_progress > self.timeout_s:
             missing = ", ".join(f"{topic} for frame {frame} (from {who})"
                                 for (topic, frame), who in sorted(self.waiting.items()))
             self._fail(f"stalled: no {missing} within {self.timeout_s:g} s wall time")
