@@ -47,7 +47,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import integrate
+from scipy import fft, integrate
 
 from wavedriver_sim.errors import InputError, require
 
@@ -191,7 +191,7 @@ def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, 
         power = np.broadcast_to((shape[band] * df).sum(axis=0), (n_modes,))
     scale = np.divide(wfe, np.sqrt(power), out=np.zeros(n_modes), where=power > 0.0)
     spec *= scale[None, :]
-    return np.fft.irfft(spec, n=n_samples, axis=0)
+    return fft.irfft(spec, n=n_samples, axis=0, workers=-1)  # one transform per mode, on every core
 
 
 def frame_average(series, subframes: int) -> np.ndarray:
