@@ -25,6 +25,7 @@ from wavedriver_sim.disturbances import generate_modal_series
 from wavedriver_sim.errors import require
 
 N_TTF = 3  # Zernike tip, tilt, focus appended after the segment modes
+MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
 
 
 def run_frames(duration_s: float, base_rate_hz: float, m1_ratio: int) -> int:
@@ -130,9 +131,14 @@ class TelescopeModel:
         rng = np.random.default_rng(c.seed)
         wfe = np.r_[np.full(c.n_segment_modes, c.segment_wfe_m), np.full(N_TTF, c.ttf_wfe_m)]
         band_max = min(c.band_max_hz, 0.5 / c.subframe_dt)
-        self.disturbance = generate_modal_series(
-            c.n_modes, n_samples, c.subframe_dt, wfe, c.f0_hz, c.alpha, form=c.psd_form,
-            f_max=band_max, rng=rng).astype(np.float32)
+        # Synthesised a batch of modes at a time: the double-precision spectrum and series of all
+        # modes at once would take ~20x the float32 result (12 GB for 10 min at 1 kHz, 10 subframes).
+        self.disturbance = np.empty((n_samples, c.n_modes), dtype=np.float32)
+        for lo in range(0, c.n_modes, MODES_PER_BATCH):
+            hi = min(lo + MODES_PER_BATCH, c.n_modes)
+            self.disturbance[:, lo:hi] = generate_modal_series(
+                hi - lo, n_samples, c.subframe_dt, wfe[lo:hi], c.f0_hz, c.alpha, form=c.psd_form,
+                f_max=band_max, rng=rng)
         self.m1 = _HeldCommand(c.n_segment_modes)
         self.hbdm = _HeldCommand(c.n_modes)
         self.frame = 0
