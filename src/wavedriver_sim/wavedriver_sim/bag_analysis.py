@@ -321,25 +321,29 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
     m1, metrology = loops.get("m1_metrology"), sensors.get("m1_metrology")
     if m1 is not None:
         if metrology is not None:
-            m1.sigma_n, m1.sigma_n_source = metrology.sigma_n, M1_METROLOGY
-            for name in set(m1.groups) & set(metrology.groups):
-                m1.groups[name] = _with_sigma(m1.groups[name], metrology.groups[name])
+            _take_sigma(m1, metrology, M1_METROLOGY, metrology.groups)
         else:
             m1.notes.append(f"sigma_n: no {M1_METROLOGY} noisy/noiseless pairs in the bag (an older recording?)")
     hb = loops.get("hbdm")
     if hb is not None:
-        lgs, pl = sensors.get("lgs_wfs"), sensors.get("pl_wfs")
-        if lgs is not None:
-            hb.sigma_n, hb.sigma_n_source = lgs.sigma_n, LGS_WFS
-            if "segment" in hb.groups and "segment" in lgs.groups:
-                hb.groups["segment"] = _with_sigma(hb.groups["segment"], lgs.groups["segment"])
-        if pl is not None and "ttf" in hb.groups and "ttf" in pl.groups:
-            hb.groups["ttf"] = _with_sigma(hb.groups["ttf"], pl.groups["ttf"])
+        if "lgs_wfs" in sensors:
+            _take_sigma(hb, sensors["lgs_wfs"], LGS_WFS, ("segment",))
+        if "pl_wfs" in sensors:
+            _take_sigma(hb, sensors["pl_wfs"], PL_WFS, ("ttf",), whole_loop=False)
     if not loops and not sensors:
         raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
     return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes)
+
+
+def _take_sigma(loop: LoopResult, sensor: SensorResult, topic: str, groups, whole_loop: bool = True) -> None:
+    """Give ``loop`` the sensor's sigma_n: the loop's own (unless not ``whole_loop``) and each named group's."""
+    if whole_loop:
+        loop.sigma_n, loop.sigma_n_source = sensor.sigma_n, topic
+    for name in groups:
+        if name in loop.groups and name in sensor.groups:
+            loop.groups[name] = _with_sigma(loop.groups[name], sensor.groups[name])
 
 
 def _with_sigma(g: GroupResult, sigma: float) -> GroupResult:

@@ -154,7 +154,7 @@ class Supervisor:
                                                 start_new_session=True)
 
     def tail(self, name: str, lines: int = 15) -> str:
-        text = self.logs[name].read_text(errors="replace").splitlines()
+        text = log_tail(self.logs[name]).splitlines()
         return "\n".join("    " + line for line in text[-lines:])
 
     def stop(self, names: list[str]) -> None:
@@ -179,12 +179,19 @@ class Supervisor:
 PROGRESS = re.compile(r"progress: (frame \d+ of \d+ \([^)]*\))")
 
 
+def log_tail(log: Path, max_bytes: int = 16384) -> str:
+    """The last ``max_bytes`` of a node log (it grows all run long), "" if it cannot be read."""
+    try:
+        with log.open("rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - max_bytes))
+            return f.read().decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def latest_progress(log: Path) -> str | None:
     """The telescope's latest "progress:" note in a node log ("frame k of n (...)"), if any."""
-    try:
-        found = PROGRESS.findall(log.read_text(errors="replace"))
-    except OSError:
-        return None
+    found = PROGRESS.findall(log_tail(log))
     return found[-1] if found else None
 
 

@@ -111,7 +111,27 @@ class WavefrontSensor(Protocol):
         """Reconstructor from push-pull pokes of ``images - reference``, with ``reconstruct(counts, photons)``."""
 
 
-class OpticalSensor(ABC):
+class PupilModes:
+    """What a sensor derives from its ``pupil`` and its unit-rms modes sampled inside it (``_modes_in``)."""
+
+    @property
+    def collecting_area(self) -> float:
+        """Pupil collecting area, m^2."""
+        return self.pupil.area
+
+    @functools.cached_property
+    def mode_covariance(self) -> np.ndarray:
+        """Pupil-averaged covariance <Z_i Z_j> - <Z_i><Z_j> of the (unit-rms) modes."""
+        return pupil_covariance(self._modes_in)
+
+    def _coefficients(self, coeffs: np.ndarray) -> np.ndarray:
+        """Coefficients as (n, n_modes) floats, m rms; InputError on a wrong mode count."""
+        coeffs = np.atleast_2d(np.asarray(coeffs, dtype=float))
+        require(coeffs.shape[1] == self.n_modes, f"coeffs need {self.n_modes} modes, got {coeffs.shape[1]}")
+        return coeffs
+
+
+class OpticalSensor(PupilModes, ABC):
     """Shared machinery for the hcipy sensors: pupil field, batching, reference and calibration.
 
     Subclasses implement :meth:`_detect`, mapping pupil fields (n, n_grid), normalised so that
@@ -146,20 +166,9 @@ class OpticalSensor(ABC):
     def mode_names(self) -> list[str]:
         return list(self.basis.names)
 
-    @property
-    def collecting_area(self) -> float:
-        """Pupil collecting area, m^2."""
-        return self.pupil.area
-
-    @functools.cached_property
-    def mode_covariance(self) -> np.ndarray:
-        """Pupil-averaged covariance <Z_i Z_j> - <Z_i><Z_j> of the (unit-rms) modes."""
-        return pupil_covariance(self._modes_in)
-
     def pupil_field(self, coeffs: np.ndarray) -> hcipy.Field:
         """Pupil electric fields (n, n_grid) for coefficients (n, n_modes) in m rms, static WFE included."""
-        coeffs = np.atleast_2d(np.asarray(coeffs, dtype=float))
-        require(coeffs.shape[1] == self.n_modes, f"coeffs need {self.n_modes} modes, got {coeffs.shape[1]}")
+        coeffs = self._coefficients(coeffs)
         phase = self._static_phase_in + (2 * np.pi / self.wavelength) * (coeffs @ self._modes_in)
         field = np.zeros((coeffs.shape[0], self.pupil.grid.size), dtype=complex)
         field[:, self._inside] = self._amp_in * np.exp(1j * phase)

@@ -58,9 +58,10 @@ class LgsSpacecraftNode(Node):
                               laser_divergence_full_rad=p["laser_divergence_full_rad"],
                               pointing_jitter_rad=p["pointing_jitter_rad"])
         self.model = LGSFormation(cfg, np.random.default_rng(p["seed"] + SEED_OFFSET))
+        r = rates(p)
         self.n_frames = n_frames(p)
-        self.base_rate_hz = rates(p).base_rate_hz
-        self.lookahead = rates(p).m1_ratio + p["lookahead_frames"]  # within DATA_QOS depth: see scenario.rates
+        self.base_rate_hz = r.base_rate_hz
+        self.lookahead = r.m1_ratio + p["lookahead_frames"]  # within DATA_QOS depth: see scenario.rates
         self.next_frame = 0
         self.pub = self.create_publisher(LgsState, "/lgs/state", DATA_QOS)
         sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_m1_frame, DATA_QOS,

@@ -240,7 +240,6 @@ class RecorderNode(Finishing, Node):
 
     def _on_signal(self, signum, _frame) -> None:
         """SIGINT/SIGTERM: stop like Ctrl-C (KeyboardInterrupt), but never in the middle of a write."""
-        self.finished = True
         self.interrupted = signal.Signals(signum).name
         if not self._writing:
             raise KeyboardInterrupt

@@ -50,24 +50,27 @@ SPIN_SLICE_S = 0.5
 
 
 class Finishing:
-    """Mixin of nodes that end the run themselves (telescope, recorder): ``finish(code)`` once.
+    """Mixin of nodes that end the run themselves (telescope, recorder): ``finish(code)``, first call wins.
 
-    ``done`` is an rclpy Future the executor spins until (in C++, no Python loop per event).
+    ``done`` is an rclpy Future the executor spins until (in C++, no Python loop per event); its
+    result is the node's exit code.
     """
 
-    finished = False
-    exit_code = 0
-
-    def finish(self, code: int = 0) -> None:
-        self.finished, self.exit_code = True, code
-        if not self.done.done():
-            self.done.set_result(code)
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.done = Future()
 
     @property
-    def done(self) -> Future:
-        if "_done" not in self.__dict__:
-            self._done = Future()
-        return self._done
+    def finished(self) -> bool:
+        return self.done.done()
+
+    @property
+    def exit_code(self) -> int:
+        return self.done.result() if self.done.done() else 0
+
+    def finish(self, code: int = 0) -> None:
+        if not self.done.done():
+            self.done.set_result(code)
 
 
 def spin_until(executor, future: Future) -> None:

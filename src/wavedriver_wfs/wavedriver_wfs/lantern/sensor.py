@@ -15,9 +15,9 @@ import functools
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.pupils import make_basis, make_pupil, pupil_covariance
+from wavedriver_wfs.pupils import make_basis, make_pupil
 from wavedriver_wfs.reconstructor import push_pull_interaction_matrix
-from wavedriver_wfs.sensor import DEFAULT_POKE, SensorReconstructor
+from wavedriver_wfs.sensor import DEFAULT_POKE, PupilModes, SensorReconstructor
 
 from .geometry import LanternGeometry, check_wavelength
 from .injection import Injection, flat_pupil_field, port_projector
@@ -38,7 +38,7 @@ class PortFluxReconstructor(SensorReconstructor):
         return np.where(total > 0, img / np.where(total > 0, total, 1.0), flat)
 
 
-class PhotonicLanternSensor:
+class PhotonicLanternSensor(PupilModes):
     """4-port photonic lantern behind a 6 m telescope at one or several wavelengths (m)."""
 
     def __init__(self, name: str, wavelengths, geometry: LanternGeometry = LanternGeometry(),
@@ -91,18 +91,9 @@ class PhotonicLanternSensor:
     def n_pixels(self) -> int:
         return self.n_ports * len(self.wavelengths)
 
-    @property
-    def collecting_area(self) -> float:
-        return self.pupil.area
-
-    @functools.cached_property
-    def mode_covariance(self) -> np.ndarray:
-        return pupil_covariance(self._modes_in)
-
     def images(self, coeffs: np.ndarray) -> np.ndarray:
         """Noiseless port fluxes (n, 4 * n_wavelengths), fraction of pupil photons, for coeffs (n, 3) m rms."""
-        coeffs = np.atleast_2d(np.asarray(coeffs, dtype=float))
-        require(coeffs.shape[1] == self.n_modes, f"coeffs need {self.n_modes} modes, got {coeffs.shape[1]}")
+        coeffs = self._coefficients(coeffs)
         out = np.empty((coeffs.shape[0], self.n_pixels))
         for i in range(0, coeffs.shape[0], self.batch_size):
             opd = coeffs[i:i + self.batch_size] @ self._modes_in  # (b, n_inside) m
