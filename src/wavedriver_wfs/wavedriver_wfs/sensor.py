@@ -112,7 +112,16 @@ class WavefrontSensor(Protocol):
 
 
 class PupilModes:
-    """What a sensor derives from its ``pupil`` and its unit-rms modes sampled inside it (``_modes_in``)."""
+    """What a sensor derives from its ``pupil``, its modal ``basis`` and those unit-rms modes sampled
+    inside the pupil (``_modes_in``)."""
+
+    @property
+    def n_modes(self) -> int:
+        return self.basis.n_modes
+
+    @property
+    def mode_names(self) -> list[str]:
+        return list(self.basis.names)
 
     @property
     def collecting_area(self) -> float:
@@ -157,14 +166,6 @@ class OpticalSensor(PupilModes, ABC):
         self._modes_in = basis.modes[:, inside]  # (n_modes, n_in)
         self._amp_in = 1.0 / np.sqrt(pupil.area)  # field amplitude: sum |E|^2 w = 1
         self._static_phase_in = 2 * np.pi / self.wavelength * self.static_opd[inside]
-
-    @property
-    def n_modes(self) -> int:
-        return self.basis.n_modes
-
-    @property
-    def mode_names(self) -> list[str]:
-        return list(self.basis.names)
 
     def pupil_field(self, coeffs: np.ndarray) -> hcipy.Field:
         """Pupil electric fields (n, n_grid) for coefficients (n, n_modes) in m rms, static WFE included."""

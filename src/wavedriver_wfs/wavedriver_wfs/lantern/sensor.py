@@ -71,14 +71,6 @@ class PhotonicLanternSensor(PupilModes):
 
     # --- interface ---------------------------------------------------------------------------------------------
     @property
-    def n_modes(self) -> int:
-        return self.basis.n_modes
-
-    @property
-    def mode_names(self) -> list[str]:
-        return list(self.basis.names)
-
-    @property
     def wavelength(self) -> float:
         """Central wavelength (m)."""
         return float(np.mean(self.wavelengths))
