@@ -22,5 +22,11 @@ setup(
             "m1_metrology_loop = wavedriver_control.nodes.m1_metrology_loop:main",
             "hbdm_loop = wavedriver_control.nodes.hbdm_loop:main",
         ],
+        "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
+            "budget = wavedriver_control.budget_cli",
+            "requirements = wavedriver_control.requirements_cli",
+            "gui = wavedriver_control.gui",
+            "controllers = wavedriver_control.controllers_cli",
+        ],
     },
 )

@@ -12,6 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/scenarios", sorted(glob("scenarios/*.yaml"))),
+        ("share/" + PACKAGE + "/config", sorted(glob("config/*"))),
     ],
     package_data={PACKAGE: ["py.typed"]},
     install_requires=["setuptools"],
@@ -26,6 +27,10 @@ setup(
             "lgs_spacecraft = wavedriver_sim.nodes.lgs_spacecraft:main",
             "recorder = wavedriver_sim.nodes.recorder:main",
             "wavedriver = wavedriver_sim.cli:main",
+        ],
+        "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
+            "launch = wavedriver_sim.launcher",
+            "analyze = wavedriver_sim.bag_analysis_cli",
         ],
     },
 )

@@ -22,5 +22,9 @@ setup(
             "lgs_wfs = wavedriver_wfs.nodes.lgs_wfs:main",
             "pl_wfs = wavedriver_wfs.nodes.pl_wfs:main",
         ],
+        "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
+            "wfs-noise = wavedriver_wfs.noise_cli",
+            "trade = wavedriver_wfs.trade_cli",
+        ],
     },
 )

@@ -1,11 +1,20 @@
-"""The ``wavedriver`` command line: one subcommand per study or tool.
+"""The ``wavedriver`` command line: one subcommand per study or tool, found through entry points.
 
-Each subcommand lives in its own module, imported only when it runs, so that
-``wavedriver --help`` stays fast and a missing optional dependency (torch, say)
-breaks only the subcommand that needs it.  A subcommand module provides
+A package adds a subcommand by declaring a module in its setup.py under the entry-point group
+``wavedriver.subcommands`` (then rebuilding the workspace with colcon), one line each::
+
+    entry_points={"wavedriver.subcommands": ["play = wavedriver_sim.play_cli", ...]}
+
+The module provides
 
     add_arguments(parser: argparse.ArgumentParser) -> None
     run(args: argparse.Namespace) -> int        # the process exit code
+
+and its docstring's first line is the subcommand's help, after an optional ````wavedriver NAME ...``:``
+prefix.  The help is read from the source without importing it, and only the chosen subcommand's
+module is imported, so ``wavedriver --help`` stays fast and a missing optional dependency (torch,
+say) breaks only the subcommand that needs it.  Order in ``--help``: this package's subcommands
+first, then the other packages' by package name; alphabetical within a package.
 
 Bad input is reported by raising ``wavedriver_sim.errors.InputError`` with a
 message naming the parameter and its allowed range: the CLI prints
@@ -14,27 +23,57 @@ message naming the parameter and its allowed range: the CLI prints
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
+import importlib.metadata
+import importlib.util
 import os
+import re
 import sys
+from dataclasses import dataclass
 
 from wavedriver_sim.errors import InputError
 
-# name -> (module, one-line help).  Keep in the order a new user meets them.
-SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "launch": ("wavedriver_sim.launcher", "run the closed-loop node graph and record a bag"),
-    "analyze": ("wavedriver_sim.bag_analysis_cli", "turn a recorded bag into sigma_n, PSDs and plots"),
-    "budget": ("wavedriver_control.budget_cli", "1D AO temporal error budget (paper's hwo1dGUI model)"),
-    "requirements": ("wavedriver_control.requirements_cli", "slowest Ts / largest tau reaching the target vs f0"),
-    "gui": ("wavedriver_control.gui", "interactive 1D error-budget explorer in a web browser"),
-    "wfs-noise": ("wavedriver_wfs.noise_cli", "photon-noise limit sigma_n of one WFS configuration"),
-    "trade": ("wavedriver_wfs.trade_cli", "WFS trade studies: 'lgs-wfs' and 'pl'"),
-    "controllers": ("wavedriver_control.controllers_cli", "integrator / LQG / NN comparison on the M1 loop"),
-}
+GROUP = "wavedriver.subcommands"
+_OWN_PACKAGE = (__package__ or "wavedriver_sim").split(".")[0]  # also under python -m
+_PREFIX = re.compile(r"^``wavedriver [^`]*``:\s*")
 
 
-def _available(module: str) -> bool:
-    return importlib.util.find_spec(module) is not None
+@dataclass(frozen=True)
+class Subcommand:
+    """One declared subcommand: its name, the module implementing it and the package declaring it."""
+
+    name: str
+    module: str
+    package: str
+
+    def help(self) -> str | None:
+        """First line of the module's docstring (prefix stripped), read without importing; None if absent."""
+        try:
+            spec = importlib.util.find_spec(self.module)
+        except ModuleNotFoundError:  # its package is not installed
+            return None
+        if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
+            return None
+        with open(spec.origin, encoding="utf-8") as source:
+            doc = ast.get_docstring(ast.parse(source.read(), spec.origin)) or ""
+        first = doc.strip().splitlines()[0] if doc.strip() else ""
+        return _PREFIX.sub("", first).rstrip(".")
+
+
+def subcommands() -> list[Subcommand]:
+    """Every subcommand the installed packages declare, in ``--help`` order (see the module docstring)."""
+    found: dict[str, Subcommand] = {}
+    for ep in importlib.metadata.entry_points(group=GROUP):
+        package = ep.dist.name if ep.dist is not None else ep.module.split(".")[0]
+        sub = Subcommand(ep.name, ep.module, package)
+        if ep.name in found:
+            if found[ep.name].module != sub.module:
+                raise InputError(f"subcommand {ep.name!r} is declared twice: {found[ep.name].module} "
+                                 f"({found[ep.name].package}) and {sub.module} ({package})")
+            continue
+        found[ep.name] = sub
+    return sorted(found.values(), key=lambda s: (s.package != _OWN_PACKAGE, s.package, s.name))
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
@@ -51,15 +90,20 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, sub = build_parser()
     chosen = next((a for a in argv if not a.startswith("-")), None)
-    for name, (module, help_text) in SUBCOMMANDS.items():
-        if not _available(module.rsplit(".", 1)[0]):
+    try:
+        declared = subcommands()
+    except InputError as exc:
+        parser.exit(2, f"wavedriver: error: {exc}\n")
+    for command in declared:
+        help_text = command.help()
+        if help_text is None:  # declared, but its package is not importable here
             continue
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        if name == chosen:
+        p = sub.add_parser(command.name, help=help_text, description=help_text)
+        if command.name == chosen:
             try:
-                mod = importlib.import_module(module)
+                mod = importlib.import_module(command.module)
             except ModuleNotFoundError as exc:
-                parser.exit(2, f"wavedriver {name}: not available: {exc}\n")
+                parser.exit(2, f"wavedriver {command.name}: not available: {exc}\n")
             mod.add_arguments(p)
             p.set_defaults(_run=mod.run)
     args = parser.parse_args(argv)
