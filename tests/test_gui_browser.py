@@ -3,19 +3,30 @@ pressing on the Ts slider changes the output WFE shown in the page.
 
 Chromium is driven through its DevTools protocol over a websocket (tornado's client: tornado is
 already needed by matplotlib's WebAgg server).  Set WAVEDRIVER_SCREENSHOT_DIR to keep the PNGs.
+
+Nothing here may reach beyond loopback.  Where the kernel allows it (root with CAP_SYS_ADMIN), the
+gui server, Chromium and the DevTools client run in a network namespace of their own whose only
+interface is ``lo``; elsewhere Chromium's own background traffic is switched off by its flags and
+every host name it looks up, except 127.0.0.1, resolves to nothing.
 """
 from __future__ import annotations
 
 import asyncio
 import base64
+import ctypes
+import errno
+import fcntl
+import ipaddress
 import itertools
 import json
 import os
 import re
 import shutil
 import socket
+import struct
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -24,7 +35,107 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")]
+
+# Flags that stop Chromium's own traffic: updates, sync, metrics, safe browsing, translation, media-router
+# discovery (SSDP/mDNS), network-time queries; QUIC off; any host name but 127.0.0.1 fails to resolve.
+CHROMIUM_QUIET = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--no-default-browser-check",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--disable-quic",
+    "--disable-default-apps", "--disable-domain-reliability", "--disable-extensions", "--disable-breakpad",
+    "--disable-client-side-phishing-detection", "--safebrowsing-disable-auto-update", "--metrics-recording-only",
+    "--no-pings", "--password-store=basic",
+    "--disable-features=MediaRouter,DialMediaRouteProvider,OptimizationHints,Translate,NetworkTimeServiceQuerying,"
+    "AutofillServerCommunication,CertificateTransparencyComponentUpdater,InterestFeedContentSuggestions",
+    "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
+]
+
+CLONE_NEWNET = 0x40000000                 # <sched.h>
+SIOCGIFFLAGS, SIOCSIFFLAGS = 0x8913, 0x8914  # <linux/sockios.h>
+IFF_UP = 0x1
+IFREQ = "16sH22x"                         # struct ifreq: name, flags (40 bytes on Linux)
+
+
+def enter_loopback_only_namespace() -> None:
+    """Move the calling thread into a new network namespace and bring its ``lo`` up.
+
+    Namespaces belong to threads: the rest of the process stays where it was, and every process
+    this thread starts afterwards inherits the new namespace.  Raises OSError (EPERM without
+    CAP_SYS_ADMIN)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.unshare(CLONE_NEWNET) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, f"unshare(CLONE_NEWNET): {os.strerror(err)}")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        _, flags = struct.unpack(IFREQ, fcntl.ioctl(s, SIOCGIFFLAGS, struct.pack(IFREQ, b"lo", 0)))
+        fcntl.ioctl(s, SIOCSIFFLAGS, struct.pack(IFREQ, b"lo", flags | IFF_UP))
+
+
+def run_isolated(fn):
+    """``fn()`` in a thread of its own inside a loopback-only network namespace.
+
+    Returns (result, None), or (result, reason) after running ``fn`` here in this process's own
+    namespace when the kernel refuses a new one."""
+    outcome: dict = {}
+
+    def target():
+        try:
+            enter_loopback_only_namespace()
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EINVAL, errno.ENOSYS):
+                outcome["error"] = exc
+                return
+            outcome["reason"] = f"no network namespace ({exc}); Chromium's flags keep it quiet instead"
+        try:
+            outcome["value"] = fn()
+        except BaseException as exc:  # re-raised in the caller's thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="loopback-netns")
+    thread.start()
+    thread.join()
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"], outcome.get("reason")
+
+
+def interfaces(pid: int | str) -> set[str]:
+    """Names of the network interfaces in the namespace of process (or ``self``/``thread-self``) ``pid``."""
+    lines = Path(f"/proc/{pid}/net/dev").read_text().splitlines()[2:]
+    return {line.split(":")[0].strip() for line in lines if ":" in line}
+
+
+def descendants(pid: int) -> list[int]:
+    """``pid`` and every live process below it (Chromium's renderer, GPU and network-service processes)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        found.append(p)
+        todo.extend(children.get(p, []))
+    return found
+
+
+def listening_addresses(pid: int, port: int) -> list[ipaddress.IPv4Address | ipaddress.IPv6Address]:
+    """Local addresses of the TCP sockets listening on ``port`` in process ``pid``'s namespace."""
+    found = []
+    for table, width in (("tcp", 8), ("tcp6", 32)):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr_hex, port_hex = local.split(":")
+            if state != "0A" or int(port_hex, 16) != port:  # 0A: TCP_LISTEN
+                continue
+            raw = bytes.fromhex(addr_hex)  # 32-bit words in host (little-endian) order
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, width // 2, 4))
+            found.append(ipaddress.ip_address(raw))
+    return found
 
 
 def _free_port() -> int:
@@ -135,22 +246,22 @@ def _wfe(title: str) -> float:
     return float(m.group(1))
 
 
-def test_gui_in_headless_chromium(tmp_path):
+def _drive_gui(profile: Path, shots: Path) -> dict:
+    """Start the gui server and headless Chromium, press the Ts slider; what the page and /proc showed."""
     from wavedriver_control.gui import SLIDERS, slider_rect
 
-    shots = Path(os.environ.get("WAVEDRIVER_SCREENSHOT_DIR", tmp_path))
     port, debug_port = _free_port(), _free_port()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(REPO / "src" / p) for p in ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")]
         + [os.environ.get("PYTHONPATH", "")]))
+    # default --address: the test checks what the gui binds when the user says nothing
     server = subprocess.Popen([sys.executable, "-m", "wavedriver_sim.cli", "gui", "--no-browser", "--port", str(port)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     browser = None
     try:
         _wait_http(f"http://127.0.0.1:{port}/", timeout=15.0, server=server)
         browser = subprocess.Popen(
-            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-             "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}", f"--remote-debugging-port={debug_port}",
+            [CHROMIUM, *CHROMIUM_QUIET, f"--user-data-dir={profile}", f"--remote-debugging-port={debug_port}",
              "--window-size=1600,1100", f"http://127.0.0.1:{port}/"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -173,6 +284,12 @@ def test_gui_in_headless_chromium(tmp_path):
                 cdp.ws.close()
 
         before, after, png1, png2 = asyncio.run(asyncio.wait_for(scenario(), timeout=40.0))
+        # while everything still runs: every Chromium process, the server and this thread (the client)
+        namespaces = {f"chromium[{p}]": interfaces(p) for p in descendants(browser.pid)}
+        namespaces.update({f"gui server[{server.pid}]": interfaces(server.pid), "devtools client": interfaces("thread-self")})
+        return {"before": before, "after": after, "png1": png1, "png2": png2, "namespaces": namespaces,
+                "chromium_processes": len(descendants(browser.pid)),
+                "listening": listening_addresses(server.pid, port)}
     finally:
         for proc in (browser, server):
             if proc is not None:
@@ -181,6 +298,33 @@ def test_gui_in_headless_chromium(tmp_path):
                     proc.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+
+
+@pytest.fixture(scope="module")
+def gui_run(tmp_path_factory):
+    """One browser session for the module's tests, in a loopback-only namespace where possible."""
+    tmp = tmp_path_factory.mktemp("gui")
+    shots = Path(os.environ.get("WAVEDRIVER_SCREENSHOT_DIR", tmp))
+    result, no_namespace_reason = run_isolated(lambda: _drive_gui(tmp / "profile", shots))
+    return dict(result, no_namespace_reason=no_namespace_reason)
+
+
+def test_gui_in_headless_chromium(gui_run):
+    before, after, png1, png2 = (gui_run[k] for k in ("before", "after", "png1", "png2"))
     assert round(_wfe(before)) == 64                      # paper defaults in the page header
     assert _wfe(after) > _wfe(before) + 1.0               # slower loop: larger residual
     assert png1[:8] == b"\x89PNG\r\n\x1a\n" and len(png1) > 50_000 and png1 != png2
+
+
+def test_gui_server_listens_on_loopback_only(gui_run):
+    """Started without --address, the gui listens on a loopback address and nowhere else."""
+    assert gui_run["listening"], "no listening socket found for the gui's port"
+    assert all(addr.is_loopback for addr in gui_run["listening"]), gui_run["listening"]
+
+
+def test_browser_namespace_has_no_interface_but_loopback(gui_run):
+    """Chromium (every one of its processes), the gui server and the DevTools client see only ``lo``."""
+    if gui_run["no_namespace_reason"]:
+        pytest.skip(gui_run["no_namespace_reason"])
+    assert gui_run["chromium_processes"] >= 2              # the browser and at least its renderer
+    assert {name: ifaces for name, ifaces in gui_run["namespaces"].items() if ifaces != {"lo"}} == {}
