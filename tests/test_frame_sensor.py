@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from wavedriver_wfs.frame_sensor import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
-from wavedriver_wfs.noise_study import image_response, linear_theory_sigma
+from wavedriver_wfs.noise_study import linear_theory_sigma
 from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensor_base import image_response
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs import sensor as common
+from wavedriver_wfs import sensor as registry
+from wavedriver_wfs.sensor_base import WavefrontSensor
 from wavedriver_wfs.lantern import LanternGeometry, make_sensor
 from wavedriver_wfs.lantern.injection import Injection, flat_pupil_field, focal_grid, focal_modes, mode_projector
 from wavedriver_wfs.lantern.transfer import BPMNumerics
@@ -98,9 +99,9 @@ def test_tip_tilt_focus_symmetries(achromatic):
 
 
 def test_common_factory_and_bad_input(cache):
-    s = common.make_sensor("pl-achromatic", pupil="circular", modes="ttf", pixels_per_pupil=32,
+    s = registry.make_sensor("pl-achromatic", pupil="circular", modes="ttf", pixels_per_pupil=32,
                            numerics=COARSE, cache_dir=cache)
-    assert isinstance(s, common.WavefrontSensor)
+    assert isinstance(s, WavefrontSensor)
     with pytest.raises(InputError, match="ttf"):
         make_sensor("pl-achromatic", modes="segments", numerics=COARSE, cache_dir=cache)
     with pytest.raises(InputError, match="f_number"):

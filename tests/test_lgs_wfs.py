@@ -7,7 +7,8 @@ from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.mzwfs import MachZehnderWFS
 from wavedriver_wfs.pcwfs import PupilChoppingWFS, chop_phase
 from wavedriver_wfs.pupils import make_basis, make_pupil
-from wavedriver_wfs.sensor import WavefrontSensor, make_sensor
+from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensor_base import WavefrontSensor
 from wavedriver_wfs.zwfs import ZernikeWFS
 from wavedriver_wfs.noise_study import linear_theory_sigma
 

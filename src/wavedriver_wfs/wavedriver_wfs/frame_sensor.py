@@ -20,8 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.noise_study import image_response
-from wavedriver_wfs.sensor import WavefrontSensor
+from wavedriver_wfs.sensor_base import WavefrontSensor, image_response
 
 GAUSSIAN_MIN_COUNTS = 1e4
 

@@ -25,7 +25,7 @@ import hcipy
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.sensor import OpticalSensor, fraunhofer_matrices, support_box
+from wavedriver_wfs.sensor_base import OpticalSensor, fraunhofer_matrices, support_box
 
 FOCAL_HALF_WIDTH = 12.0  # lambda/D
 

@@ -9,7 +9,8 @@ import time
 from wavedriver_sim.errors import require
 from wavedriver_wfs.noise_study import PATHS, StudyConfig, pupil_photons, run_noise_study
 from wavedriver_wfs.pupils import DEFAULT_PIXELS_PER_PUPIL, MODE_SPECS, PUPIL_NAMES
-from wavedriver_wfs.sensor import DEFAULT_SVD_CUTOFF, LANTERN_NAMES, SENSOR_NAMES, make_sensor
+from wavedriver_wfs.sensor import LANTERN_NAMES, SENSOR_NAMES, make_sensor
+from wavedriver_wfs.sensor_base import DEFAULT_SVD_CUTOFF
 
 
 class ProgressBar:

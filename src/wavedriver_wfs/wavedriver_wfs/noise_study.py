@@ -24,8 +24,7 @@ from wavedriver_sim.errors import require
 from wavedriver_sim.photometry import collecting_area, photons_per_frame
 from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, mode_average, noise_sigma, one_sided_psd
 from wavedriver_wfs.ideal_limit import ideal_limit
-from wavedriver_wfs.reconstructor import push_pull_interaction_matrix
-from wavedriver_wfs.sensor import SensorReconstructor, WavefrontSensor
+from wavedriver_wfs.sensor_base import SensorReconstructor, WavefrontSensor, image_response
 
 PATHS = ("optical", "linear")
 PM = 1e12
@@ -105,12 +104,6 @@ def pupil_photons(sensor: WavefrontSensor, mv: float, config: StudyConfig = Stud
     full = photons_per_frame(mv, exposure_s=config.frame_time, diameter_m=6.0, throughput=config.throughput)
     area = getattr(sensor, "collecting_area", None)
     return full if area is None else full * area / collecting_area(6.0)
-
-
-def image_response(sensor: WavefrontSensor) -> np.ndarray:
-    """Push-pull image response (n_pixels, n_modes) per m rms, in image units (fraction per pixel)."""
-    amplitude = getattr(sensor, "poke_amplitude", 2e-11)
-    return push_pull_interaction_matrix(sensor.images, sensor.n_modes, amplitude)
 
 
 def simulate_noiseless(sensor: WavefrontSensor, config: StudyConfig = StudyConfig(),

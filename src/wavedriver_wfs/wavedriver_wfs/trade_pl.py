@@ -39,7 +39,8 @@ from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir
 from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import PM, StudyConfig, noise_point, pupil_photons, simulate_noiseless
-from wavedriver_wfs.sensor import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor, make_sensor
+from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensor_base import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor
 
 SIGMA_10 = 10e-12  # m
 PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_mv3_pm": 8.0,

@@ -19,7 +19,7 @@ import hcipy
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.sensor import OpticalSensor, fraunhofer_matrices, support_box
+from wavedriver_wfs.sensor_base import OpticalSensor, fraunhofer_matrices, support_box
 
 DOT_SAMPLING = 8.0  # focal-plane samples per lambda/D across the dot
 DOT_SUPERSAMPLING = 8  # sub-samples per focal pixel for the dot edge (grey mask)
