@@ -12,6 +12,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LgsState.msg"
   "msg/ActuatorCommand.msg"
   "msg/LoopTelemetry.msg"
+  "msg/RunStatus.msg"
+  "msg/Scenario.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

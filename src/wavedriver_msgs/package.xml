@@ -3,7 +3,7 @@
 <package format="3">
   <name>wavedriver_msgs</name>
   <version>0.1.0</version>
-  <description>WaveDriver interfaces: modal coefficients, WFS measurements, LGS spacecraft state, actuator commands, loop telemetry.</description>
+  <description>WaveDriver interfaces: modal coefficients, WFS measurements, LGS spacecraft state, actuator commands, loop telemetry, run status, scenario.</description>
   <maintainer email="wavedriver-dev@example.org">WaveDriver developers</maintainer>
   <license>Apache-2.0</license>
 
