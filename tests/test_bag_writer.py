@@ -1,0 +1,273 @@
+"""The Jazzy-layout bag writer, checked with readers nobody here wrote: the official ``mcap`` +
+``mcap-ros2-support`` decoders, rosbags' Reader, rclpy's own type hashes and the installed .msg files."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("wavedriver_msgs.msg")
+
+import yaml  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
+from mcap.stream_reader import StreamReader  # noqa: E402
+from mcap.records import Chunk  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from rosbags.rosbag2 import Reader  # noqa: E402
+
+from wavedriver_sim.bag_writer import BagWriteError, BagWriter  # noqa: E402
+from wavedriver_sim.nodes.ros_common import CLOCK_QOS, DATA_QOS, LATCHED_QOS  # noqa: E402
+
+DOMAIN_ID = 230
+TYPES = {
+    "/telescope/residual": "wavedriver_msgs/msg/ModalCoefficients",
+    "/lgs_wfs/measurement": "wavedriver_msgs/msg/WfsMeasurement",
+    "/lgs/state": "wavedriver_msgs/msg/LgsState",
+    "/wavedriver/scenario": "std_msgs/msg/String",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/lgs_wfs/image": "sensor_msgs/msg/Image",
+}
+QOS = {"/wavedriver/scenario": LATCHED_QOS, "/clock": CLOCK_QOS}
+FRAME_NS = 10_000_000  # 100 Hz
+
+
+def _class(msgtype: str):
+    import importlib
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _stamp(msg, t_ns: int) -> None:
+    stamp = msg.header.stamp if hasattr(msg, "header") else msg.clock
+    stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
+
+
+def _messages(n: int, n_modes: int = 40, seed: int = 1):
+    """(topic, t_ns, message) of n frames: residual, measurement and clock every frame, LGS state
+    every 2nd, an image every 10th, the scenario once (at t = 0)."""
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import String
+    from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
+
+    rng = np.random.default_rng(seed)
+    out = [("/wavedriver/scenario", 0, String(data='{"seed": 1, "units": "m rms"}'))]
+    for k in range(n):
+        t = (k + 1) * FRAME_NS
+        res = rng.standard_normal(n_modes) * 1e-11
+        m = ModalCoefficients(frame=k, basis="eac1_segment_ptt", first_mode=0, coefficients=res.tolist())
+        m.header.frame_id = "pupil"
+        w = WfsMeasurement(sensor_id="lgs_wfs", wfs_type="zwfs", frame=k, basis="eac1_segment_ptt",
+                           coefficients=(res + rng.standard_normal(n_modes) * 1e-12).tolist(),
+                           noiseless_coefficients=res.tolist(), photons_per_frame=1e6, exposure_time=0.01,
+                           photon_noise=True)
+        c = Clock()
+        for msg in (m, w, c):
+            _stamp(msg, t)
+        out += [("/telescope/residual", t, m), ("/lgs_wfs/measurement", t, w), ("/clock", t, c)]
+        if k % 2 == 0:
+            s = LgsState(frame=k // 2, range=4.0e7, photon_flux=1e9, apparent_magnitude=-3.0,
+                         tip_tilt_focus=[1e-12, -2e-12, 3e-12])
+            s.position.x, s.velocity.z = 0.5, -1e-3
+            _stamp(s, t)
+            out.append(("/lgs/state", t, s))
+        if k % 10 == 0:
+            img = Image(height=4, width=4, encoding="32FC1", is_bigendian=0, step=16,
+                        data=rng.random(16).astype(np.float32).tobytes())
+            _stamp(img, t)
+            out.append(("/lgs_wfs/image", t, img))
+    return out
+
+
+def _write(path: Path, messages, **kwargs) -> BagWriter:
+    with BagWriter(path, **kwargs) as w:
+        conns = {topic: w.add_connection(topic, msgtype, offered_qos_profiles=[QOS.get(topic, DATA_QOS)])
+                 for topic, msgtype in TYPES.items()}
+        for topic, t, msg in messages:
+            w.write(conns[topic], t, serialize_message(msg))
+        w.set_custom_data("wavedriver_scenario", messages[0][2].data)
+    return w
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    messages = _messages(300)
+    path = tmp_path_factory.mktemp("bags") / "run"
+    _write(path, messages)
+    return path, messages
+
+
+def _mcap(path: Path) -> Path:
+    (only,) = path.glob("*.mcap")
+    return only
+
+
+def _fields(msg) -> dict:
+    """A plain dict of a message's fields (rclpy message, or mcap_ros2's decoded object)."""
+    names = msg.get_fields_and_field_types() if hasattr(msg, "get_fields_and_field_types") else msg.__slots__
+    out = {}
+    for name in names:
+        name = name.lstrip("_")
+        value = getattr(msg, name)
+        if hasattr(value, "__slots__") and not isinstance(value, (str, bytes)):
+            value = _fields(value)
+        elif isinstance(value, (bytes, bytearray, memoryview)) or (hasattr(value, "tobytes") and name == "data"):
+            value = bytes(value)
+        elif not isinstance(value, (str, int, float, bool)):
+            value = list(value)
+        out[name] = value
+    return out
+
+
+def test_official_mcap_reader_decodes_every_message(bag):
+    path, messages = bag
+    with _mcap(path).open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        assert header.profile == "ros2"
+        decoded = [(channel.topic, msg.log_time, msg.publish_time, ros)
+                   for _, channel, msg, ros in reader.iter_decoded_messages(log_time_order=True)]
+    assert len(decoded) == len(messages)
+    want = {(topic, t): _fields(m) for topic, t, m in messages}
+    got = {(topic, t): _fields(m) for topic, t, _, m in decoded}
+    assert got == want
+    assert [t for _, t, _, _ in decoded] == sorted(t for _, t, _ in messages)
+    assert all(t == p for _, t, p, _ in decoded)  # log time = publish time
+
+
+def test_rosbags_reader_reads_it(bag):
+    path, messages = bag
+    from wavedriver_sim import bag_io
+    store = bag_io.typestore()
+    with Reader(path) as reader:
+        assert reader.ros_distro == "jazzy"
+        assert reader.message_count == len(messages)
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {t: sum(1 for m in messages if m[0] == t) for t in TYPES}
+        qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
+        assert qos["/telescope/residual"].depth == 1000
+        assert qos["/telescope/residual"].durability.name == "TRANSIENT_LOCAL"
+        assert qos["/clock"].durability.name == "VOLATILE"
+        res = [c for c in reader.connections if c.topic == "/telescope/residual"]
+        frames = [store.deserialize_cdr(d, c.msgtype).frame for c, _, d in reader.messages(connections=res)]
+        assert frames == list(range(300))
+        assert reader.storage.metadata.custom["wavedriver_scenario"] == messages[0][2].data
+
+
+def test_metadata_span_covers_every_channel_and_jazzy_fields(bag):
+    path, messages = bag
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["ros_distro"] == "jazzy" and info["storage_identifier"] == "mcap"
+    assert info["compression_format"] == "" and info["compression_mode"] == ""
+    start = info["starting_time"]["nanoseconds_since_epoch"]
+    end = start + info["duration"]["nanoseconds"]
+    assert info["duration"]["nanoseconds"] == 300 * FRAME_NS  # scenario at 0, last frame at 300 frames
+    with _mcap(path).open("rb") as f:
+        times: dict[str, list[int]] = {}
+        for _, channel, msg in make_reader(f).iter_messages():
+            times.setdefault(channel.topic, []).append(msg.log_time)
+    assert set(times) == set(TYPES)
+    for topic, ts in times.items():
+        assert start <= min(ts) and max(ts) <= end, topic
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert topics["/lgs/state"]["message_count"] == 150
+    q = topics["/wavedriver/scenario"]["topic_metadata"]["offered_qos_profiles"][0]
+    assert q["history"] == "keep_last" and q["depth"] == 50 and q["reliability"] == "reliable"
+    assert q["durability"] == "transient_local" and set(q["deadline"]) == {"sec", "nsec"}
+
+
+def _rclpy_type_hashes(types: dict[str, str]) -> dict[str, str]:
+    """The RIHS01 hash rclpy reports for each topic's type (a publisher per topic, its endpoint info)."""
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    try:
+        node = rclpy.create_node("type_hash_probe", context=context)
+        for topic, msgtype in types.items():
+            node.create_publisher(_class(msgtype), topic, 1)
+        return {topic: str(node.get_publishers_info_by_topic(topic)[0].topic_type_hash) for topic in types}
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_type_hashes_equal_rclpys(bag):
+    path, _ = bag
+    want = _rclpy_type_hashes(TYPES)
+    assert all(h.startswith("RIHS01_") for h in want.values())
+    with _mcap(path).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    got = {c.topic: c.metadata["topic_type_hash"] for c in summary.channels.values()}
+    assert got == want
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+            for t in info["topics_with_message_count"]} == want
+    for channel in summary.channels.values():  # the channel QoS string is YAML for the same profile
+        (profile,) = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+        assert profile["reliability"] == "reliable"
+
+
+def _installed_msg(msgtype: str) -> str:
+    pkg, _, name = msgtype.split("/")
+    for prefix in os.environ["AMENT_PREFIX_PATH"].split(os.pathsep):
+        path = Path(prefix) / "share" / pkg / "msg" / f"{name}.msg"
+        if path.is_file():
+            return path.read_text()
+    raise AssertionError(f"{msgtype}.msg not installed")
+
+
+def test_schema_is_the_msg_text_with_its_dependencies(bag):
+    path, _ = bag
+    with _mcap(path).open("rb") as f:
+        schemas = {s.name: s for s in make_reader(f).get_summary().schemas.values()}
+    assert set(schemas) == set(TYPES.values())
+    for name, schema in schemas.items():
+        assert schema.encoding == "ros2msg"
+        parts = schema.data.decode().split("\n" + "=" * 80 + "\n")
+        assert parts[0] == _installed_msg(name)  # comments and units kept
+        for part in parts[1:]:
+            head, _, text = part.partition("\n")
+            assert head.startswith("MSG: ")
+            pkg, dep = head[5:].split("/")
+            assert text == _installed_msg(f"{pkg}/msg/{dep}")
+    lgs = schemas["wavedriver_msgs/msg/LgsState"].data.decode()
+    assert "# m, spacecraft position" in lgs and "MSG: geometry_msgs/Vector3" in lgs
+    assert lgs.count("MSG: builtin_interfaces/Time") == 1
+
+
+def test_zstd_chunks_are_compressed(tmp_path):
+    messages = _messages(2000, n_modes=111)
+    _write(tmp_path / "z", messages)
+    _write(tmp_path / "n", messages, compression="none")
+    with _mcap(tmp_path / "z").open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.compression == "zstd" for c in chunks)
+    ratio = sum(c.uncompressed_size for c in chunks) / sum(len(c.data) for c in chunks)
+    size_z, size_n = _mcap(tmp_path / "z").stat().st_size, _mcap(tmp_path / "n").stat().st_size
+    print(f"zstd chunk ratio {ratio:.2f}, file {size_n / 1e6:.2f} MB -> {size_z / 1e6:.2f} MB")
+    assert ratio > 1.2 and size_z < size_n / 1.2
+
+
+def test_same_input_same_bytes(tmp_path):
+    messages = _messages(50)
+    _write(tmp_path / "a" / "run", messages)
+    _write(tmp_path / "b" / "run", messages)
+    for name in ("run_0.mcap", "metadata.yaml"):
+        assert (tmp_path / "a/run" / name).read_bytes() == (tmp_path / "b/run" / name).read_bytes()
+
+
+def test_bad_input_names_what(tmp_path):
+    (tmp_path / "exists").mkdir()
+    with pytest.raises(BagWriteError, match="exists already"):
+        BagWriter(tmp_path / "exists").open()
+    with pytest.raises(BagWriteError, match="lz4"):
+        BagWriter(tmp_path / "x", compression="lz4")
+    with BagWriter(tmp_path / "y") as w:
+        with pytest.raises(BagWriteError, match="nope_msgs/msg/Missing"):
+            w.add_connection("/m", "nope_msgs/msg/Missing")
+        w.add_connection("/a", "std_msgs/msg/String")
+        with pytest.raises(BagWriteError, match="/a added twice"):
+            w.add_connection("/a", "std_msgs/msg/String")
