@@ -28,6 +28,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -35,8 +36,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = [pytest.mark.browser,
-              pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")]
+pytestmark = pytest.mark.browser
 
 # Flags that stop Chromium's own traffic: updates, sync, metrics, safe browsing, translation, media-router
 # discovery (SSDP/mDNS), network-time queries; QUIC off; any host name but 127.0.0.1 fails to resolve.
@@ -246,14 +246,18 @@ def _wfe(title: str) -> float:
     return float(m.group(1))
 
 
+def _gui_env() -> dict[str, str]:
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(REPO / "src" / p) for p in ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")]
+        + [os.environ.get("PYTHONPATH", "")]))
+
+
 def _drive_gui(profile: Path, shots: Path) -> dict:
     """Start the gui server and headless Chromium, press the Ts slider; what the page and /proc showed."""
     from wavedriver_control.gui import SLIDERS, slider_rect
 
     port, debug_port = _free_port(), _free_port()
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(REPO / "src" / p) for p in ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")]
-        + [os.environ.get("PYTHONPATH", "")]))
+    env = _gui_env()
     # default --address: the test checks what the gui binds when the user says nothing
     server = subprocess.Popen([sys.executable, "-m", "wavedriver_sim.cli", "gui", "--no-browser", "--port", str(port)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -303,6 +307,8 @@ def _drive_gui(profile: Path, shots: Path) -> dict:
 @pytest.fixture(scope="module")
 def gui_run(tmp_path_factory):
     """One browser session for the module's tests, in a loopback-only namespace where possible."""
+    if CHROMIUM is None:
+        pytest.skip("chromium not installed (apt-get install chromium)")
     tmp = tmp_path_factory.mktemp("gui")
     shots = Path(os.environ.get("WAVEDRIVER_SCREENSHOT_DIR", tmp))
     result, no_namespace_reason = run_isolated(lambda: _drive_gui(tmp / "profile", shots))
@@ -328,3 +334,43 @@ def test_browser_namespace_has_no_interface_but_loopback(gui_run):
         pytest.skip(gui_run["no_namespace_reason"])
     assert gui_run["chromium_processes"] >= 2              # the browser and at least its renderer
     assert {name: ifaces for name, ifaces in gui_run["namespaces"].items() if ifaces != {"lo"}} == {}
+
+
+def _open_browser_and_fetch(tmp_path: Path) -> tuple[str, int]:
+    """Start ``wavedriver gui`` with a stand-in browser (``$BROWSER``) that records the URL it is given."""
+    record = tmp_path / "opened_url"
+    fake_browser = tmp_path / "fake_browser"
+    fake_browser.write_text(f"#!/bin/sh\necho \"$1\" > {record}\n")
+    fake_browser.chmod(0o755)
+    port = _free_port()
+    server = subprocess.Popen([sys.executable, "-m", "wavedriver_sim.cli", "gui", "--port", str(port)],
+                              env=dict(_gui_env(), BROWSER=str(fake_browser)),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 15.0
+        while not (record.exists() and record.read_text().strip()):
+            if server.poll() is not None or time.monotonic() > end:
+                pytest.fail(f"no browser opened; gui exited with {server.poll()}: {server.stdout.read()}")
+            time.sleep(0.1)
+        url = record.read_text().strip()
+        with urllib.request.urlopen(url, timeout=5.0) as page:
+            return url, page.status
+    finally:
+        server.terminate()
+        server.wait(timeout=5)
+
+
+def test_gui_opens_the_browser_on_its_loopback_url(tmp_path):
+    """Without --no-browser the gui hands the browser an IP-literal loopback URL that serves the page."""
+    (url, status), _ = run_isolated(lambda: _open_browser_and_fetch(tmp_path))
+    host = urllib.parse.urlsplit(url).hostname
+    assert ipaddress.ip_address(host).is_loopback and status == 200, (url, status)
+
+
+def test_browser_url_for_a_wildcard_address_is_loopback():
+    from wavedriver_control.gui import browser_url
+
+    for wildcard, loopback in (("0.0.0.0", "127.0.0.1"), ("::", "::1")):
+        assert ipaddress.ip_address(urllib.parse.urlsplit(browser_url(wildcard, 8988)).hostname) == \
+            ipaddress.ip_address(loopback)
+    assert urllib.parse.urlsplit(browser_url("::1", 8988)).port == 8988

@@ -5,10 +5,15 @@ matplotlib's WebAgg backend (tornado) serves the figure on a local address; the 
 moves (one evaluation takes a few ms).  Slider ranges are the reference GUI's; Ts, tau, the input
 WFE and f0 move on log scales (the value shown is the physical one).  The output WFE is shown in
 the figure title and in the page's figure header (the WebAgg "window title").
+
+The server listens on 127.0.0.1 unless ``--address`` says otherwise, and the page it serves loads
+nothing from elsewhere.  The browser is pointed at a loopback IP literal (127.0.0.1 or ::1, also
+when the server listens on a wildcard address), so opening it needs no name lookup and no other host.
 """
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 from dataclasses import dataclass
 
@@ -103,7 +108,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8988, help="local port to serve on (default 8988)")
     parser.add_argument("--no-browser", action="store_true", help="do not open a web browser; print the URL")
     parser.add_argument("--address", default="127.0.0.1",
-                        help="address to listen on (default 127.0.0.1, this machine only)")
+                        help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 or :: "
+                             "make the explorer reachable from other machines)")
+
+
+def browser_url(address: str, port: int) -> str:
+    """The URL a browser on this machine opens; a wildcard address (0.0.0.0, ::) becomes loopback."""
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:  # a host name the user chose
+        return f"http://{address}:{port}/"
+    if ip.is_unspecified:
+        ip = ipaddress.ip_address("::1" if ip.version == 6 else "127.0.0.1")
+    return f"http://[{ip}]:{port}/" if ip.version == 6 else f"http://{ip}:{port}/"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -117,12 +134,23 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the gui needs the 'tornado' package (matplotlib's WebAgg server)") from exc
     matplotlib.use("webagg", force=True)
     matplotlib.rcParams.update({"webagg.port": args.port, "webagg.port_retries": 1,
-                                "webagg.address": args.address,
-                                "webagg.open_in_browser": not args.no_browser})
+                                "webagg.address": args.address, "webagg.open_in_browser": False})
     import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_webagg import WebAggApplication
 
     fig = plt.figure(figsize=FIGSIZE_IN, dpi=DPI)
     explorer = Explorer(fig)
+    try:
+        WebAggApplication.initialize()  # listens on address:port (WebAgg leaves SystemExit if the port is taken)
+    except (OSError, SystemExit) as exc:
+        raise InputError(f"cannot listen on --address {args.address} --port {args.port}: {exc}") from exc
+    url = browser_url(args.address, args.port)
     print(f"wavedriver gui: {explorer.fig.canvas.manager.get_window_title()}", flush=True)
-    plt.show()
+    print(f"wavedriver gui: serving on {args.address} port {args.port}, open {url}", flush=True)
+    if not args.no_browser:
+        import webbrowser
+
+        if not webbrowser.open(url):
+            print("wavedriver gui: no web browser found; open the URL above", flush=True)
+    WebAggApplication.start()
     return 0
