@@ -2,6 +2,7 @@
 ``mcap-ros2-support`` decoders, rosbags' Reader, rclpy's own type hashes and the installed .msg files."""
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -11,18 +12,24 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
 
-import yaml  # noqa: E402
-from mcap.reader import make_reader  # noqa: E402
-from mcap.stream_reader import StreamReader  # noqa: E402
-from mcap.records import Chunk  # noqa: E402
-from mcap_ros2.decoder import DecoderFactory  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
-from rosbags.rosbag2 import Reader  # noqa: E402
-
-from wavedriver_sim.bag_writer import BagWriteError, BagWriter  # noqa: E402
-from wavedriver_sim.nodes.ros_common import CLOCK_QOS, DATA_QOS, LATCHED_QOS  # noqa: E402
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader
+from wavedriver_sim.bag_writer import BagWriteError, BagWriter
 
 DOMAIN_ID = 230
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
 TYPES = {
     "/telescope/residual": "wavedriver_msgs/msg/ModalCoefficients",
     "/lgs_wfs/measurement": "wavedriver_msgs/msg/WfsMeasurement",
@@ -52,6 +59,7 @@ def _messages(n: int, n_modes: int = 40, seed: int = 1):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
+
     from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
     rng = np.random.default_rng(seed)
@@ -159,7 +167,7 @@ def test_rosbags_reader_reads_it(bag):
 
 
 def test_metadata_span_covers_every_channel_and_jazzy_fields(bag):
-    path, messages = bag
+    path, _ = bag
     info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["ros_distro"] == "jazzy" and info["storage_identifier"] == "mcap"
     assert info["compression_format"] == "" and info["compression_mode"] == ""
@@ -271,3 +279,80 @@ def test_bad_input_names_what(tmp_path):
         w.add_connection("/a", "std_msgs/msg/String")
         with pytest.raises(BagWriteError, match="/a added twice"):
             w.add_connection("/a", "std_msgs/msg/String")
+
+
+KILLED_WRITER = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_bag_writer import _messages, TYPES, QOS, DATA_QOS
+from rclpy.serialization import serialize_message
+from wavedriver_sim.bag_writer import BagWriter
+w = BagWriter({path!r}, chunk_size=64 * 1024)
+w.open()
+conns = {{t: w.add_connection(t, m, offered_qos_profiles=[QOS.get(t, DATA_QOS)]) for t, m in TYPES.items()}}
+for i, (topic, t, msg) in enumerate(_messages(3000)):
+    w.write(conns[topic], t, serialize_message(msg))
+print("written", flush=True)
+time.sleep(60)  # killed here, before close()
+"""
+
+
+def test_killed_writer_leaves_every_complete_chunk(tmp_path):
+    """SIGKILL a process that has written 3000 frames and not closed the bag: no footer, no
+    metadata.yaml.  bag_io reads every message of the complete chunks, in order, and says what was lost."""
+    import signal
+    import subprocess
+    import sys
+
+    from wavedriver_sim import bag_io
+
+    path = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER.format(tests=str(Path(__file__).parent),
+                                                                         path=str(path))],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "written"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert not (path / "metadata.yaml").exists()
+    mcap = _mcap(path)
+    with mcap.open("rb") as f:  # the independent count: chunks the mcap stream reader can open
+        complete = 0
+        with contextlib.suppress(McapError):  # the end of the file, where the footer should be
+            for record in StreamReader(f).records:
+                complete += type(record).__name__ == "Message"
+    assert complete > 1000
+    notes: list[str] = []
+    got = list(bag_io.iter_raw(path, notes=notes))
+    assert len(got) == complete
+    assert any("truncated" in n and f"recovered {complete} messages" in n for n in notes)
+    frames = [bag_io.typestore().deserialize_cdr(d, t).frame for topic, t, _, d in got
+              if topic == "/telescope/residual"]
+    assert frames == list(range(len(frames)))
+    data = bag_io.read_bag(path)
+    assert data.streams["/telescope/residual"].n_frames == len(frames)
+    assert data.scenario == {"seed": 1, "units": "m rms"}  # from the topic: no metadata.yaml
+
+
+def test_cut_file_keeps_only_whole_chunks(tmp_path):
+    """A file cut at any byte: the messages read are exactly those of the chunks before the cut."""
+    from wavedriver_sim import bag_io
+
+    _write(tmp_path / "full", _messages(1500), chunk_size=32 * 1024, compression="none")
+    data = _mcap(tmp_path / "full").read_bytes()
+    with _mcap(tmp_path / "full").open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    per_chunk = []
+    for c in chunks:
+        from mcap.stream_reader import breakup_chunk
+        per_chunk.append(sum(type(r).__name__ == "Message" for r in breakup_chunk(c)))
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    for fraction in (0.35, 0.8):
+        (cut / "cut_0.mcap").write_bytes(data[: int(len(data) * fraction)])
+        notes: list[str] = []
+        got = list(bag_io.iter_raw(cut, notes=notes))
+        assert 0 < len(got) and len(got) in np.cumsum(per_chunk)
+        assert len(got) < sum(per_chunk)
+        assert any("truncated" in n for n in notes)

@@ -1,4 +1,4 @@
-"""rosbag2 (MCAP) input/output for WaveDriver bags, with no ROS runtime (``rosbags`` only).
+"""rosbag2 (MCAP) input for WaveDriver bags, with no ROS runtime (``rosbags``; ``mcap`` for salvage).
 
 - :func:`typestore` is the ROS 2 Jazzy typestore with the ``wavedriver_msgs`` interfaces
   registered from their ``.msg`` files (the installed ``share/wavedriver_msgs/msg`` when
@@ -8,8 +8,8 @@
   Problems with the bag (missing, corrupt) raise :class:`BagError`, an :class:`InputError`
   whose message names the file and the problem.  A bag readable only in part is read as far as
   it goes and the loss is listed in ``Bag.notes``: no metadata.yaml (the .mcap is read
-  directly), an .mcap without footer because its writer was killed (:class:`SalvagedMcap`
-  recovers every complete record; rosbags writes 1 MiB chunks, so up to the last MiB is lost),
+  directly), an .mcap without footer because its writer was killed (:class:`StreamedMcap`
+  recovers every complete record with the mcap stream reader; the chunk being written is lost),
   damaged messages (skipped), missing frames (the longest consecutive run is kept).
 
 Units: coefficients in m rms (as on the wire), stamps in s of simulated time.
@@ -19,10 +19,10 @@ from __future__ import annotations
 import json
 import struct
 from collections import Counter
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from wavedriver_sim.errors import InputError
 MSG_PACKAGE = "wavedriver_msgs"
 SCENARIO_TOPIC = "/wavedriver/scenario"
 SCENARIO_KEY = "wavedriver_scenario"  # key of the scenario JSON in the bag's custom_data
-ROSBAG2_VERSION = 8  # rosbag2 metadata version written by ROS 2 Jazzy (readable by `ros2 bag`)
+ROSBAG2_VERSION = 8  # metadata version of bags written with rosbags (Jazzy-layout bags: bag_writer, 9)
 
 # msgtype -> (vector field, noiseless vector field or None)
 VECTOR_FIELDS: dict[str, tuple[str, str | None]] = {
@@ -49,7 +49,10 @@ class BagError(InputError):
 def msg_directory() -> Path:
     """Directory holding the ``wavedriver_msgs`` ``.msg`` files (installed share, else source)."""
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        from ament_index_python.packages import (
+            PackageNotFoundError,
+            get_package_share_directory,
+        )
     except ImportError:
         pass
     else:
@@ -164,11 +167,12 @@ def open_reader(path: str | Path, notes: list[str]):
     except Exception as exc:  # rosbags raises several types for a corrupt file
         mcaps = [target] if target.suffix == ".mcap" else sorted(target.glob("*.mcap"))
         if "end magic" in str(exc) and len(mcaps) == 1:  # no footer: the writer never closed the file
-            salvaged = SalvagedMcap(mcaps[0])
+            salvaged = StreamedMcap(mcaps[0])
             total = sum(c.msgcount for c in salvaged.connections)
             if total:
                 notes.append(f"{mcaps[0].name} is truncated (its writer did not close it): recovered {total} "
-                             f"messages from the complete records up to byte {salvaged.end}; the rest is lost")
+                             f"messages from the complete records up to byte {salvaged.end} of "
+                             f"{mcaps[0].stat().st_size}; the rest is lost")
                 return salvaged
             raise BagError(f"cannot open bag {target}: the .mcap file is truncated (its writer did not close "
                            "it) and holds no complete message") from None
@@ -183,87 +187,61 @@ class _Conn:
         self.id, self.topic, self.msgtype, self.msgcount = cid, topic, msgtype, 0
 
 
-class SalvagedMcap:
-    """Reads the complete records of an MCAP file that has no footer or index (writer killed).
+class _WholeReads:
+    """A binary file whose reads return all the bytes asked for or raise EOFError (a cut record)."""
 
-    Scans records from the start (schemas, channels, messages, uncompressed or zstd/lz4 chunks)
-    and stops at the first incomplete record; ``end`` is the byte offset where it stopped.
-    Offers the small subset of the rosbags Reader interface used here.
-    """
+    def __init__(self, f):
+        self._f, self.pos = f, 0
 
-    _HEAD = struct.Struct("<BQ")
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if n is not None and n >= 0 and len(data) < n:
+            raise EOFError(f"file ends {n - len(data)} bytes into a record")
+        self.pos += len(data)
+        return data
+
+
+class StreamedMcap:
+    """The complete records of an MCAP file that has no footer or index (writer killed), read in
+    file order with the mcap library's StreamReader; a record cut by the end of the file (a chunk
+    being written) and everything after it is left out.  ``end``: byte offset past the last
+    complete record.  Offers the subset of the rosbags Reader interface used here."""
 
     def __init__(self, path: Path):
         self.path = path
         self.end = 0
-        schemas: dict[int, str] = {}
         conns: dict[int, _Conn] = {}
-        for op, body in self._records():
-            if op == 0x03:
-                sid = struct.unpack_from("<H", body)[0]
-                schemas[sid] = self._string(body, 2)[0]
-            elif op == 0x04:
-                cid, sid = struct.unpack_from("<HH", body)
-                topic, _ = self._string(body, 4)
-                conns[cid] = _Conn(cid, topic, schemas.get(sid, ""))
-            elif op == 0x05:
-                cid = struct.unpack_from("<H", body)[0]
-                if cid in conns:
-                    conns[cid].msgcount += 1
+        for record in self._records():
+            kind = type(record).__name__
+            if kind == "Channel":
+                conns[record.id] = _Conn(record.id, record.topic, self._schemas.get(record.schema_id, ""))
+            elif kind == "Message" and record.channel_id in conns:
+                conns[record.channel_id].msgcount += 1
         self.connections = list(conns.values())
 
-    @staticmethod
-    def _string(buf, offset: int) -> tuple[str, int]:
-        n = struct.unpack_from("<I", buf, offset)[0]
-        return bytes(buf[offset + 4: offset + 4 + n]).decode(), offset + 4 + n
-
     def _records(self):
-        """(opcode, body) of every complete top-level and in-chunk record; sets self.end."""
-        with self.path.open("rb") as f:
-            pos = len(f.read(8))  # the magic
-            while True:
-                head = f.read(9)
-                if len(head) < 9:
-                    break
-                op, size = self._HEAD.unpack(head)
-                body = f.read(size)
-                if len(body) < size:
-                    break
-                if op == 0x06:
-                    records = self._chunk_records(memoryview(body))
-                    if records is None:
-                        break
-                    yield from records
-                else:
-                    yield op, memoryview(body)
-                pos += 9 + size
-                self.end = pos
+        """Every complete record (chunks opened); sets self.end and self._schemas (id -> name)."""
+        from mcap.exceptions import McapError
+        from mcap.stream_reader import StreamReader
 
-    def _chunk_records(self, body) -> list | None:
-        _, _, usize, crc = struct.unpack_from("<QQQI", body)
-        compression, off = self._string(body, 28)
-        clen = struct.unpack_from("<Q", body, off)[0]
-        raw = body[off + 8: off + 8 + clen]
-        if compression:
+        self._schemas: dict[int, str] = {}
+        with self.path.open("rb") as f:
+            source = _WholeReads(f)
+            reader = StreamReader(source, record_size_limit=self.path.stat().st_size)
             try:
-                from rosbags.rosbag2.storage_mcap import decompress
-                raw = memoryview(decompress(bytes(raw), compression, usize, crc))
-            except Exception:
-                return None
-        out, pos = [], 0
-        while pos + 9 <= len(raw):
-            op, size = self._HEAD.unpack_from(raw, pos)
-            out.append((op, raw[pos + 9: pos + 9 + size]))
-            pos += 9 + size
-        return out
+                for record in reader.records:
+                    if type(record).__name__ == "Schema":
+                        self._schemas[record.id] = record.name
+                    self.end = source.pos
+                    yield record
+            except (EOFError, McapError, struct.error):
+                return  # the first incomplete record: the writer was killed while writing it
 
     def messages(self, connections=()):
         wanted = {c.id: c for c in (connections or self.connections)}
-        for op, body in self._records():
-            if op == 0x05:
-                cid, _, log_time = struct.unpack_from("<HIQ", body)
-                if cid in wanted:
-                    yield wanted[cid], log_time, bytes(body[22:])
+        for record in self._records():
+            if type(record).__name__ == "Message" and record.channel_id in wanted:
+                yield wanted[record.channel_id], record.log_time, record.data
 
     def close(self) -> None:
         pass

@@ -24,9 +24,9 @@ import os
 import re
 import sys
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from wavedriver_sim.errors import InputError
 
@@ -192,7 +192,7 @@ def _dependencies(text: str, package: str) -> list[str]:
     return sorted(deps)
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_definition(msgtype: str) -> str:
     """Full ``ros2msg`` schema text of ``msgtype``: its .msg file, then each dependency once."""
     seen: set[str] = set()
@@ -211,7 +211,7 @@ def message_definition(msgtype: str) -> str:
     return append(msgtype, 50)
 
 
-@lru_cache(maxsize=None)
+@cache
 def type_hash(msgtype: str) -> str:
     """RIHS01 type hash of ``msgtype`` from the type-description .json installed beside its .msg ('' if none)."""
     package, name = _split(msgtype)
@@ -331,7 +331,7 @@ class BagWriter:
         self._writer.start(profile="ros2", library=f"wavedriver_sim bag_writer; {LIBRARY_IDENTIFIER}")
         self._write_metadata_record()
 
-    def __enter__(self) -> BagWriter:
+    def __enter__(self) -> Self:
         self.open()
         return self
 
