@@ -7,10 +7,10 @@ import pytest
 
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs import sensor as registry
-from wavedriver_wfs.sensor_base import WavefrontSensor
 from wavedriver_wfs.lantern import LanternGeometry, make_sensor
 from wavedriver_wfs.lantern.injection import Injection, flat_pupil_field, focal_grid, focal_modes, mode_projector
 from wavedriver_wfs.lantern.transfer import BPMNumerics
+from wavedriver_wfs.sensor_base import WavefrontSensor
 
 COARSE = BPMNumerics(grid_size=128, pixel=1.2e-6, step=12e-6, absorber_width=8e-6)
 
@@ -100,7 +100,7 @@ def test_tip_tilt_focus_symmetries(achromatic):
 
 def test_common_factory_and_bad_input(cache):
     s = registry.make_sensor("pl-achromatic", pupil="circular", modes="ttf", pixels_per_pupil=32,
-                           numerics=COARSE, cache_dir=cache)
+                             numerics=COARSE, cache_dir=cache)
     assert isinstance(s, WavefrontSensor)
     with pytest.raises(InputError, match="ttf"):
         make_sensor("pl-achromatic", modes="segments", numerics=COARSE, cache_dir=cache)
@@ -108,3 +108,28 @@ def test_common_factory_and_bad_input(cache):
         make_sensor("pl-achromatic", f_number=0.0, numerics=COARSE, cache_dir=cache)
     with pytest.raises(InputError, match="pl-achromatic"):
         make_sensor("pl-bogus")
+
+
+def test_trade_pl_flags_build_its_config():
+    """The CLI's defaults are the config's; BPM flags and bad values are checked before anything runs."""
+    import argparse
+
+    from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS
+    from wavedriver_wfs.trade_pl import PlTradeConfig
+    from wavedriver_wfs.trade_pl_cli import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert config_from_args(parser.parse_args(["--out", "x"])) == PlTradeConfig()
+    coarse = config_from_args(parser.parse_args(["--out", "x", "--coarse", "--f-numbers", "4,5"]))
+    assert coarse.numerics == COARSE_NUMERICS and coarse.f_numbers == (4.0, 5.0)
+    finer = config_from_args(parser.parse_args(["--out", "x", "--bpm-pixel-um", "0.25"]))
+    assert finer.numerics.pixel == 0.25e-6 and finer.numerics.grid_size * 0.25e-6 >= 0.999 * (
+        PlTradeConfig().numerics.grid_size * PlTradeConfig().numerics.pixel)
+    for flags, words in ((["--coarse", "--bpm-step-um", "1"], "cannot be combined"),
+                         (["--f-numbers", "5"], "f-numbers must be >= 2 values"),
+                         (["--f-numbers", "5,x"], "comma-separated numbers"),
+                         (["--mv-min", "3", "--mv-max", "1"], "mv-max > mv-min"),
+                         (["--zwfs-pixels-per-pupil", "0"], "zwfs-pixels-per-pupil")):
+        with pytest.raises(InputError, match=words):
+            config_from_args(parser.parse_args(["--out", "x", *flags]))

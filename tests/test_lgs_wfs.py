@@ -5,12 +5,12 @@ import pytest
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.mzwfs import MachZehnderWFS
+from wavedriver_wfs.noise_study import linear_theory_sigma
 from wavedriver_wfs.pcwfs import PupilChoppingWFS, chop_phase
 from wavedriver_wfs.pupils import make_basis, make_pupil
 from wavedriver_wfs.sensor import make_sensor
 from wavedriver_wfs.sensor_base import WavefrontSensor
 from wavedriver_wfs.zwfs import ZernikeWFS
-from wavedriver_wfs.noise_study import linear_theory_sigma
 
 
 @pytest.fixture(scope="module")
@@ -166,3 +166,24 @@ def test_factory_errors():
         make_sensor("zwfs", "circular", "ttf", pixels_per_pupil=16, dot_diameter=0.0)
     with pytest.raises(InputError, match="chop-amplitude"):
         make_sensor("pcwfs", "circular", "ttf", pixels_per_pupil=16, chop_amplitude=-1.0)
+
+
+def test_trade_lgs_flags_build_its_config():
+    """The CLI's defaults are the config's, and bad values are refused before anything runs."""
+    import argparse
+
+    from wavedriver_wfs.trade_lgs import LgsTradeConfig
+    from wavedriver_wfs.trade_lgs_cli import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert config_from_args(parser.parse_args(["--out", "x"])) == LgsTradeConfig()
+    config = config_from_args(parser.parse_args(["--out", "x", "--chop-amplitudes", "3, 5", "--mv-min", "0",
+                                                 "--mv-max", "2", "--mv-step", "0.5"]))
+    assert config.chop_amplitudes == (3.0, 5.0) and config.mvs.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    for flags, words in ((["--chop-amplitudes", "3,x"], "comma-separated numbers"),
+                         (["--chop-amplitudes", ","], "at least one value"),
+                         (["--seeds", "0"], r"seeds must be in \[1, 1000\]"),
+                         (["--mv-step", "0"], "mv-step > 0")):
+        with pytest.raises(InputError, match=words):
+            config_from_args(parser.parse_args(["--out", "x", *flags]))

@@ -7,8 +7,8 @@ import importlib
 from wavedriver_sim.errors import InputError
 
 STUDIES = {
-    "lgs-wfs": ("wavedriver_wfs.trade_lgs", "ZWFS / PCWFS / MZWFS sigma_n vs mV on EAC1/EAC3-like pupils"),
-    "pl": ("wavedriver_wfs.trade_pl", "photonic lantern vs achromatic ZWFS on tip/tilt/focus"),
+    "lgs-wfs": ("wavedriver_wfs.trade_lgs_cli", "ZWFS / PCWFS / MZWFS sigma_n vs mV on EAC1/EAC3-like pupils"),
+    "pl": ("wavedriver_wfs.trade_pl_cli", "photonic lantern vs achromatic ZWFS on tip/tilt/focus"),
 }
 
 

@@ -1,4 +1,4 @@
-"""``wavedriver trade lgs-wfs``: the paper's LGS WFS trade study (JSON + PNG into --out).
+"""The paper's LGS WFS trade study (``wavedriver trade lgs-wfs``): :func:`run_study` of a :class:`LgsTradeConfig`.
 
 Parts (paper section "Laser Guide Star Wavefront Sensor Simulations" and its methods appendix):
 1. sigma_n vs mV for ZWFS, PCWFS and MZWFS on EAC1 and ZWFS on EAC3 (segment modes), with the
@@ -10,13 +10,15 @@ Parts (paper section "Laser Guide Star Wavefront Sensor Simulations" and its met
    (noisy - noiseless) single-frame reconstruction.
 4. Phases and ZWFS differential images (noisy image minus the static reference) at mV = 3 for
    EAC1 and EAC3 with 100 pm rms per segment mode.
+
+The command line is :mod:`wavedriver_wfs.trade_lgs_cli`.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,23 +32,32 @@ from wavedriver_wfs.sensor import make_sensor
 SIGMA_10 = 10e-12  # m
 PAPER_ONE_MODE_SIGMA = 129e-12  # m, methods figure
 CONFIGS = (("zwfs", "eac1"), ("pcwfs", "eac1"), ("mzwfs", "eac1"), ("zwfs", "eac3"))
-DEFAULT_AMPLITUDES = "2,4,6,8,10,12,14,16,20,24"
+DEFAULT_AMPLITUDES = (2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 20.0, 24.0)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output directory for trade_lgs_wfs.json and PNGs")
-    parser.add_argument("--frames", type=int, default=6000, help="0.1 s frames per time series (default 6000)")
-    parser.add_argument("--pixels-per-pupil", type=int, default=DEFAULT_PIXELS_PER_PUPIL,
-                        help=f"pupil sampling for the EAC cases (default {DEFAULT_PIXELS_PER_PUPIL})")
-    parser.add_argument("--mv-min", type=float, default=-8.0, help="brightest V magnitude (default -8)")
-    parser.add_argument("--mv-max", type=float, default=6.0, help="faintest V magnitude (default 6)")
-    parser.add_argument("--mv-step", type=float, default=1.0, help="magnitude step (default 1)")
-    parser.add_argument("--seeds", type=int, default=30, help="error seeds per chop amplitude (default 30)")
-    parser.add_argument("--chop-amplitudes", default=DEFAULT_AMPLITUDES,
-                        help=f"PCWFS chop amplitudes to scan, rad PV (default {DEFAULT_AMPLITUDES})")
-    parser.add_argument("--path", choices=("optical", "linear"), default="optical", help="sensor path")
-    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
-    parser.add_argument("--json", action="store_true", help="also print the summary JSON to stdout")
+@dataclass(frozen=True)
+class LgsTradeConfig:
+    """What the LGS WFS trade study runs: time series, magnitudes (V), chop scan, seeds."""
+
+    frames: int = 6000                 # 0.1 s frames per time series
+    pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL  # pupil sampling of the EAC cases
+    mv_min: float = -8.0               # brightest V magnitude
+    mv_max: float = 6.0                # faintest V magnitude
+    mv_step: float = 1.0
+    seeds: int = 30                    # error seeds per chop amplitude
+    chop_amplitudes: tuple[float, ...] = DEFAULT_AMPLITUDES  # PCWFS chop amplitudes to scan, rad PV
+    path: str = "optical"              # sensor path: optical or linear
+    seed: int = 0                      # master seed
+
+    def __post_init__(self):
+        require(self.mv_step > 0 and self.mv_max > self.mv_min, "need mv-max > mv-min and mv-step > 0")
+        require(1 <= self.seeds <= 1000, f"seeds must be in [1, 1000], got {self.seeds}")
+        require(len(self.chop_amplitudes) >= 1, "chop-amplitudes needs at least one value")
+
+    @property
+    def mvs(self) -> np.ndarray:
+        """The swept V magnitudes, mv_min to mv_max inclusive."""
+        return np.arange(self.mv_min, self.mv_max + 1e-9, self.mv_step)
 
 
 def _fit_mv(mvs: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
@@ -60,22 +71,23 @@ def _mv_at(fit: tuple[float, float], sigma: float) -> float:
     return float((np.log10(sigma) - a) / b)
 
 
-def magnitude_sweep(args, mvs: np.ndarray) -> dict:
+def magnitude_sweep(config: LgsTradeConfig) -> dict:
     """Part 1: sigma_n vs mV for each configuration."""
     out = {}
-    config = StudyConfig(frames=args.frames, seed=args.seed, path=args.path)
+    mvs = config.mvs
+    study = StudyConfig(frames=config.frames, seed=config.seed, path=config.path)
     for wfs, pupil in CONFIGS:
-        pix = args.pixels_per_pupil
+        pix = config.pixels_per_pupil
         sensor = make_sensor(wfs, pupil, "segments", pixels_per_pupil=pix)
         t0 = time.monotonic()
-        run = simulate_noiseless(sensor, config, progress=ProgressBar(f"{wfs}/{pupil} images"))
+        run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{wfs}/{pupil} images"))
         t_images = time.monotonic() - t0
         bar = ProgressBar(f"{wfs}/{pupil} noise ")
         points = []
         i_psd = int(np.argmin(np.abs(mvs + 3.0)))  # PSD panel at mV closest to -3
         for i, mv in enumerate(mvs):
-            pt = noise_point(sensor, run, pupil_photons(sensor, mv, config),
-                             np.random.default_rng([args.seed, 1, i]))
+            pt = noise_point(sensor, run, pupil_photons(sensor, mv, study),
+                             np.random.default_rng([config.seed, 1, i]))
             points.append({"mv": float(mv), **pt.summary()})
             if i == i_psd:
                 psd = {"f": pt.f[1:].tolist(), "noise_psd_pm2_hz": (pt.noise_psd[1:] * PM**2).tolist(),
@@ -90,34 +102,34 @@ def magnitude_sweep(args, mvs: np.ndarray) -> dict:
             "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
             "mv_at_sigma10": _mv_at(fit, SIGMA_10), "mv_at_sigma10_total": _mv_at(fit_tot, SIGMA_10),
             "mv_at_129pm": _mv_at(fit, PAPER_ONE_MODE_SIGMA),
-            "images_wall_time_s": t_images, "subframes_per_s": args.frames * 10 / t_images, "psd": psd,
+            "images_wall_time_s": t_images, "subframes_per_s": config.frames * 10 / t_images, "psd": psd,
         }
         del run
     return out
 
 
-def low_order_check(args) -> dict:
+def low_order_check(config: LgsTradeConfig) -> dict:
     """Part 2: achromatic ZWFS, circular pupil, 15 px/pupil, mV = 3, first 15 Zernikes (Noll 2-16)."""
     sensor = make_sensor("zwfs", "circular", "zernike:15", pixels_per_pupil=15)
-    config = StudyConfig(frames=args.frames, seed=args.seed, path=args.path)
-    run = simulate_noiseless(sensor, config)
-    pt = noise_point(sensor, run, pupil_photons(sensor, 3.0, config), np.random.default_rng([args.seed, 2]))
+    study = StudyConfig(frames=config.frames, seed=config.seed, path=config.path)
+    run = simulate_noiseless(sensor, study)
+    pt = noise_point(sensor, run, pupil_photons(sensor, 3.0, study), np.random.default_rng([config.seed, 2]))
     return {"wfs": "zwfs", "pupil": "circular", "modes": "zernike:15", "pixels_per_pupil": 15, "mv": 3.0,
             **pt.summary(), "paper_sigma_n_pm": 25.0}
 
 
-def chop_scan(args, amplitudes: list[float]) -> dict:
+def chop_scan(config: LgsTradeConfig) -> dict:
     """Part 3: PCWFS single-frame noise vs chop amplitude for both ridgelines at mV = -5."""
     out = {}
     bar = ProgressBar("pcwfs chop scan  ")
-    total, done = 2 * len(amplitudes), 0
+    total, done = 2 * len(config.chop_amplitudes), 0
     for ridge in ("straight", "hexagonal"):
         rows = []
-        for k, amp in enumerate(amplitudes):
-            sensor = make_sensor("pcwfs", "eac1", "segments", pixels_per_pupil=args.pixels_per_pupil,
+        for k, amp in enumerate(config.chop_amplitudes):
+            sensor = make_sensor("pcwfs", "eac1", "segments", pixels_per_pupil=config.pixels_per_pupil,
                                  chop_amplitude=amp, ridgeline=ridge)
-            rng = np.random.default_rng([args.seed, 3, k])
-            coeffs = rng.normal(0.0, 100e-12, (args.seeds, sensor.n_modes))
+            rng = np.random.default_rng([config.seed, 3, k])
+            coeffs = rng.normal(0.0, 100e-12, (config.seeds, sensor.n_modes))
             photons = pupil_photons(sensor, -5.0)
             expected = sensor.images(coeffs) * photons
             rec = sensor.reconstructor
@@ -131,12 +143,12 @@ def chop_scan(args, amplitudes: list[float]) -> dict:
     return out
 
 
-def phase_and_images(args):
+def phase_and_images(config: LgsTradeConfig):
     """Part 4 data: phase maps (m) and ZWFS differential images (counts) at mV = 3."""
     panels = []
-    for pupil, pix in (("eac1", args.pixels_per_pupil), ("eac3", args.pixels_per_pupil)):
+    for pupil, pix in (("eac1", config.pixels_per_pupil), ("eac3", config.pixels_per_pupil)):
         sensor = make_sensor("zwfs", pupil, "segments", pixels_per_pupil=pix)
-        rng = np.random.default_rng([args.seed, 4])
+        rng = np.random.default_rng([config.seed, 4])
         coeffs = rng.normal(0.0, 100e-12, (1, sensor.n_modes))
         opd = sensor.static_opd + coeffs[0] @ sensor.basis.modes
         photons = pupil_photons(sensor, 3.0)
@@ -214,41 +226,22 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
     return files
 
 
-def run(args: argparse.Namespace) -> int:
-    require(args.mv_step > 0 and args.mv_max > args.mv_min, "need mv-max > mv-min and mv-step > 0")
-    require(1 <= args.seeds <= 1000, f"seeds must be in [1, 1000], got {args.seeds}")
-    try:
-        amplitudes = [float(a) for a in args.chop_amplitudes.split(",") if a.strip()]
-    except ValueError:
-        require(False, f"chop-amplitudes must be comma-separated numbers, got {args.chop_amplitudes!r}")
-    require(len(amplitudes) >= 1, "chop-amplitudes needs at least one value")
-    out_dir = Path(args.out)
+def run_study(config: LgsTradeConfig, out_dir: Path) -> dict:
+    """All four parts; writes out_dir/trade_lgs_wfs.json and the PNGs, returns that summary."""
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    mvs = np.arange(args.mv_min, args.mv_max + 1e-9, args.mv_step)
     t0 = time.monotonic()
-    sweep = magnitude_sweep(args, mvs)
-    low = low_order_check(args)
-    scan = chop_scan(args, amplitudes)
-    panels = phase_and_images(args)
+    sweep = magnitude_sweep(config)
+    low = low_order_check(config)
+    scan = chop_scan(config)
+    panels = phase_and_images(config)
     files = _plots(out_dir, sweep, scan, panels)
     summary = {
-        "frames": args.frames, "subframes": 10, "path": args.path, "seed": args.seed,
+        "frames": config.frames, "subframes": 10, "path": config.path, "seed": config.seed,
         "sigma_10_pm": SIGMA_10 * PM, "magnitude_sweep": sweep, "low_order_check": low, "chop_scan": scan,
         "pngs": files, "wall_time_s": time.monotonic() - t0,
     }
     tmp = out_dir / "trade_lgs_wfs.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
     os.replace(tmp, out_dir / "trade_lgs_wfs.json")
-    brief = {k: {"mv_at_sigma10": v["mv_at_sigma10"], "mv_at_sigma10_total": v["mv_at_sigma10_total"],
-                 "mv_at_129pm": v["mv_at_129pm"],
-                 "sigma_n_pm_at_mv0": float(10 ** (v["fit_log10_sigma_n_m"]["intercept"]) * PM)}
-             for k, v in sweep.items()}
-    brief["low_order"] = {k: low[k] for k in ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm")}
-    brief["optimal_chop_rad_pv"] = {r: s["optimal_chop_amplitude_rad_pv"] for r, s in scan.items()}
-    if args.json:
-        print(json.dumps(brief, indent=2))
-    else:
-        for key, value in brief.items():
-            print(f"{key}: {value}")
-        print(f"wrote {out_dir / 'trade_lgs_wfs.json'} and {', '.join(files)}")
-    return 0
+    return summary

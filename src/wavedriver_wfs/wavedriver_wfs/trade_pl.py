@@ -1,4 +1,5 @@
-"""``wavedriver trade pl``: photonic lantern vs achromatic ZWFS on tip/tilt/focus (JSON + PNG into --out).
+"""Photonic lantern vs achromatic ZWFS on tip/tilt/focus (``wavedriver trade pl``): :func:`run_study` of a
+:class:`PlTradeConfig`.
 
 Paper section "Photonic Lantern as a Natural Guide Star ... Wavefront Sensor" and appendix "Low Order NGS WFS
 simulations".  Parts:
@@ -16,14 +17,16 @@ The ZWFS "3 pixels/pupil" is read as a detector with 3 pixels across the pupil i
 propagated on a finely sampled pupil (``--zwfs-sim-pixels``, default 48) and the detector sums 16 x 16 fine pixels
 per coarse pixel (pixel edges on the pupil edge; the grid margin, where the dot scatters light, forms a thin outer
 ring of pixels).  The ZWFS runs at the PL's central wavelength (545 nm) by default.
+
+The command line is :mod:`wavedriver_wfs.trade_pl_cli`.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,35 +49,55 @@ SIGMA_10 = 10e-12  # m
 PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_mv3_pm": 8.0,
          "zwfs_sigma_n_mv3_pm": 22.0, "achromatic_sigma_n_mv9_pm": 108.0, "nonlinearity_rmse_pm": 0.032,
          "loop_f10_hz": 0.04, "loop_frame_rate_hz": 0.08, "loop_bandwidth_hz": 0.008, "f_number": 5.656}
-DEFAULT_F_NUMBERS = "3,4,4.5,5,5.5,5.656,6,6.5,7,7.5,8,8.5,9,9.5,10,11,12,13,14,16,18,20,24"
+DEFAULT_F_NUMBERS = (3.0, 4.0, 4.5, 5.0, 5.5, 5.656, 6.0, 6.5, 7.0, 7.5, 8.0, 8.5, 9.0, 9.5, 10.0, 11.0, 12.0, 13.0,
+                     14.0, 16.0, 18.0, 20.0, 24.0)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output directory for trade_pl.json and PNGs")
-    parser.add_argument("--frames", type=int, default=6000, help="0.1 s frames per time series (default 6000)")
-    parser.add_argument("--mv-min", type=float, default=-2.0, help="brightest V magnitude (default -2)")
-    parser.add_argument("--mv-max", type=float, default=10.0, help="faintest V magnitude (default 10)")
-    parser.add_argument("--mv-step", type=float, default=1.0, help="magnitude step (default 1)")
-    parser.add_argument("--image-mv", type=float, default=3.0, help="magnitude of the noisy-image figure (default 3)")
-    parser.add_argument("--loop-mv", type=float, default=9.0, help="star of the loop-rate argument (default 9)")
-    parser.add_argument("--f-number", type=float, default=PAPER["f_number"],
-                        help="injection f-number of the main PL curves (default: the paper's 5.656)")
-    parser.add_argument("--f-numbers", default=DEFAULT_F_NUMBERS,
-                        help="injection f-numbers to scan (comma list) for flat throughput and linearised sigma_n; "
-                             "the PL curves are repeated at the most sensitive one")
-    parser.add_argument("--zwfs-pixels-per-pupil", type=int, default=3, help="ZWFS detector px across the pupil (3)")
-    parser.add_argument("--zwfs-sim-pixels", type=int, default=48,
-                        help="ZWFS simulation px across the pupil, a multiple of the detector's (default 48)")
-    parser.add_argument("--zwfs-wavelength-nm", type=float, default=545.0, help="ZWFS wavelength, nm (default 545)")
-    parser.add_argument("--path", choices=("optical", "linear"), default="optical", help="sensor path")
-    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
-    parser.add_argument("--cache-dir", default=None, help="transfer-matrix cache (default $WAVEDRIVER_CACHE or "
-                                                          "~/.cache/wavedriver)")
-    parser.add_argument("--coarse", action="store_true", help="coarse BPM grid (1 um pixels): quick look only")
-    parser.add_argument("--bpm-pixel-um", type=float, default=None,
-                        help="BPM pixel, um (default 0.5; the 144 um window is kept, so the grid grows)")
-    parser.add_argument("--bpm-step-um", type=float, default=None, help="BPM step along z, um (default 2)")
-    parser.add_argument("--json", action="store_true", help="also print the summary JSON to stdout")
+@dataclass(frozen=True)
+class PlTradeConfig:
+    """What the lantern trade study runs: time series, magnitudes (V), injection f-numbers, ZWFS, BPM."""
+
+    frames: int = 6000                 # 0.1 s frames per time series
+    mv_min: float = -2.0               # brightest V magnitude
+    mv_max: float = 10.0               # faintest V magnitude
+    mv_step: float = 1.0
+    image_mv: float = 3.0              # magnitude of the noisy-image figure
+    loop_mv: float = 9.0               # star of the loop-rate argument
+    f_number: float = PAPER["f_number"]  # injection f-number of the main PL curves
+    f_numbers: tuple[float, ...] = DEFAULT_F_NUMBERS  # f-numbers scanned for throughput and sigma_n
+    zwfs_pixels_per_pupil: int = 3     # ZWFS detector px across the pupil
+    zwfs_sim_pixels: int = 48          # ZWFS simulation px across the pupil, a multiple of the detector's
+    zwfs_wavelength_nm: float = 545.0
+    path: str = "optical"              # sensor path: optical or linear
+    seed: int = 0                      # master seed
+    cache_dir: Path | None = None      # transfer-matrix cache; None: default_cache_dir()
+    numerics: BPMNumerics = field(default_factory=BPMNumerics)
+
+    def __post_init__(self):
+        require(self.mv_step > 0 and self.mv_max > self.mv_min, "need mv-max > mv-min and mv-step > 0")
+        require(len(self.f_numbers) >= 2 and all(f > 0 for f in self.f_numbers),
+                "f-numbers must be >= 2 values, all > 0")
+        require(self.zwfs_pixels_per_pupil >= 1,
+                f"zwfs-pixels-per-pupil must be >= 1, got {self.zwfs_pixels_per_pupil}")
+
+    @property
+    def mvs(self) -> np.ndarray:
+        """The swept V magnitudes, mv_min to mv_max inclusive."""
+        return np.arange(self.mv_min, self.mv_max + 1e-9, self.mv_step)
+
+
+def bpm_numerics(coarse: bool = False, pixel_um: float | None = None, step_um: float | None = None) -> BPMNumerics:
+    """BPM numerics: the default, the coarse quick look, or the default with another pixel (window kept) or step."""
+    numerics = COARSE_NUMERICS if coarse else BPMNumerics()
+    if pixel_um is None and step_um is None:
+        return numerics
+    require(not coarse, "--coarse cannot be combined with --bpm-pixel-um / --bpm-step-um")
+    pixel = numerics.pixel if pixel_um is None else pixel_um * 1e-6
+    require(0.1e-6 <= pixel <= 1.5e-6, f"bpm-pixel-um must be in [0.1, 1.5], got {pixel * 1e6}")
+    window = numerics.grid_size * numerics.pixel
+    n = scipy.fft.next_fast_len(int(np.ceil(window / pixel - 1e-6)))  # FFT-friendly, window kept
+    return dataclasses.replace(numerics, pixel=pixel, grid_size=n + n % 2,
+                               step=numerics.step if step_um is None else step_um * 1e-6)
 
 
 def _log(msg: str) -> None:
@@ -102,9 +125,9 @@ def integrated_noise_limit(f: np.ndarray, psd: np.ndarray, target: float, f_min:
     return float(np.interp(target**2, cum[i - 1:i + 1], f[i - 1:i + 1]))
 
 
-def sensitivity_scan(args, numerics, cache, f_numbers: list[float], mv: float = 3.0) -> dict:
+def sensitivity_scan(frames: int, numerics, cache, f_numbers, mv: float = 3.0) -> dict:
     """Linearised photon-noise sigma_n (tip/tilt/focus mean PSD, to Nyquist) at ``mv`` vs injection f-number."""
-    config = StudyConfig(frames=args.frames)
+    config = StudyConfig(frames=frames)
     band = 2.0 * config.frame_time * (0.5 / config.frame_time - config.f_min)
     out = {"mv": mv, "f_numbers": list(f_numbers)}
     for name in ("pl-achromatic", "pl-dispersed"):
@@ -154,17 +177,18 @@ def lantern_checks(geometry: LanternGeometry, sensors: dict, f_numbers: list[flo
     }
 
 
-def magnitude_sweep(args, sensors: dict, mvs: np.ndarray) -> tuple[dict, dict]:
+def magnitude_sweep(config: PlTradeConfig, sensors: dict) -> tuple[dict, dict]:
     """Part 2 (and the runs reused by parts 3-4): sigma_n vs mV for every sensor."""
-    config = StudyConfig(frames=args.frames, seed=args.seed, path=args.path)
+    mvs, seed = config.mvs, config.seed
+    study = StudyConfig(frames=config.frames, seed=config.seed, path=config.path)
     out, runs = {}, {}
     for name, sensor in sensors.items():
         t0 = time.monotonic()
-        run = simulate_noiseless(sensor, config, progress=ProgressBar(f"{name:13s} images"))
+        run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{name:13s} images"))
         runs[name] = run
         points = []
         for i, mv in enumerate(mvs):
-            pt = noise_point(sensor, run, pupil_photons(sensor, mv, config), np.random.default_rng([args.seed, 1, i]))
+            pt = noise_point(sensor, run, pupil_photons(sensor, mv, study), np.random.default_rng([seed, 1, i]))
             points.append({"mv": float(mv), **pt.summary(), "per_mode_pm": (pt.per_mode * PM).tolist()})
         sig = np.array([p["sigma_n_pm"] for p in points]) / PM
         tot = np.array([p["sigma_n_total_pm"] for p in points]) / PM
@@ -181,15 +205,15 @@ def magnitude_sweep(args, sensors: dict, mvs: np.ndarray) -> tuple[dict, dict]:
     return out, runs
 
 
-def loop_rate(args, sensor, run) -> dict:
-    """Part 4: the paper's loop-rate argument computed from the measured noise PSD."""
+def loop_rate(mv: float, seed: int, sensor, run) -> dict:
+    """Part 4: the paper's loop-rate argument computed from the measured noise PSD for a star of V = ``mv``."""
     config = run.config
-    pt = noise_point(sensor, run, pupil_photons(sensor, args.loop_mv, config), np.random.default_rng([args.seed, 4]))
+    pt = noise_point(sensor, run, pupil_photons(sensor, mv, config), np.random.default_rng([seed, 4]))
     nyquist = 0.5 / config.frame_time
     f10 = integrated_noise_limit(pt.f, pt.noise_psd, SIGMA_10, config.f_min)
     flat_f10 = (SIGMA_10 / pt.sigma_n) ** 2 * nyquist  # paper's flat-PSD scaling
     frame_rate = 2 * f10
-    return {"sensor": sensor.name, "mv": args.loop_mv, "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
+    return {"sensor": sensor.name, "mv": mv, "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
             "sigma_n_total_pm": pt.sigma_n_total * PM, "nyquist_hz": nyquist,
             "noise_psd_level_pm2_hz": float(np.mean(pt.noise_psd[pt.f >= config.f_min]) * PM**2),
             "f_integrated_noise_reaches_sigma10_hz": f10, "flat_psd_estimate_hz": flat_f10,
@@ -197,29 +221,29 @@ def loop_rate(args, sensor, run) -> dict:
             "timescale_of_bandwidth_s": 10 / frame_rate}
 
 
-def image_figure(args, sensors: dict, runs: dict, path: Path) -> dict:
-    """Part 3: first noisy frame of the ZWFS and PL at ``image_mv`` and the ttf PSDs."""
+def image_figure(image_mv: float, seed: int, sensors: dict, runs: dict, path: Path) -> dict:
+    """Part 3: first noisy frame of the ZWFS and PL at V = ``image_mv`` and the ttf PSDs."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rng = np.random.default_rng([args.seed, 3])
+    rng = np.random.default_rng([seed, 3])
     config = runs["zwfs"].config
-    info = {"mv": args.image_mv}
+    info = {"mv": image_mv}
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     for a, key, title in ((ax[0], "zwfs", "achromatic ZWFS"), (ax[1], "pl-dispersed", "dispersed PL ports")):
         s = sensors[key]
-        photons = pupil_photons(s, args.image_mv, config)
+        photons = pupil_photons(s, image_mv, config)
         noisy = rng.poisson(runs[key].images[0] * photons)
         panel = s.image_panels(noisy)[0]
         im = a.imshow(panel, origin="lower", cmap="inferno")
         fig.colorbar(im, ax=a, label="counts")
-        a.set_title(f"{title}, mV = {args.image_mv:g}, {photons:.3g} photons/frame", fontsize=9)
+        a.set_title(f"{title}, mV = {image_mv:g}, {photons:.3g} photons/frame", fontsize=9)
         info[title] = {"photons_per_frame": photons, "counts": panel.tolist()}
     ax[1].set_xlabel("port (centre, 0, 120, 240 deg)")
     ax[1].set_ylabel("wavelength index (502.5 ... 587.5 nm)")
     for name, s in sensors.items():
-        pt = noise_point(s, runs[name], pupil_photons(s, args.image_mv, config), np.random.default_rng([args.seed, 5]))
+        pt = noise_point(s, runs[name], pupil_photons(s, image_mv, config), np.random.default_rng([seed, 5]))
         ax[2].loglog(pt.f[1:], pt.noise_psd[1:] * PM**2, lw=0.8,
                      label=f"{name} noise, sigma_n = {pt.sigma_n * PM:.1f} pm")
         info[f"{name}_sigma_n_pm"] = pt.sigma_n * PM
@@ -274,24 +298,13 @@ def sweep_figure(sweep: dict, loop: dict, scan: dict, sens: dict, path: Path) ->
     plt.close(fig)
 
 
-def run(args: argparse.Namespace) -> int:
-    require(args.mv_step > 0 and args.mv_max > args.mv_min, "need mv-max > mv-min and mv-step > 0")
-    f_numbers = [float(x) for x in args.f_numbers.split(",") if x.strip()]
-    require(len(f_numbers) >= 2 and all(f > 0 for f in f_numbers), "f-numbers must be >= 2 values, all > 0")
-    require(args.zwfs_pixels_per_pupil >= 1, f"zwfs-pixels-per-pupil must be >= 1, got {args.zwfs_pixels_per_pupil}")
-    out = Path(args.out)
+def run_study(config: PlTradeConfig, out: Path) -> dict:
+    """All four parts; writes out/trade_pl.json and the PNGs, returns that result."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    numerics = COARSE_NUMERICS if args.coarse else BPMNumerics()
-    if args.bpm_pixel_um is not None or args.bpm_step_um is not None:
-        require(not args.coarse, "--coarse cannot be combined with --bpm-pixel-um / --bpm-step-um")
-        pixel = numerics.pixel if args.bpm_pixel_um is None else args.bpm_pixel_um * 1e-6
-        require(0.1e-6 <= pixel <= 1.5e-6, f"bpm-pixel-um must be in [0.1, 1.5], got {pixel * 1e6}")
-        window = numerics.grid_size * numerics.pixel
-        n = scipy.fft.next_fast_len(int(np.ceil(window / pixel - 1e-6)))  # FFT-friendly, window kept
-        numerics = dataclasses.replace(numerics, pixel=pixel, grid_size=n + n % 2,
-                                       step=numerics.step if args.bpm_step_um is None else args.bpm_step_um * 1e-6)
-    cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
+    numerics, f_numbers = config.numerics, list(config.f_numbers)
+    cache = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     geometry = LanternGeometry()
     _log(format_single_mode_table(geometry))
     for wl in PAPER_WAVELENGTHS:
@@ -299,38 +312,37 @@ def run(args: argparse.Namespace) -> int:
     _log(f"trade pl: transfer matrices cached in {cache}; BPM grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, "
          f"step {numerics.step * 1e6:g} um")
     t0 = time.monotonic()
-    lanterns = {name: make_lantern(name, numerics=numerics, cache_dir=cache, progress=True, f_number=args.f_number)
+    lanterns = {name: make_lantern(name, numerics=numerics, cache_dir=cache, progress=True, f_number=config.f_number)
                 for name in ("pl-dispersed", "pl-achromatic")}
     t_lantern = time.monotonic() - t0
     checks = lantern_checks(geometry, lanterns, f_numbers)
-    checks["sensitivity_scan"] = sensitivity_scan(args, numerics, cache, f_numbers)
+    checks["sensitivity_scan"] = sensitivity_scan(config.frames, numerics, cache, f_numbers)
     for key, row in checks["multimode_end"].items():
         _log(f"  MM end {key} nm: {row['guided_modes']} guided LP modes ({row['lp_families']} LP families)")
     fs = checks["f_number_scan"]
-    _log(f"  flat port throughput at f/{args.f_number:g}: "
+    _log(f"  flat port throughput at f/{config.f_number:g}: "
          f"{ {k: round(v, 3) for k, v in fs['throughput_at_f_number'].items()} }; maximum of the mean over "
          f"wavelengths at f/{fs['max_throughput_f_number_mean']:g} in the scanned range")
     sens = checks["sensitivity_scan"]
     best = {name: sens[f"{name}_most_sensitive_f_number"] for name in ("pl-achromatic", "pl-dispersed")}
     for name, f in best.items():
         lanterns[f"{name}@f{f:g}"] = make_lantern(name, numerics=numerics, cache_dir=cache, f_number=f)
-    fine = make_sensor("zwfs", pupil="circular", modes="ttf", pixels_per_pupil=args.zwfs_sim_pixels,
-                       wavelength=args.zwfs_wavelength_nm * 1e-9, svd_cutoff=DEFAULT_SVD_CUTOFF)
-    zwfs = BinnedDetectorSensor(fine, args.zwfs_pixels_per_pupil)
+    fine = make_sensor("zwfs", pupil="circular", modes="ttf", pixels_per_pupil=config.zwfs_sim_pixels,
+                       wavelength=config.zwfs_wavelength_nm * 1e-9, svd_cutoff=DEFAULT_SVD_CUTOFF)
+    zwfs = BinnedDetectorSensor(fine, config.zwfs_pixels_per_pupil)
     zwfs.name = "zwfs"
     sensors = {**lanterns, "zwfs": zwfs}
-    mvs = np.arange(args.mv_min, args.mv_max + 1e-9, args.mv_step)
-    sweep, runs = magnitude_sweep(args, sensors, mvs)
-    loop = loop_rate(args, sensors["pl-achromatic"], runs["pl-achromatic"])
+    sweep, runs = magnitude_sweep(config, sensors)
+    loop = loop_rate(config.loop_mv, config.seed, sensors["pl-achromatic"], runs["pl-achromatic"])
     opt = next(k for k in sensors if k.startswith("pl-achromatic@"))
-    loop_opt = loop_rate(args, sensors[opt], runs[opt]) | {"sensor": opt}
-    images = image_figure(args, sensors, runs, out / "trade_pl_images.png")
+    loop_opt = loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt]) | {"sensor": opt}
+    images = image_figure(config.image_mv, config.seed, sensors, runs, out / "trade_pl_images.png")
     sweep_figure(sweep, loop, checks["f_number_scan"], checks["sensitivity_scan"], out / "trade_pl_sigma_n.png")
     result = {
-        "geometry": geometry.as_dict(), "bpm_numerics": dataclasses.asdict(numerics), "frames": args.frames, "path": args.path,
-        "zwfs": {"detector_pixels_per_pupil": args.zwfs_pixels_per_pupil, "sim_pixels_per_pupil": args.zwfs_sim_pixels,
-                 "wavelength_nm": args.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape)},
-        "f_number": args.f_number, "most_sensitive_f_numbers": best,
+        "geometry": geometry.as_dict(), "bpm_numerics": dataclasses.asdict(numerics), "frames": config.frames, "path": config.path,
+        "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil, "sim_pixels_per_pupil": config.zwfs_sim_pixels,
+                 "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape)},
+        "f_number": config.f_number, "most_sensitive_f_numbers": best,
         "lantern": checks, "sweep": sweep, "loop_rate": loop, "loop_rate_optimal_f": loop_opt, "images_mv3": images,
         "paper": PAPER,
         "comparison": {
@@ -351,12 +363,4 @@ def run(args: argparse.Namespace) -> int:
     }
     (out / "trade_pl.json").write_text(json.dumps(result, indent=2))
     _log(f"trade pl: wrote {out / 'trade_pl.json'} and PNGs in {result['timing_s']['total']:.0f} s")
-    if args.json:
-        print(json.dumps(result["comparison"] | {"loop_rate": loop, "loop_rate_optimal_f": loop_opt}, indent=2))
-    else:
-        for k, v in result["comparison"].items():
-            print(f"{k:34s} {v if isinstance(v, dict) else f'{v:.3f}'}")
-        for label, lr in (("loop_rate", loop), ("loop_rate_optimal_f", loop_opt)):
-            for k, v in lr.items():
-                print(f"{label}.{k:30s} {v}")
-    return 0
+    return result
