@@ -31,6 +31,7 @@ setup(
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
             "launch = wavedriver_sim.launcher",
             "analyze = wavedriver_sim.bag_analysis_cli",
+            "sweep = wavedriver_sim.sweep_cli",
         ],
     },
 )
