@@ -1,6 +1,7 @@
 # WaveDriver workspace.  Two commands do everything from a fresh clone:
 #   make demo   set up (if needed) and run the main job
-#   make test   set up (if needed) and run the whole test suite (what CI runs)
+#   make test   set up (if needed), lint, and run the whole test suite (what CI runs)
+# Also: make lint (ruff + mypy, settings in pyproject.toml), make test-fast (the unit tier: no ROS, no browser).
 SHELL := /bin/bash
 .ONESHELL:
 .SHELLFLAGS := -euo pipefail -c
@@ -9,7 +10,7 @@ ENV := set +u; source tools/env.sh; set -u
 NN ?= 1
 PYTEST_ARGS ?=
 
-.PHONY: env demo test lock clean system-deps torch
+.PHONY: env demo lint test test-fast lock clean system-deps torch
 
 env:
 	@tools/setup_env.sh
@@ -24,11 +25,25 @@ demo: env
 	@$(ENV)
 	tools/demo.sh
 
-test: env torch system-deps
+# ruff on every Python file; mypy on the ROS-free library modules ([tool.mypy] files/exclude).
+lint: env
+	@$(ENV)
+	echo "[lint] ruff check"
+	ruff check --quiet .
+	echo "[lint] mypy (ROS-free library modules)"
+	mypy
+
+test: env torch system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
 	python -m pytest tests $(PYTEST_ARGS)
+
+# The unit tier only (markers assigned in tests/conftest.py): no ROS processes, no browser.
+test-fast: env torch
+	@$(ENV)
+	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
+	python -m pytest tests -m unit $(PYTEST_ARGS)
 
 # Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.
 lock:

@@ -1,8 +1,18 @@
-"""Shared fixtures: every ROS process a test starts stays on loopback and on its own domain."""
+"""Shared fixtures: every ROS process a test starts stays on loopback and on its own domain.
+
+Test tiers (markers registered in pyproject.toml): a test is ``graph`` when its module's code uses
+ROS (see :func:`module_uses_ros`) or it takes ``ros_env``, ``browser`` when its module says so, and
+``unit`` otherwise.  ``make test-fast`` runs ``-m unit``.
+"""
 from __future__ import annotations
 
+import ast
+import functools
+import io
 import itertools
 import os
+import re
+import tokenize
 from pathlib import Path
 
 import pytest
@@ -23,3 +33,45 @@ def fresh_ros_env() -> dict[str, str]:
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     return fresh_ros_env()
+
+
+# ---- test tiers: `unit` (no ROS), `graph` (rclpy / ROS processes), `browser` (a real Chromium) ----
+TIERS = ("unit", "graph", "browser")
+ROS_NAMES = frozenset({"rclpy", "graph_runs", "fresh_ros_env", "ros_env"})
+ROS_CODE_IN_STRING = re.compile(r"^\s*(?:import|from)\s+rclpy\b", re.MULTILINE)
+
+
+@functools.cache
+def module_uses_ros(path: Path) -> bool:
+    """Whether a test module's code (not its comments or docstrings) touches ROS.
+
+    True if the module names ``rclpy``, ``graph_runs``, ``fresh_ros_env`` or ``ros_env`` as code (an
+    import, a call, a fixture argument), calls ``importorskip("rclpy...")``, or holds Python source
+    in a string that imports rclpy (a script run in a subprocess)."""
+    tokens = [t for t in tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
+              if t.type not in (tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT)]
+    for i, tok in enumerate(tokens):
+        if tok.type == tokenize.NAME and tok.string in ROS_NAMES:
+            return True
+        if tok.type == tokenize.STRING:
+            try:
+                value = ast.literal_eval(tok.string)
+            except (ValueError, SyntaxError):  # f-strings: not literals
+                continue
+            if not isinstance(value, str):
+                continue
+            if ROS_CODE_IN_STRING.search(value):
+                return True
+            if (value.split(".")[0] == "rclpy" and i >= 2 and tokens[i - 1].string == "("
+                    and tokens[i - 2].string == "importorskip"):
+                return True
+    return False
+
+
+def pytest_collection_modifyitems(config, items):
+    """Give every test one tier marker, unless the test or its module already carries one."""
+    for item in items:
+        if any(item.get_closest_marker(tier) for tier in TIERS):
+            continue
+        ros = "ros_env" in item.fixturenames or module_uses_ros(Path(item.path))
+        item.add_marker(pytest.mark.graph if ros else pytest.mark.unit)
