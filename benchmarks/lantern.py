@@ -50,7 +50,8 @@ def trade_time(cache: str, out: str) -> float:
 
 def convergence() -> None:
     base = BPMNumerics()
-    variants = {"step 1 um": BPMNumerics(step=1e-6), "pixel 0.6 um (grid 240)": BPMNumerics(grid_size=240, pixel=0.6e-6)}
+    variants = {"step 1 um": BPMNumerics(step=1e-6),
+                "pixel 0.6 um (grid 240)": BPMNumerics(grid_size=240, pixel=0.6e-6)}
     ref = compute_transfer_matrix(LanternGeometry(), CENTRAL_WAVELENGTH, base).matrix
     for label, num in variants.items():
         m = compute_transfer_matrix(LanternGeometry(), CENTRAL_WAVELENGTH, num).matrix
@@ -58,8 +59,8 @@ def convergence() -> None:
         phase = np.angle(np.sum(np.conj(ref) * m, axis=1, keepdims=True))
         rel = np.linalg.norm(m * np.exp(-1j * phase) - ref) / np.linalg.norm(ref)
         p_ref, p = np.sum(abs(ref) ** 2, 1), np.sum(abs(m) ** 2, 1)
-        print(f"convergence  {label:26s} |dT|/|T| (per-port phase removed) = {rel:.3f}; port power into guided modes {p.round(4)} "
-              f"(default {p_ref.round(4)})")
+        print(f"convergence  {label:26s} |dT|/|T| (per-port phase removed) = {rel:.3f}; "
+              f"port power into guided modes {p.round(4)} (default {p_ref.round(4)})")
 
 
 def main() -> int:

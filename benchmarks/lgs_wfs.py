@@ -50,7 +50,8 @@ def main() -> None:
         if args.full:
             t0 = time.perf_counter()
             pt = run_noise_study(make_sensor(name, "eac1", "segments"), 0.0, StudyConfig())
-            print(f"  full optical point: {time.perf_counter() - t0:.1f} s, sigma_n = {pt.sigma_n * 1e12:.3f} pm at mV=0")
+            print(f"  full optical point: {time.perf_counter() - t0:.1f} s, "
+                  f"sigma_n = {pt.sigma_n * 1e12:.3f} pm at mV=0")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
+
 from wavedriver_sim.bag_writer import BagWriteError, BagWriter
 
 DOMAIN_ID = 230
@@ -59,7 +60,6 @@ def _messages(n: int, n_modes: int = 40, seed: int = 1):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
-
     from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
     rng = np.random.default_rng(seed)

@@ -57,7 +57,8 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
 @pytest.mark.parametrize("kind,pupil,modes,pixels", [("zwfs", "eac1", "segments", 24), ("pl-achromatic", "circular",
                                                                                            "ttf", None)])
 def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels):
-    """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise, 3e-6 of the signal."""
+    """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise and
+    3e-6 of the signal."""
     sensor = make_sensor(kind, pupil, modes, pixels)
     frame = FrameSensor(sensor)
     rng = np.random.default_rng(5)

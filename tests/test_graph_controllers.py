@@ -11,8 +11,8 @@ from wavedriver_control.controllers.integrator import LeakyIntegrator  # noqa: E
 from wavedriver_control.loop_sim import LoopTiming, simulate  # noqa: E402
 from wavedriver_control.nodes.loop_common import LoopController, load_nn, loop_timing  # noqa: E402
 from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
-from wavedriver_sim.errors import InputError  # noqa: E402
 from wavedriver_sim.disturbances import generate_modal_series  # noqa: E402
+from wavedriver_sim.errors import InputError  # noqa: E402
 
 TS, TAU = 0.1, 1.5e-3  # m1_only: 10 Hz M1 loop, 1.5 ms latency
 IDENTIFY = 300

@@ -9,14 +9,31 @@ import pytest
 
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs.lantern import transfer as transfer_mod
-from wavedriver_wfs.lantern.bpm import (BPMGrid, LanternProfile, SplitStepBPM, StraightFibreProfile,
-                                        TaperedFibreProfile, power)
-from wavedriver_wfs.lantern.geometry import (LP11_CUTOFF_V, PAPER_WAVELENGTHS, LanternGeometry, check_wavelength,
-                                             single_mode_table)
+from wavedriver_wfs.lantern.bpm import (
+    BPMGrid,
+    LanternProfile,
+    SplitStepBPM,
+    StraightFibreProfile,
+    TaperedFibreProfile,
+    power,
+)
+from wavedriver_wfs.lantern.geometry import (
+    LP11_CUTOFF_V,
+    PAPER_WAVELENGTHS,
+    LanternGeometry,
+    check_wavelength,
+    single_mode_table,
+)
 from wavedriver_wfs.lantern.injection import Injection
 from wavedriver_wfs.lantern.modes import StepIndexFibre, count_lp_families, guided_modes, sampled_modes
-from wavedriver_wfs.lantern.transfer import (BPMNumerics, cache_key, compute_transfer_matrix, multimode_fibre,
-                                             port_fields, transfer_matrix)
+from wavedriver_wfs.lantern.transfer import (
+    BPMNumerics,
+    cache_key,
+    compute_transfer_matrix,
+    multimode_fibre,
+    port_fields,
+    transfer_matrix,
+)
 
 WL = 545e-9
 FIBRE = StepIndexFibre(4e-6, 1.4584, 1.4530)  # V = 5.78 at 545 nm: 10 guided mode orientations

@@ -6,7 +6,7 @@ import pytest
 
 from wavedriver_sim.cli import main
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs.noise_study import (StudyConfig, noise_point, pupil_photons, simulate_noiseless)
+from wavedriver_wfs.noise_study import StudyConfig, noise_point, pupil_photons, simulate_noiseless
 from wavedriver_wfs.sensor import make_sensor
 
 
@@ -17,7 +17,8 @@ def zwfs():
 
 @pytest.fixture(scope="module")
 def runs(zwfs):
-    return {path: simulate_noiseless(zwfs, StudyConfig(frames=300, path=path, seed=4)) for path in ("optical", "linear")}
+    return {path: simulate_noiseless(zwfs, StudyConfig(frames=300, path=path, seed=4))
+            for path in ("optical", "linear")}
 
 
 def test_optical_and_linear_paths_agree_within_linearity(zwfs, runs):

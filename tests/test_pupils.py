@@ -3,8 +3,7 @@ import numpy as np
 import pytest
 
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs.pupils import (hex_segment_pitch, keystone_ring_radii, make_basis, make_pupil,
-                                   segment_basis)
+from wavedriver_wfs.pupils import hex_segment_pitch, keystone_ring_radii, make_basis, make_pupil, segment_basis
 from wavedriver_wfs.static_wfe import make_static_wfe
 
 

@@ -67,8 +67,8 @@ def test_cli_json_and_plot(tmp_path):
     out, err = io.StringIO(), io.StringIO()
     png = tmp_path / "r.png"
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli_main(["requirements", "--f0-min", "1", "--f0-max", "3", "--n-f0", "2", "--ts-per-decade", "5", "--json",
-                         "--plot", str(png)])
+        code = cli_main(["requirements", "--f0-min", "1", "--f0-max", "3", "--n-f0", "2", "--ts-per-decade", "5",
+                         "--json", "--plot", str(png)])
     assert code == 0 and png.stat().st_size > 10_000
     d = json.loads(out.getvalue())
     f0s = [p["f0_hz"] for p in d["points"]]

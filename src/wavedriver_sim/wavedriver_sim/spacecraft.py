@@ -187,7 +187,8 @@ class LGSFormation:
         if max(abs(x), abs(y)) > c.box_half_width_m or abs(z) > c.range_box_half_width_m:
             self._burn()
         phi = math.exp(-step_ns / NS / c.pointing_corr_s)
-        self._e = phi * self._e + math.sqrt(1.0 - phi * phi) * c.pointing_jitter_rad * self._rng_point.standard_normal(2)
+        kick = math.sqrt(1.0 - phi * phi) * c.pointing_jitter_rad
+        self._e = phi * self._e + kick * self._rng_point.standard_normal(2)
         self._t_ns = t_end
         return self.state()
 
