@@ -11,6 +11,7 @@ import pytest
 
 from wavedriver_control import budget as b
 from wavedriver_sim.cli import main as cli_main
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError
 
 PAPER = b.BudgetParams()
@@ -21,7 +22,7 @@ def reference_grid(params: b.BudgetParams) -> np.ndarray:
 
     Returns the (gain x leak) WFE grid with NaN for excluded pairs.
     """
-    f = np.logspace(np.log10(1 / 600), np.log10(1 / params.ts / 2), 1000)
+    f = np.logspace(np.log10(BAND_MIN_HZ), np.log10(1 / params.ts / 2), 1000)
     low = f <= 5
     shape = (f**2 + params.f0**2) ** params.alpha
     psd = shape * params.wfe_in_pm**2 / np.trapezoid(shape[low], x=f[low])
@@ -72,7 +73,7 @@ def test_vectorised_grid_matches_pair_by_pair_reference_reading(params):
 
 def test_psd_normalisation_and_noise_level():
     f = b.frequencies(0.01)
-    assert f[0] == pytest.approx(1 / 600) and f[-1] == pytest.approx(50.0) and f.size == 1000
+    assert f[0] == pytest.approx(BAND_MIN_HZ) and f[-1] == pytest.approx(50.0) and f.size == 1000
     p = b.input_psd(f, 100.0, 2.0, -2.0)
     low = f <= 5
     assert np.trapezoid(p[low], x=f[low]) == pytest.approx(100.0**2)

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.mzwfs import MachZehnderWFS
@@ -145,7 +146,7 @@ def test_crb_floor_values_and_sensors_above_it(eac1_sensors):
     # 37 segment pistons contain the global piston, which no sensor sees: the pseudo-inverse drops it
     assert np.all(np.isfinite(var)) and np.all(var > 0)
     lim = ideal_limit(np.eye(4), 1e8, 500e-9, 0.1)
-    band = 2 * 0.1 * (5 - 1 / 600)
+    band = 2 * 0.1 * (5 - BAND_MIN_HZ)
     assert lim.per_mode == pytest.approx(500e-9 / (2 * np.pi) / np.sqrt(4e8) * np.sqrt(band))
     assert lim.total == pytest.approx(2 * lim.per_mode)
     assert lim.guyon_beta1_per_mode == pytest.approx(2 * lim.per_mode)

@@ -75,16 +75,17 @@ import math
 import numpy as np
 
 from wavedriver_sim.disturbances import psd_shape
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import require
 
-F_MIN_HZ = 1.0 / 600.0          # 1 / (10 minutes)
 N_FREQ = 1000
 NORM_F_MAX_HZ = 5.0             # input PSD normalised over f <= 5 Hz (Nyquist of the 10 Hz M1 loop)
-GAINS = np.linspace(0.01, 2.0, 20)
+GAINS = np.linspace(0.01, 2.0, 20)  # hwo1dGUI's gain x leak grid (also the time-domain optimiser's default)
 LEAKS = np.flip(1.0 - np.logspace(np.log10(1e-5), np.log10(0.99), 20))
+GAINS.flags.writeable = LEAKS.flags.writeable = False
 GAIN_MARGIN_MIN = 2.5
 PHASE_MARGIN_MIN_DEG = 45.0
-TS_MAX_S = 1.0 / (2.0 * F_MIN_HZ)   # Nyquist must stay above 1/(10 min)
+TS_MAX_S = 1.0 / (2.0 * BAND_MIN_HZ)   # Nyquist must stay above 1/(10 min)
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,7 @@ class BudgetParams:
 
 def frequencies(ts: float) -> np.ndarray:
     """The model's frequency grid (Hz): 1000 log-spaced points from 1/(10 min) to 1/(2 ts)."""
-    return np.logspace(np.log10(F_MIN_HZ), np.log10(1.0 / ts / 2.0), N_FREQ)
+    return np.logspace(np.log10(BAND_MIN_HZ), np.log10(1.0 / ts / 2.0), N_FREQ)
 
 
 def input_psd(f: np.ndarray, wfe_in_pm: float, f0: float, alpha: float) -> np.ndarray:

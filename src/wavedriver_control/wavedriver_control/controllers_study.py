@@ -29,11 +29,10 @@ from wavedriver_control.controllers import Controller
 from wavedriver_control.controllers.integrator import LeakyIntegrator, optimize_1d, optimize_time_domain
 from wavedriver_control.controllers.lqg import LQGController
 from wavedriver_control.loop_sim import LoopResult, LoopTiming, noise_rms_from_psd, simulate, zoh_average
+from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.disturbances import generate_modal_series
 from wavedriver_sim.errors import require
 
-SIGMA_10 = 10e-12
-F_MIN = 1.0 / 600.0
 
 
 @dataclass
@@ -95,16 +94,16 @@ def _summary(res: LoopResult, timing: LoopTiming) -> dict:
     if res.diverged:
         return {"diverged": True, "notes": res.notes, "residual_pm": None, "residual_total_pm": None,
                 "measurement_pm": None, "reaches_sigma10": False}
-    band = res.band_rms(F_MIN, timing.nyquist)
-    total = res.band_rms(F_MIN, 0.5 / timing.dt)
+    band = res.band_rms(BAND_MIN_HZ, timing.nyquist)
+    total = res.band_rms(BAND_MIN_HZ, 0.5 / timing.dt)
     from wavedriver_sim.psd import band_integral, one_sided_psd
 
     f, pm = one_sided_psd(res.measurements[res.settle_frames:], timing.frame_period, axis=0)
-    meas = np.sqrt(band_integral(f, pm, F_MIN, timing.nyquist))
+    meas = np.sqrt(band_integral(f, pm, BAND_MIN_HZ, timing.nyquist))
     r = float(np.sqrt(np.mean(band**2)))
     return {"diverged": False, "residual_pm": 1e12 * r, "residual_total_pm": 1e12 * float(np.sqrt(np.mean(total**2))),
             "residual_per_mode_pm": (1e12 * band).tolist(), "measurement_pm": 1e12 * float(np.sqrt(np.mean(meas**2))),
-            "reaches_sigma10": bool(r <= SIGMA_10)}
+            "reaches_sigma10": bool(r <= SIGMA_10_M)}
 
 
 def run_study(cfg: StudyConfig, out_dir=None) -> tuple[dict, dict]:
@@ -117,14 +116,14 @@ def run_study(cfg: StudyConfig, out_dir=None) -> tuple[dict, dict]:
     sigma_n = noise_rms_from_psd(noise_psd, cfg.frame_period)
     _progress(f"disturbances: {cfg.n_modes} modes x {cfg.n_frames} frames x 2 realisations; "
               f"noise {sigma_n * 1e12:.2f} pm per frame (mv={cfg.mv}, beta={cfg.beta})")
-    gen = dict(form="gui", f_min=F_MIN, f_max=5.0, rng=rng)
+    gen = dict(form="gui", f_min=BAND_MIN_HZ, f_max=5.0, rng=rng)
     d_train = generate_modal_series(cfg.n_modes, n_samples, timing.dt, cfg.wfe_in, cfg.f0, cfg.alpha, **gen)
     d_test = generate_modal_series(cfg.n_modes, n_samples, timing.dt, cfg.wfe_in, cfg.f0, cfg.alpha, **gen)
     noise_test = rng.standard_normal((cfg.n_frames, cfg.n_modes)) * sigma_n
     settle = 200
     report: dict = {"config": {**asdict(cfg), "nn_hidden": list(cfg.nn_hidden)},
                     "noise_rms_per_frame_pm": sigma_n * 1e12, "noise_psd_pm2_per_hz": noise_psd * 1e24,
-                    "sigma10_pm": SIGMA_10 * 1e12, "band_hz": [F_MIN, timing.nyquist], "controllers": {}}
+                    "sigma10_pm": SIGMA_10_PM, "band_hz": [BAND_MIN_HZ, timing.nyquist], "controllers": {}}
     curves: dict = {}
 
     def evaluate(name: str, ctrl: Controller, extra: dict) -> None:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require
 
 NS = 1_000_000_000  # nanoseconds per second
@@ -160,7 +161,7 @@ class LoopResult:
         f, p = one_sided_psd(self.settled_residual(), self.dt, axis=0)
         return (f, p.mean(axis=1)) if mean_over_modes else (f, p)
 
-    def band_rms(self, f_min: float = 1.0 / 600.0, f_max: float | None = None) -> np.ndarray:
+    def band_rms(self, f_min: float = BAND_MIN_HZ, f_max: float | None = None) -> np.ndarray:
         """Per-mode residual rms (m) integrated over [f_min, f_max] (default: up to the loop Nyquist)."""
         from wavedriver_sim.psd import band_integral
 

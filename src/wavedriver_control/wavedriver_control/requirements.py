@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from wavedriver_control.budget import BudgetParams, evaluate_grid
+from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.errors import require
 
 TS_MIN_S, TS_MAX_S = 1e-4, 1.0        # reference GUI slider range
@@ -72,7 +73,7 @@ def _bisect_log(ok, good: float, bad: float, rel_tol: float = REL_TOL) -> float:
     return good
 
 
-def requirement_point(base: BudgetParams, target_pm: float = 10.0, tau_search: float = 1.5e-3,
+def requirement_point(base: BudgetParams, target_pm: float = SIGMA_10_PM, tau_search: float = 1.5e-3,
                       ts_per_decade: int = 20) -> RequirementPoint:
     """Slowest Ts and then largest tau reaching ``target_pm`` for ``base`` (its ts and tau are ignored)."""
     def wfe(ts: float, tau: float) -> float:
@@ -128,7 +129,7 @@ class RequirementCurve:
 
 
 def requirements_curve(f0s, wfe_in_pm: float = 100.0, alpha: float = -2.0, mv: float = -15.0, beta: float = 0.5,
-                       target_pm: float = 10.0, tau_search: float = 1.5e-3, ts_per_decade: int = 20,
+                       target_pm: float = SIGMA_10_PM, tau_search: float = 1.5e-3, ts_per_decade: int = 20,
                        progress=None) -> RequirementCurve:
     """Requirement points for each f0 (Hz). ``progress(i, n)`` is called after each point if given."""
     f0s = np.atleast_1d(np.asarray(f0s, dtype=float))

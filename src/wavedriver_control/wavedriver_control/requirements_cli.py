@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from wavedriver_control.requirements import M1_LIMIT_TS_S, RequirementCurve, requirements_curve
+from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.errors import require
 
 F0_MARK_HZ = 2.0      # Potier et al. 2022 spectral break, marked as in the paper
@@ -22,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--f0-min", type=float, default=0.01, help="smallest f0, Hz (default 0.01)")
     parser.add_argument("--f0-max", type=float, default=10.0, help="largest f0, Hz (default 10)")
     parser.add_argument("--n-f0", type=int, default=16, help="number of log-spaced f0 values (default 16)")
-    parser.add_argument("--target", type=float, default=10.0, help="output WFE target, pm rms (default 10)")
+    parser.add_argument("--target", type=float, default=SIGMA_10_PM,
+                        help=f"output WFE target, pm rms (default sigma_10 = {SIGMA_10_PM:g})")
     parser.add_argument("--tau-search", type=float, default=1.5e-3,
                         help="latency used while searching the slowest Ts, s (default 1.5e-3, the paper's)")
     parser.add_argument("--ts-per-decade", type=int, default=20,

@@ -49,11 +49,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import fft, integrate
 
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require
 
 PSD_FORMS = ("gui", "knee")
 NORMALISATIONS = ("realisation", "expectation")
-TEN_MINUTES_HZ = 1.0 / 600.0  # lowest frequency of the paper's band, 1/(10 min)
 
 
 def _check_shape_params(f0, alpha, form: str) -> tuple[np.ndarray, np.ndarray]:
@@ -104,7 +104,7 @@ def _band_mask(f: np.ndarray, f_min: float, f_max: float) -> np.ndarray:
     return (f >= f_min - tol) & (f <= f_max + tol)
 
 
-def target_psd(f, wfe_rms, f0, alpha, *, form: str = "gui", f_min: float = TEN_MINUTES_HZ,
+def target_psd(f, wfe_rms, f0, alpha, *, form: str = "gui", f_min: float = BAND_MIN_HZ,
                f_max: float = 5.0) -> np.ndarray:
     """Continuous PSD (m^2/Hz) at ``f`` whose integral over [f_min, f_max] equals wfe_rms^2.
 
@@ -129,7 +129,7 @@ def target_psd(f, wfe_rms, f0, alpha, *, form: str = "gui", f_min: float = TEN_M
 
 
 def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, alpha, *,
-                          form: str = "gui", f_min: float = TEN_MINUTES_HZ,
+                          form: str = "gui", f_min: float = BAND_MIN_HZ,
                           f_max: float | None = None, rng: np.random.Generator,
                           normalise: str = "realisation") -> np.ndarray:
     """Gaussian modal time series (n_samples, n_modes) in m with a broken power-law PSD.

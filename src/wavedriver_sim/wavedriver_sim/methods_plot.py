@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim import psd as P
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import require
 
 PM = 1e12
@@ -27,7 +28,7 @@ class MethodsSummary:
 
 
 def plot_methods_figure(noiseless, noisy, dt: float, path, *, mode: int = 0,
-                        f_min: float = P.TEN_MINUTES_HZ, f_max: float | None = None) -> MethodsSummary:
+                        f_min: float = BAND_MIN_HZ, f_max: float | None = None) -> MethodsSummary:
     """Draw the methods figure for ``mode`` of (n_frames, n_modes) series to ``path`` (PNG)."""
     import matplotlib
     matplotlib.use("Agg")

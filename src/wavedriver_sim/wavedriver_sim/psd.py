@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require
 
-TEN_MINUTES_HZ = 1.0 / 600.0
+TEN_MINUTES_HZ = BAND_MIN_HZ  # the former name, still imported by bag_analysis
 
 
 def hann(n: int) -> np.ndarray:
@@ -58,7 +59,7 @@ def _band(f: np.ndarray, f_min: float, f_max: float) -> np.ndarray:
     return (f >= f_min - tol) & (f <= f_max + tol)
 
 
-def band_integral(f, psd, f_min: float = TEN_MINUTES_HZ, f_max: float | None = None):
+def band_integral(f, psd, f_min: float = BAND_MIN_HZ, f_max: float | None = None):
     """Trapezoidal integral of ``psd`` over f_min <= f <= f_max (variance, m^2).
 
     ``psd`` has frequency on axis 0 (1-D gives a float; (n_f, n_modes) gives an array).
@@ -99,7 +100,7 @@ class NoiseSigma:
     mean_psd: np.ndarray
 
 
-def noise_sigma(noisy, noiseless, dt: float, f_min: float = TEN_MINUTES_HZ,
+def noise_sigma(noisy, noiseless, dt: float, f_min: float = BAND_MIN_HZ,
                 f_max: float | None = None) -> NoiseSigma:
     """sigma_n from reconstructions with and without noise, each (n_frames, n_modes) in m.
 
@@ -120,7 +121,7 @@ def noise_sigma(noisy, noiseless, dt: float, f_min: float = TEN_MINUTES_HZ,
                       per_mode=np.sqrt(per_mode_var), f=f, mean_psd=mean_psd)
 
 
-def loglog_fit(f, psd, f_min: float = TEN_MINUTES_HZ, f_max: float | None = None) -> tuple[float, float]:
+def loglog_fit(f, psd, f_min: float = BAND_MIN_HZ, f_max: float | None = None) -> tuple[float, float]:
     """Least-squares line log10(psd) = slope * log10(f) + intercept over [f_min, f_max].
 
     Uses bins with f > 0 and psd > 0 only.  Returns (slope, intercept); the fitted PSD is

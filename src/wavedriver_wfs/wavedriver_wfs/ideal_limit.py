@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_sim.psd import TEN_MINUTES_HZ
+from wavedriver_sim.conventions import BAND_MIN_HZ
 
 
 def crb_mode_variance_rad2(mode_covariance: np.ndarray, photons: float) -> np.ndarray:
@@ -57,7 +57,7 @@ class IdealLimit:
 
 
 def ideal_limit(mode_covariance: np.ndarray, photons: float, wavelength: float, frame_time: float,
-                f_min: float = TEN_MINUTES_HZ, f_max: float | None = None) -> IdealLimit:
+                f_min: float = BAND_MIN_HZ, f_max: float | None = None) -> IdealLimit:
     """Band-integrated photon-noise floor (m rms) for ``photons`` per frame entering the pupil."""
     require(wavelength > 0 and frame_time > 0, "wavelength and frame_time must be > 0")
     nyquist = 0.5 / frame_time

@@ -22,7 +22,8 @@ import numpy as np
 from wavedriver_sim.disturbances import frame_average, generate_modal_series
 from wavedriver_sim.errors import require
 from wavedriver_sim.photometry import collecting_area, photons_per_frame
-from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, mode_average, noise_sigma, one_sided_psd
+from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_sim.psd import band_integral, mode_average, noise_sigma, one_sided_psd
 from wavedriver_wfs.ideal_limit import ideal_limit
 from wavedriver_wfs.sensor_base import SensorReconstructor, WavefrontSensor, image_response
 
@@ -46,7 +47,7 @@ class StudyConfig:
     seed: int = 0
     path: str = "optical"
     throughput: float = 0.1
-    f_min: float = TEN_MINUTES_HZ
+    f_min: float = BAND_MIN_HZ
 
     def __post_init__(self):
         require(self.path in PATHS, f"path must be one of {', '.join(PATHS)}; got {self.path!r}")
@@ -174,3 +175,15 @@ def run_noise_study(sensor: WavefrontSensor, mv: float, config: StudyConfig = St
     """One sigma_n point for a V = ``mv`` star (noise seeded from ``config.seed``)."""
     run = simulate_noiseless(sensor, config, progress)
     return noise_point(sensor, run, pupil_photons(sensor, mv, config), np.random.default_rng([config.seed, 1]))
+
+
+def fit_mv(mvs, sigma) -> tuple[float, float]:
+    """Least-squares line log10(sigma) = a + b mV through sigma (m) vs V magnitude; returns (a, b)."""
+    b, a = np.polyfit(np.asarray(mvs, dtype=float), np.log10(np.asarray(sigma, dtype=float)), 1)
+    return float(a), float(b)
+
+
+def mv_at(fit: tuple[float, float], sigma: float) -> float:
+    """V magnitude where the :func:`fit_mv` line reaches ``sigma`` (m)."""
+    a, b = fit
+    return float((np.log10(sigma) - a) / b)

@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from wavedriver_sim.conventions import SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.errors import require
 from wavedriver_wfs.noise_cli import ProgressBar
-from wavedriver_wfs.noise_study import PM, StudyConfig, noise_point, pupil_photons, simulate_noiseless
+from wavedriver_wfs.noise_study import PM, StudyConfig, fit_mv, mv_at, noise_point, pupil_photons, simulate_noiseless
 from wavedriver_wfs.pupils import DEFAULT_PIXELS_PER_PUPIL
 from wavedriver_wfs.sensor import make_sensor
 
-SIGMA_10 = 10e-12  # m
 PAPER_ONE_MODE_SIGMA = 129e-12  # m, methods figure
 CONFIGS = (("zwfs", "eac1"), ("pcwfs", "eac1"), ("mzwfs", "eac1"), ("zwfs", "eac3"))
 DEFAULT_AMPLITUDES = (2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 20.0, 24.0)
@@ -60,17 +60,6 @@ class LgsTradeConfig:
         return np.arange(self.mv_min, self.mv_max + 1e-9, self.mv_step)
 
 
-def _fit_mv(mvs: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
-    """Least-squares log10(sigma) = a + b mV; returns (a, b)."""
-    b, a = np.polyfit(mvs, np.log10(sigma), 1)
-    return float(a), float(b)
-
-
-def _mv_at(fit: tuple[float, float], sigma: float) -> float:
-    a, b = fit
-    return float((np.log10(sigma) - a) / b)
-
-
 def magnitude_sweep(config: LgsTradeConfig) -> dict:
     """Part 1: sigma_n vs mV for each configuration."""
     out = {}
@@ -95,13 +84,13 @@ def magnitude_sweep(config: LgsTradeConfig) -> dict:
             bar(i + 1, len(mvs))
         sig = np.array([p["sigma_n_pm"] for p in points]) * 1e-12
         tot = np.array([p["sigma_n_total_pm"] for p in points]) * 1e-12
-        fit, fit_tot = _fit_mv(mvs, sig), _fit_mv(mvs, tot)
+        fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
         out[f"{wfs}/{pupil}"] = {
             "wfs": wfs, "pupil": pupil, "n_modes": sensor.n_modes, "pixels_per_pupil": pix,
             "n_pixels": int(sensor.reference_image.size), "points": points,
             "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
-            "mv_at_sigma10": _mv_at(fit, SIGMA_10), "mv_at_sigma10_total": _mv_at(fit_tot, SIGMA_10),
-            "mv_at_129pm": _mv_at(fit, PAPER_ONE_MODE_SIGMA),
+            "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
+            "mv_at_129pm": mv_at(fit, PAPER_ONE_MODE_SIGMA),
             "images_wall_time_s": t_images, "subframes_per_s": config.frames * 10 / t_images, "psd": psd,
         }
         del run
@@ -179,7 +168,7 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
     mv = np.array([p["mv"] for p in first["points"]])
     ax.semilogy(mv, [p["ideal_limit_pm"] for p in first["points"]], "k--", label="ideal sensor (Cramer-Rao)")
     ax.semilogy(mv, [p["guyon_beta1_pm"] for p in first["points"]], "k:", label="Guyon beta=1 (1/N rad^2)")
-    ax.axhline(10.0, color="r", lw=1, label="sigma_10 = 10 pm")
+    ax.axhline(SIGMA_10_PM, color="r", lw=1, label=f"sigma_10 = {SIGMA_10_PM:g} pm")
     ax.set_xlabel("guide star V magnitude")
     ax.set_ylabel("sigma_n per segment mode (pm rms, 1/600 Hz - 5 Hz)")
     ax.set_title("LGS WFS photon-noise limit, segment modes")
@@ -238,7 +227,7 @@ def run_study(config: LgsTradeConfig, out_dir: Path) -> dict:
     files = _plots(out_dir, sweep, scan, panels)
     summary = {
         "frames": config.frames, "subframes": 10, "path": config.path, "seed": config.seed,
-        "sigma_10_pm": SIGMA_10 * PM, "magnitude_sweep": sweep, "low_order_check": low, "chop_scan": scan,
+        "sigma_10_pm": SIGMA_10_PM, "magnitude_sweep": sweep, "low_order_check": low, "chop_scan": scan,
         "pngs": files, "wall_time_s": time.monotonic() - t0,
     }
     tmp = out_dir / "trade_lgs_wfs.json.tmp"

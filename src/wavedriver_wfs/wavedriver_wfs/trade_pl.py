@@ -33,7 +33,7 @@ import numpy as np
 import scipy.fft
 
 from wavedriver_sim.errors import require
-from wavedriver_sim.psd import TEN_MINUTES_HZ
+from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_wfs.lantern import make_sensor as make_lantern
 from wavedriver_wfs.lantern.geometry import (PAPER_WAVELENGTHS, LanternGeometry, format_single_mode_table,
                                              single_mode_cutoff_wavelength, single_mode_table)
@@ -41,11 +41,10 @@ from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir
 from wavedriver_wfs.noise_cli import ProgressBar
-from wavedriver_wfs.noise_study import PM, StudyConfig, noise_point, pupil_photons, simulate_noiseless
+from wavedriver_wfs.noise_study import PM, StudyConfig, fit_mv, mv_at, noise_point, pupil_photons, simulate_noiseless
 from wavedriver_wfs.sensor import make_sensor
 from wavedriver_wfs.sensor_base import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor
 
-SIGMA_10 = 10e-12  # m
 PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_mv3_pm": 8.0,
          "zwfs_sigma_n_mv3_pm": 22.0, "achromatic_sigma_n_mv9_pm": 108.0, "nonlinearity_rmse_pm": 0.032,
          "loop_f10_hz": 0.04, "loop_frame_rate_hz": 0.08, "loop_bandwidth_hz": 0.008, "f_number": 5.656}
@@ -104,17 +103,7 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _fit_mv(mvs, sigma) -> tuple[float, float]:
-    b, a = np.polyfit(np.asarray(mvs), np.log10(np.asarray(sigma)), 1)
-    return float(a), float(b)
-
-
-def _mv_at(fit, sigma: float) -> float:
-    a, b = fit
-    return float((np.log10(sigma) - a) / b)
-
-
-def integrated_noise_limit(f: np.ndarray, psd: np.ndarray, target: float, f_min: float = TEN_MINUTES_HZ) -> float:
+def integrated_noise_limit(f: np.ndarray, psd: np.ndarray, target: float, f_min: float = BAND_MIN_HZ) -> float:
     """Highest frequency (Hz) up to which the integral of ``psd`` from f_min stays <= target**2 (trapezoid)."""
     sel = f >= f_min
     f, psd = f[sel], psd[sel]
@@ -192,10 +181,10 @@ def magnitude_sweep(config: PlTradeConfig, sensors: dict) -> tuple[dict, dict]:
             points.append({"mv": float(mv), **pt.summary(), "per_mode_pm": (pt.per_mode * PM).tolist()})
         sig = np.array([p["sigma_n_pm"] for p in points]) / PM
         tot = np.array([p["sigma_n_total_pm"] for p in points]) / PM
-        fit, fit_tot = _fit_mv(mvs, sig), _fit_mv(mvs, tot)
+        fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
         out[name] = {"n_pixels": int(sensor.reference_image.size), "throughput": float(sensor.reference_image.sum()),
                      "points": points, "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
-                     "mv_at_sigma10": _mv_at(fit, SIGMA_10), "mv_at_sigma10_total": _mv_at(fit_tot, SIGMA_10),
+                     "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
                      "sigma_n_at_mv3_pm": 10 ** (fit[0] + fit[1] * 3.0) * PM,
                      "nonlinearity_rmse_pm": points[0]["linearity_error_pm"],
                      "wall_time_s": time.monotonic() - t0}
@@ -210,8 +199,8 @@ def loop_rate(mv: float, seed: int, sensor, run) -> dict:
     config = run.config
     pt = noise_point(sensor, run, pupil_photons(sensor, mv, config), np.random.default_rng([seed, 4]))
     nyquist = 0.5 / config.frame_time
-    f10 = integrated_noise_limit(pt.f, pt.noise_psd, SIGMA_10, config.f_min)
-    flat_f10 = (SIGMA_10 / pt.sigma_n) ** 2 * nyquist  # paper's flat-PSD scaling
+    f10 = integrated_noise_limit(pt.f, pt.noise_psd, SIGMA_10_M, config.f_min)
+    flat_f10 = (SIGMA_10_M / pt.sigma_n) ** 2 * nyquist  # paper's flat-PSD scaling
     frame_rate = 2 * f10
     return {"sensor": sensor.name, "mv": mv, "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
             "sigma_n_total_pm": pt.sigma_n_total * PM, "nyquist_hz": nyquist,
@@ -269,7 +258,7 @@ def sweep_figure(sweep: dict, loop: dict, scan: dict, sens: dict, path: Path) ->
         mv = [p["mv"] for p in res["points"]]
         ax[0].semilogy(mv, [p["sigma_n_pm"] for p in res["points"]], "o-",
                        label=f"{name}: sigma_10 at mV = {res['mv_at_sigma10']:.2f}")
-    ax[0].axhline(SIGMA_10 * PM, color="k", ls="--", label="sigma_10 = 10 pm")
+    ax[0].axhline(SIGMA_10_PM, color="k", ls="--", label="sigma_10 = 10 pm")
     ax[0].plot([loop["mv"]], [loop["sigma_n_to_nyquist_pm"]], "k*", ms=10,
                label=f"{loop['sensor']} mV={loop['mv']:g}: {loop['sigma_n_to_nyquist_pm']:.0f} pm")
     ax[0].set_xlabel("V magnitude")
@@ -288,7 +277,7 @@ def sweep_figure(sweep: dict, loop: dict, scan: dict, sens: dict, path: Path) ->
     for name in ("pl-achromatic", "pl-dispersed"):
         ax[2].semilogy(sens["f_numbers"], [np.nan if r["sigma_n_pm"] is None else r["sigma_n_pm"] for r in sens[name]],
                        "o-", label=f"{name} (gaps: a mode below the SVD cutoff)")
-    ax[2].axhline(SIGMA_10 * PM, color="k", ls="--", label="sigma_10")
+    ax[2].axhline(SIGMA_10_PM, color="k", ls="--", label="sigma_10")
     ax[2].axvline(5.656, color="gray", ls=":")
     ax[2].set_xlabel("injection f-number")
     ax[2].set_ylabel(f"linearised sigma_n at mV = {sens['mv']:g} [pm]")
@@ -309,8 +298,8 @@ def run_study(config: PlTradeConfig, out: Path) -> dict:
     _log(format_single_mode_table(geometry))
     for wl in PAPER_WAVELENGTHS:
         _log(f"  multimode end at {wl * 1e9:.2f} nm: V = {geometry.multimode_v_number(wl):.2f}")
-    _log(f"trade pl: transfer matrices cached in {cache}; BPM grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, "
-         f"step {numerics.step * 1e6:g} um")
+    _log(f"trade pl: transfer matrices cached in {cache}; BPM grid {numerics.grid_size}^2 x "
+         f"{numerics.pixel * 1e6:g} um, step {numerics.step * 1e6:g} um")
     t0 = time.monotonic()
     lanterns = {name: make_lantern(name, numerics=numerics, cache_dir=cache, progress=True, f_number=config.f_number)
                 for name in ("pl-dispersed", "pl-achromatic")}
@@ -339,8 +328,10 @@ def run_study(config: PlTradeConfig, out: Path) -> dict:
     images = image_figure(config.image_mv, config.seed, sensors, runs, out / "trade_pl_images.png")
     sweep_figure(sweep, loop, checks["f_number_scan"], checks["sensitivity_scan"], out / "trade_pl_sigma_n.png")
     result = {
-        "geometry": geometry.as_dict(), "bpm_numerics": dataclasses.asdict(numerics), "frames": config.frames, "path": config.path,
-        "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil, "sim_pixels_per_pupil": config.zwfs_sim_pixels,
+        "geometry": geometry.as_dict(), "bpm_numerics": dataclasses.asdict(numerics), "frames": config.frames,
+        "path": config.path,
+        "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
+                 "sim_pixels_per_pupil": config.zwfs_sim_pixels,
                  "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape)},
         "f_number": config.f_number, "most_sensitive_f_numbers": best,
         "lantern": checks, "sweep": sweep, "loop_rate": loop, "loop_rate_optimal_f": loop_opt, "images_mv3": images,

@@ -21,8 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wavedriver_control.budget import GAIN_MARGIN_MIN, GAINS, LEAKS, PHASE_MARGIN_MIN_DEG
 from wavedriver_control.controllers import Controller, per_mode
 from wavedriver_control.loop_sim import LoopTiming, simulate
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require
 
 
@@ -94,16 +96,6 @@ def max_stable_gain(timing: LoopTiming, leak: float = 1.0) -> float:
 
 
 # --------------------------------------------------------------------------- optimisation
-def budget_gain_grid() -> np.ndarray:
-    """The 1D budget's (hwo1dGUI) gain grid linspace(0.01, 2, 20)."""
-    return np.linspace(0.01, 2.0, 20)
-
-
-def budget_leak_grid() -> np.ndarray:
-    """The 1D budget's leak grid flip(1 - logspace(log10(1e-5), log10(0.99), 20))."""
-    return np.flip(1.0 - np.logspace(np.log10(1e-5), np.log10(0.99), 20))
-
-
 @dataclass
 class IntegratorOptimum:
     """Best (gain, leak) per mode and the bookkeeping of refused candidates."""
@@ -140,7 +132,7 @@ def time_domain_cost(
     timing: LoopTiming,
     noise: np.ndarray,
     *,
-    f_min: float = 1.0 / 600.0,
+    f_min: float = BAND_MIN_HZ,
     f_max: float | None = None,
     settle_frames: int = 100,
     chunk: int = 64,
@@ -174,10 +166,10 @@ def optimize_time_domain(
     noise: np.ndarray | None = None,
     gains: np.ndarray | None = None,
     leaks: np.ndarray | None = None,
-    min_gain_margin: float = 2.5,
-    min_phase_margin_deg: float = 45.0,
+    min_gain_margin: float = GAIN_MARGIN_MIN,
+    min_phase_margin_deg: float = PHASE_MARGIN_MIN_DEG,
     refine: bool = True,
-    f_min: float = 1.0 / 600.0,
+    f_min: float = BAND_MIN_HZ,
     f_max: float | None = None,
     settle_frames: int = 100,
 ) -> IntegratorOptimum:
@@ -194,8 +186,8 @@ def optimize_time_domain(
     if noise is None:
         sigma = np.broadcast_to(np.asarray(noise_rms, dtype=float), (d.shape[1],))
         noise = (rng.standard_normal((n_frames, d.shape[1])) * sigma) if np.any(sigma > 0) else np.zeros((n_frames, d.shape[1]))
-    gains = budget_gain_grid() if gains is None else np.asarray(gains, dtype=float)
-    leaks = budget_leak_grid() if leaks is None else np.asarray(leaks, dtype=float)
+    gains = GAINS if gains is None else np.asarray(gains, dtype=float)
+    leaks = LEAKS if leaks is None else np.asarray(leaks, dtype=float)
     cand, refused = _admissible(gains, leaks, timing, min_gain_margin, min_phase_margin_deg)
     if len(cand) == 0:
         raise InputError(
