@@ -32,6 +32,7 @@ setup(
             "launch = wavedriver_sim.launcher",
             "analyze = wavedriver_sim.bag_analysis_cli",
             "sweep = wavedriver_sim.sweep_cli",
+            "play = wavedriver_sim.play_cli",
         ],
     },
 )

@@ -205,33 +205,40 @@ class StreamedMcap:
     """The complete records of an MCAP file that has no footer or index (writer killed), read in
     file order with the mcap library's StreamReader; a record cut by the end of the file (a chunk
     being written) and everything after it is left out.  ``end``: byte offset past the last
-    complete record.  Offers the subset of the rosbags Reader interface used here."""
+    complete record; ``schemas``/``channels``: mcap records by id; ``start_ns``/``end_ns``: span
+    of the messages' log times.  Offers the subset of the rosbags Reader interface used here."""
 
     def __init__(self, path: Path):
         self.path = path
         self.end = 0
+        self.schemas: dict = {}
+        self.channels: dict = {}
+        self.start_ns, self.end_ns = 2**63 - 1, 0
         conns: dict[int, _Conn] = {}
         for record in self._records():
             kind = type(record).__name__
-            if kind == "Channel":
-                conns[record.id] = _Conn(record.id, record.topic, self._schemas.get(record.schema_id, ""))
+            if kind == "Schema":
+                self.schemas[record.id] = record
+            elif kind == "Channel":
+                self.channels[record.id] = record
+                schema = self.schemas.get(record.schema_id)
+                conns[record.id] = _Conn(record.id, record.topic, schema.name if schema else "")
             elif kind == "Message" and record.channel_id in conns:
                 conns[record.channel_id].msgcount += 1
+                self.start_ns = min(self.start_ns, record.log_time)
+                self.end_ns = max(self.end_ns, record.log_time)
         self.connections = list(conns.values())
 
     def _records(self):
-        """Every complete record (chunks opened); sets self.end and self._schemas (id -> name)."""
+        """Every complete record, chunks opened; sets self.end."""
         from mcap.exceptions import McapError
         from mcap.stream_reader import StreamReader
 
-        self._schemas: dict[int, str] = {}
         with self.path.open("rb") as f:
             source = _WholeReads(f)
             reader = StreamReader(source, record_size_limit=self.path.stat().st_size)
             try:
                 for record in reader.records:
-                    if type(record).__name__ == "Schema":
-                        self._schemas[record.id] = record.name
                     self.end = source.pos
                     yield record
             except (EOFError, McapError, struct.error):
@@ -245,6 +252,124 @@ class StreamedMcap:
 
     def close(self) -> None:
         pass
+
+
+# ---- playback: a bag as its MCAP channels describe it, messages in log-time order ----------
+
+REORDER_WINDOW = 20_000  # messages held to restore log-time order when a bag has no index
+
+
+@dataclass(frozen=True)
+class BagTopic:
+    """A topic of a bag as its MCAP channel describes it.
+
+    schema: the schema text (``ros2msg``: the .msg text with its dependencies appended);
+    offered_qos: the recorded ``offered_qos_profiles`` (dicts as rosbag2 writes them; [] if none);
+    count: messages on the topic.
+    """
+
+    name: str
+    msgtype: str
+    schema_encoding: str
+    schema: str
+    offered_qos: list
+    type_hash: str
+    count: int
+
+
+def _qos_profiles(text: str | None, topic: str, notes: list[str]) -> list:
+    if not text:
+        return []
+    from ruamel.yaml import YAML
+
+    try:
+        profiles = YAML(typ="safe").load(text)
+    except Exception as exc:  # noqa: BLE001 - any YAML failure: play with default QoS, say so
+        notes.append(f"{topic}: offered_qos_profiles unreadable ({_describe(exc)}); default QoS used")
+        return []
+    return [p for p in profiles if isinstance(p, dict)] if isinstance(profiles, list) else []
+
+
+class McapBag:
+    """A rosbag2 MCAP bag read with the mcap library (for playback and live views).
+
+    ``topics``: name -> :class:`BagTopic`; ``start_ns``/``end_ns``: log-time span.
+    :meth:`messages` yields (topic, log time ns, CDR bytes) in log-time order.  A file without
+    footer (writer killed) is read as far as its complete records go, the loss noted in ``notes``.
+    BagError, naming the file, for a missing or unreadable bag.
+    """
+
+    def __init__(self, path: str | Path, notes: list[str]):
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        self.notes = notes
+        target = _storage_target(Path(path), notes)
+        files = [target] if target.suffix == ".mcap" else sorted(target.glob("*.mcap"))
+        if not files:
+            raise BagError(f"bag {path} has a metadata.yaml but no .mcap file")
+        self.file = files[0]
+        self._streamed: StreamedMcap | None = None
+        try:
+            with self.file.open("rb") as f:
+                summary = make_reader(f).get_summary()
+        except (McapError, struct.error, EOFError, OSError) as exc:
+            with self.file.open("rb") as f:
+                if f.read(8) != b"\x89MCAP0\r\n":
+                    raise BagError(f"cannot open bag {path}: {self.file.name} is not an MCAP file "
+                                   f"({_describe(exc)})") from None
+            summary = None
+        if summary is None:
+            self._streamed = streamed = StreamedMcap(self.file)
+            total = sum(c.msgcount for c in streamed.connections)
+            if not total:
+                raise BagError(f"cannot open bag {path}: {self.file.name} is truncated (its writer did not "
+                               "close it) and holds no complete message")
+            notes.append(f"{self.file.name} is truncated (its writer did not close it): recovered {total} "
+                         f"messages from the complete records up to byte {streamed.end} of "
+                         f"{self.file.stat().st_size}; the rest is lost")
+            schemas, channels = streamed.schemas, streamed.channels
+            counts = {c.id: c.msgcount for c in streamed.connections}
+            self.start_ns, self.end_ns = streamed.start_ns, streamed.end_ns
+        else:
+            schemas, channels = summary.schemas, summary.channels
+            stats = summary.statistics
+            counts = dict(stats.channel_message_counts) if stats else {}
+            self.start_ns = stats.message_start_time if stats else 0
+            self.end_ns = stats.message_end_time if stats else 0
+        self.topics: dict[str, BagTopic] = {}
+        for cid, channel in channels.items():
+            schema = schemas.get(channel.schema_id)
+            self.topics[channel.topic] = BagTopic(
+                name=channel.topic, msgtype=schema.name if schema else "",
+                schema_encoding=schema.encoding if schema else "",
+                schema=schema.data.decode(errors="replace") if schema else "",
+                offered_qos=_qos_profiles(channel.metadata.get("offered_qos_profiles"), channel.topic, notes),
+                type_hash=channel.metadata.get("topic_type_hash", ""), count=int(counts.get(cid, 0)))
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+        """(topic, log time ns, CDR bytes) of ``topics`` (all if None), in log-time order."""
+        wanted = set(self.topics) if topics is None else set(topics)
+        if self._streamed is None:
+            from mcap.reader import make_reader
+
+            with self.file.open("rb") as f:
+                for _, channel, msg in make_reader(f).iter_messages(topics=sorted(wanted), log_time_order=True):
+                    yield channel.topic, msg.log_time, msg.data
+            return
+        import heapq
+
+        heap: list = []
+        names = {c.id: c.topic for c in self._streamed.connections if c.topic in wanted}
+        for i, (conn, t, data) in enumerate(self._streamed.messages()):
+            if conn.id in names:
+                heapq.heappush(heap, (t, i, names[conn.id], data))
+                if len(heap) > REORDER_WINDOW:
+                    t0, _, topic, d = heapq.heappop(heap)
+                    yield topic, t0, d
+        while heap:
+            t0, _, topic, d = heapq.heappop(heap)
+            yield topic, t0, d
 
 
 def _messages(reader, topics: Iterable[str] | None, notes: list[str] | None):

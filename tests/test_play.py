@@ -1,0 +1,192 @@
+"""``wavedriver play``: a plain rclpy subscriber on sim time receives a bag's messages in order on
+the bag's clock; recorded QoS (a latched topic reaches a late transient-local subscriber); bad
+and truncated bags."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("wavedriver_msgs.msg")
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+
+from wavedriver_sim.bag_writer import BagWriter  # noqa: E402
+from wavedriver_sim.play import Pacer, QosSpec, namespaced  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DOMAIN_ID = 231  # this file's own (Fast DDS refuses ids above 232)
+FRAME_NS = 10_000_000
+N = 150  # 1.5 s of bag time
+LOCKSTEP = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+LISTENER = textwrap.dedent("""
+    import json, sys, time
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from wavedriver_msgs.msg import ModalCoefficients
+
+    ns, n = sys.argv[1], int(sys.argv[2])
+    rclpy.init()
+    remap = ["--ros-args", "-r", f"/clock:=/{ns}/clock"] if ns else None
+    node = rclpy.create_node("listener", cli_args=remap,
+                             parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    got, scenario = [], []
+    def on_residual(m):
+        got.append((m.frame, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                    node.get_clock().now().nanoseconds))
+    prefix = f"/{ns}" if ns else ""
+    node.create_subscription(ModalCoefficients, prefix + "/telescope/residual", on_residual,
+                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(String, prefix + "/wavedriver/scenario", lambda m: scenario.append(m.data),
+                             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    print("ready", flush=True)
+    deadline = time.monotonic() + 40
+    while len(got) < n and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    end = time.monotonic() + 1.0  # let the last /clock ticks arrive
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print(json.dumps({"got": got, "scenario": scenario, "clock_end": node.get_clock().now().nanoseconds}))
+""")
+
+
+def _bag(path: Path, n: int = N, **kwargs) -> Path:
+    """Residual frames 0..n-1 stamped (k+1) frames, the scenario (latched) at 0, and a recorded /clock."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+    from wavedriver_msgs.msg import ModalCoefficients
+
+    with BagWriter(path, **kwargs) as w:
+        res = w.add_connection("/telescope/residual", "wavedriver_msgs/msg/ModalCoefficients",
+                               offered_qos_profiles=[LOCKSTEP])
+        scn = w.add_connection("/wavedriver/scenario", "std_msgs/msg/String", offered_qos_profiles=[LATCHED])
+        clk = w.add_connection("/clock", "rosgraph_msgs/msg/Clock", offered_qos_profiles=[LOCKSTEP])
+        w.write(scn, 0, serialize_message(String(data='{"seed": 5}')))
+        for k in range(n):
+            t = (k + 1) * FRAME_NS
+            m = ModalCoefficients(frame=k, basis="b", coefficients=[k * 1e-12, 1e-12])
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 1_000_000_000)
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = divmod(t, 1_000_000_000)
+            w.write(clk, t, serialize_message(c))
+            w.write(res, t, serialize_message(m))
+    return path
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+            "PYTHONUNBUFFERED": "1"}
+
+
+def _play(*args, env=None, timeout=60) -> subprocess.CompletedProcess:
+    return subprocess.run([str(ROOT / "wavedriver"), "play", *map(str, args)], env=env or _env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _listen_while_playing(bag: Path, namespace: str, *play_args) -> tuple[dict, subprocess.CompletedProcess]:
+    env = _env()
+    listener = subprocess.Popen([sys.executable, "-c", LISTENER, namespace, str(N)], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert listener.stdout.readline().strip() == "ready"
+        played = _play(bag, "--wait-for", "/telescope/residual", "/wavedriver/scenario", "/clock", *play_args,
+                       env=env)
+        out, err = listener.communicate(timeout=60)
+    finally:
+        listener.kill()
+    assert played.returncode == 0, played.stderr
+    return json.loads(out.strip().splitlines()[-1]), played
+
+
+@pytest.mark.parametrize("namespace", ["", "run1"])
+def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namespace):
+    bag = _bag(tmp_path / "bag")
+    args = ("--namespace", namespace) if namespace else ()
+    seen, played = _listen_while_playing(bag, namespace, *args)
+    frames = [f for f, _, _ in seen["got"]]
+    assert frames == list(range(N))  # all of them, in order
+    assert seen["scenario"] == ['{"seed": 5}']  # latched: recorded transient-local QoS
+    assert seen["clock_end"] == N * FRAME_NS  # the node's clock ends at the bag's last time
+    clocks = [c for _, _, c in seen["got"]]
+    assert clocks == sorted(clocks)  # the subscriber's clock only moves forward
+    late = [(f, s, c) for f, s, c in seen["got"] if not s - 0.3e9 <= c <= s]
+    assert len(late) <= N // 10, late[:5]  # on receipt the clock has reached (nearly) the message's time
+    assert f"played {N + 1} messages on 2 topics" in played.stdout  # recorded /clock not replayed
+
+
+def test_truncated_bag_plays_as_far_as_it_goes(tmp_path):
+    from wavedriver_sim import bag_io
+
+    bag = _bag(tmp_path / "cut", n=3000, chunk_size=16 * 1024)
+    (bag / "metadata.yaml").unlink()
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    recovered = [m for m in bag_io.iter_raw(bag, notes=[]) if m[0] != "/clock"]
+    result = _play(bag, "--rate", "0", "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["messages"] == len(recovered) > 0
+    assert any("truncated" in n and "the rest is lost" in n for n in summary["notes"])
+    assert "truncated" in result.stderr
+
+
+@pytest.mark.parametrize("damage", ["missing", "garbage", "topic", "rate"])
+def test_bad_input_exits_2_naming_it(tmp_path, damage):
+    bag = tmp_path / "bad"
+    args: list = [bag]
+    expect = str(bag)
+    if damage == "garbage":
+        bag.mkdir()
+        (bag / "bad_0.mcap").write_bytes(b"this is no bag" * 20)
+        expect = "bad_0.mcap is not an MCAP file"
+    elif damage == "topic":
+        _bag(bag, n=3)
+        args += ["--topics", "/nope"]
+        expect = "/nope not in bag"
+    elif damage == "rate":
+        _bag(bag, n=3)
+        args += ["--rate", "-1"]
+        expect = "--rate -1 must be >= 0"
+    result = _play(*args)
+    assert result.returncode == 2 and expect in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_pacer_scales_log_times_by_the_rate():
+    now = [100.0]
+    slept: list[float] = []
+
+    def sleep(s):
+        slept.append(s)
+        now[0] += s
+
+    pacer = Pacer(2.0, sleep=sleep, clock=lambda: now[0])
+    for t in (5 * 10**9, 6 * 10**9, 6 * 10**9, 9 * 10**9):
+        pacer.wait(t)
+    assert slept == [0.5, 1.5]  # 1 s and 3 s of bag time at 2x
+    fast = Pacer(0.0, sleep=sleep, clock=lambda: now[0])
+    fast.wait(0)
+    fast.wait(10**12)
+    assert slept == [0.5, 1.5]
+
+
+def test_recorded_qos_and_namespace_mapping():
+    assert QosSpec.from_recorded([{"history": "keep_all", "depth": 0, "reliability": "reliable",
+                                   "durability": "transient_local"}]) == QosSpec("keep_all", 10, "reliable",
+                                                                                 "transient_local")
+    assert QosSpec.from_recorded([{"history": "unknown", "depth": 0, "reliability": "unknown",
+                                   "durability": "unknown"}]) == QosSpec()
+    assert namespaced("/clock", "/a/b/") == "/a/b/clock" and namespaced("/x", "") == "/x"
