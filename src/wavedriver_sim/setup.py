@@ -15,7 +15,8 @@ setup(
         ("share/" + PACKAGE + "/config", sorted(glob("config/*"))),
     ],
     package_data={PACKAGE: ["py.typed"]},
-    install_requires=["setuptools"],
+    # pip-only dependencies (the rest are rosdep keys in package.xml)
+    install_requires=["setuptools", "rosbags", "mcap", "zstandard", "foxglove-sdk", "dask"],
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
@@ -26,6 +27,7 @@ setup(
             "telescope = wavedriver_sim.nodes.telescope:main",
             "lgs_spacecraft = wavedriver_sim.nodes.lgs_spacecraft:main",
             "recorder = wavedriver_sim.nodes.recorder:main",
+            "foxglove_bridge = wavedriver_sim.nodes.foxglove_bridge:main",
             "wavedriver = wavedriver_sim.cli:main",
         ],
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
