@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 
+from wavedriver_control import requirements_e2e
 from wavedriver_control.requirements import M1_LIMIT_TS_S, RequirementCurve, requirements_curve
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.errors import require
@@ -31,9 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frame-period candidates per decade, 1e-4 to 1 s (default 20)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--plot", metavar="FILE.png", help="write the limits figure to FILE.png")
+    requirements_e2e.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.end_to_end:
+        return requirements_e2e.run(args)
     require(0 < args.f0_min <= args.f0_max, f"--f0-min/--f0-max must satisfy 0 < min <= max, got "
             f"{args.f0_min!r}, {args.f0_max!r}")
     require(1 <= args.n_f0 <= 500, f"--n-f0 must be in [1, 500], got {args.n_f0!r}")

@@ -10,6 +10,7 @@ errors are in the table), 2 on bad input (nothing run).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -18,11 +19,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from wavedriver_sim.bag_analysis import SIGMA_10_M
+from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
-from wavedriver_sim.graph import tables  # the node parameter tables (the one place this module names them)
 from wavedriver_sim.launcher import resolve_scenario
+from wavedriver_sim.graph import tables  # the node parameter tables (the one place this module names them)
 from wavedriver_sim.scenario import load_scenario
 from wavedriver_sim.sweep import (
     Axis,
@@ -37,8 +38,6 @@ from wavedriver_sim.sweep import (
     run_point,
     science_loop,
 )
-
-SIGMA_10_PM = SIGMA_10_M * 1e12
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,8 +82,12 @@ def job_for(scenario: Path, params: dict[str, Any], overrides: Sequence[str], du
 
 
 def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, scheduler: str | None = None,
-          progress: bool = True) -> dict:
-    """Run the jobs not in the cache; return the results document (points in grid order)."""
+          progress: bool = True, client: Any = None) -> dict:
+    """Run the jobs not in the cache; return the results document (points in grid order).
+
+    ``client``: an open dask client to use (else one is opened from ``workers``/``scheduler``,
+    only if some point is not cached).
+    """
     records: list[dict | None] = [None] * len(jobs)
     todo = []
     for i, job in enumerate(jobs):
@@ -96,9 +99,9 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
     engine = {"scheduler": None, "workers": 0}
     try:
         if todo:
-            with open_client(workers, scheduler) as client:
-                engine = engine_info(client).to_json_dict()
-                for j, record in run_points(client, run_point, [jobs[i] for i in todo], description="sweep",
+            with contextlib.nullcontext(client) if client is not None else open_client(workers, scheduler) as cl:
+                engine = engine_info(cl).to_json_dict()
+                for j, record in run_points(cl, run_point, [jobs[i] for i in todo], description="sweep",
                                             already_done=len(jobs) - len(todo), progress=progress):
                     if record["key"] != jobs[todo[j]].key:
                         record["note"] = "sources changed while the sweep ran: cached under the code that ran"
