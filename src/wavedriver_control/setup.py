@@ -11,7 +11,9 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     package_data={PACKAGE: ["py.typed"]},
-    install_requires=["setuptools"],
+    # pip-only dependencies (the rest are rosdep keys in package.xml); torch for the NN controller
+    install_requires=["setuptools", "control"],
+    extras_require={"nn": ["torch"]},
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",

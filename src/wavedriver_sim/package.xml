@@ -7,12 +7,24 @@
   <maintainer email="wavedriver-dev@example.org">WaveDriver developers</maintainer>
   <license>Apache-2.0</license>
 
-  <depend>rclpy</depend>
+  <!-- rclpy.experimental.EventsExecutor: in Jazzy from rclpy 7.1.4 (backport ros2/rclpy#1435) -->
+  <depend version_gte="7.1.4">rclpy</depend>
   <depend>std_msgs</depend>
+  <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>lifecycle_msgs</depend>
   <depend>wavedriver_msgs</depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- pip-only (no system package; setup.py install_requires): rosbags, mcap, zstandard, foxglove-sdk,
+       dask, distributed.  rosbags also has the rosdep pip key below. -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

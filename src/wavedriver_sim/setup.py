@@ -16,7 +16,7 @@ setup(
     ],
     package_data={PACKAGE: ["py.typed"]},
     # pip-only dependencies (the rest are rosdep keys in package.xml)
-    install_requires=["setuptools", "rosbags", "mcap", "zstandard", "foxglove-sdk", "dask"],
+    install_requires=["setuptools", "rosbags", "mcap", "zstandard", "foxglove-sdk", "dask", "distributed"],
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",

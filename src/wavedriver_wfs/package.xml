@@ -7,12 +7,16 @@
   <maintainer email="wavedriver-dev@example.org">WaveDriver developers</maintainer>
   <license>Apache-2.0</license>
 
-  <depend>rclpy</depend>
+  <!-- rclpy.experimental.EventsExecutor: in Jazzy from rclpy 7.1.4 (backport ros2/rclpy#1435) -->
+  <depend version_gte="7.1.4">rclpy</depend>
   <depend>sensor_msgs</depend>
+  <depend>lifecycle_msgs</depend>
   <depend>wavedriver_msgs</depend>
   <depend>wavedriver_sim</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- pip-only (no rosdep key; setup.py install_requires): hcipy -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -11,7 +11,8 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     package_data={PACKAGE: ["py.typed"]},
-    install_requires=["setuptools"],
+    # pip-only dependencies (the rest are rosdep keys in package.xml)
+    install_requires=["setuptools", "hcipy"],
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",

@@ -12,65 +12,17 @@ the internal history; ``state`` is a dict of numpy arrays for inspection.  The R
 loop nodes drive these objects frame by frame, and
 :mod:`wavedriver_control.loop_sim` drives them in a vectorised time-domain loop.
 
-``make_controller(kind, n_modes, **params)`` builds one: ``"integrator"``
+The interface is :class:`~.base.Controller`; ``make_controller(kind, n_modes, **params)`` builds one: ``"integrator"``
 (:class:`~.integrator.LeakyIntegrator`), ``"lqg"`` (:class:`~.lqg.LQGController`,
 needs an identified AR(2) model) and ``"nn"`` (:class:`~.nn.NNController`, needs
 PyTorch, imported only here on demand).
 """
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
+from wavedriver_control.controllers.base import Controller, per_mode
+from wavedriver_sim.errors import InputError
 
-import numpy as np
-
-from wavedriver_sim.errors import InputError, require
-
-
-class Controller(ABC):
-    """Common interface of the modal controllers (see the module docstring)."""
-
-    kind: str = "abstract"
-
-    def __init__(self, n_modes: int):
-        require(int(n_modes) == n_modes and n_modes >= 1, f"n_modes must be an integer >= 1, got {n_modes}")
-        self._n_modes = int(n_modes)
-
-    @property
-    def n_modes(self) -> int:
-        return self._n_modes
-
-    def _check(self, measurement: np.ndarray) -> np.ndarray:
-        m = np.asarray(measurement, dtype=float)
-        if m.shape != (self._n_modes,):
-            raise InputError(
-                f"measurement must have shape ({self._n_modes},) for this {self.kind} controller "
-                f"of {self._n_modes} modes, got shape {m.shape}"
-            )
-        return m
-
-    @abstractmethod
-    def observe(self, measurement: np.ndarray) -> np.ndarray:
-        """Command (n_modes,) m to hold, from this frame's residual measurement (n_modes,) m."""
-
-    @abstractmethod
-    def reset(self) -> None:
-        """Forget all history (commands back to zero)."""
-
-    @property
-    @abstractmethod
-    def state(self) -> dict:
-        """Inspectable parameters and internal states (numpy arrays, SI units)."""
-
-
-def per_mode(value, n_modes: int, name: str) -> np.ndarray:
-    """Broadcast a scalar or (n_modes,) parameter to a float array of shape (n_modes,)."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(n_modes, float(arr))
-    if arr.shape != (n_modes,):
-        raise InputError(f"{name} must be a scalar or have shape ({n_modes},), got shape {arr.shape}")
-    return arr.copy()
-
+__all__ = ["KINDS", "Controller", "make_controller", "per_mode"]
 
 KINDS = ("integrator", "lqg", "nn")
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wavedriver_control.budget import GAIN_MARGIN_MIN, GAINS, LEAKS, PHASE_MARGIN_MIN_DEG
-from wavedriver_control.controllers import Controller, per_mode
+from wavedriver_control.controllers.base import Controller, per_mode
 from wavedriver_control.loop_sim import LoopTiming, simulate
 from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require

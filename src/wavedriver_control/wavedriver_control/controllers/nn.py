@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wavedriver_control.controllers import Controller
+from wavedriver_control.controllers.base import Controller
 from wavedriver_control.loop_sim import LoopResult, LoopTiming, simulate, zoh_average
 from wavedriver_sim.errors import InputError, require
 
