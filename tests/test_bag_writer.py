@@ -96,8 +96,9 @@ def _write(path: Path, messages, **kwargs) -> BagWriter:
         conns = {topic: w.add_connection(topic, msgtype, offered_qos_profiles=[QOS.get(topic, DATA_QOS)])
                  for topic, msgtype in TYPES.items()}
         for topic, t, msg in messages:
-            w.write(conns[topic], t, serialize_message(msg))
-        w.set_custom_data("wavedriver_scenario", messages[0][2].data)
+            w.write(conns[topic], t, msg if isinstance(msg, bytes) else serialize_message(msg))
+        first = messages[0][2]
+        w.set_custom_data("wavedriver_scenario", first if isinstance(first, str) else getattr(first, "data", ""))
     return w
 
 
@@ -259,8 +260,14 @@ def test_zstd_chunks_are_compressed(tmp_path):
     assert ratio > 1.2 and size_z < size_n / 1.2
 
 
+def _serialized(messages):
+    """Messages serialized once (rclpy leaves CDR alignment padding uninitialised, so serialising
+    the same message twice need not give the same bytes)."""
+    return [(topic, t, serialize_message(m)) for topic, t, m in messages]
+
+
 def test_same_input_same_bytes(tmp_path):
-    messages = _messages(50)
+    messages = _serialized(_messages(50))
     _write(tmp_path / "a" / "run", messages)
     _write(tmp_path / "b" / "run", messages)
     for name in ("run_0.mcap", "metadata.yaml"):
@@ -356,3 +363,27 @@ def test_cut_file_keeps_only_whole_chunks(tmp_path):
         assert 0 < len(got) and len(got) in np.cumsum(per_chunk)
         assert len(got) < sum(per_chunk)
         assert any("truncated" in n for n in notes)
+
+
+def test_background_thread_writes_the_same_bytes(tmp_path):
+    messages = _serialized(_messages(400))
+    _write(tmp_path / "a" / "run", messages, background=True, chunk_size=8 * 1024)
+    _write(tmp_path / "b" / "run", messages, background=False, chunk_size=8 * 1024)
+    assert (tmp_path / "a/run/run_0.mcap").read_bytes() == (tmp_path / "b/run/run_0.mcap").read_bytes()
+
+
+def test_write_failure_is_reported_naming_the_bag(tmp_path):
+    import errno
+
+    def full(_data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    w = BagWriter(tmp_path / "full", chunk_size=4096)
+    w.open()
+    conn = w.add_connection("/telescope/residual", TYPES["/telescope/residual"])
+    w._file.write = full  # the disk fills up: the next chunk cannot be written
+    payload = serialize_message(_messages(1)[1][2])
+    with pytest.raises(BagWriteError, match=f"writing bag {tmp_path / 'full'} failed: No space left"):
+        for k in range(1000):
+            w.write(conn, k, payload)
+        w.close()

@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
 import sys
+import threading
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -268,6 +270,42 @@ class _UnbufferedFile:
             self._fd = -1
 
 
+class _Background:
+    """Runs the mcap writer's add_message calls on a worker thread, in call order, so the chunks'
+    zstd compression (which releases the GIL) overlaps the caller; the first failure is kept in
+    ``error`` and later messages are dropped."""
+
+    def __init__(self, writer):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(writer,), name="bag_writer", daemon=True)
+        self._thread.start()
+
+    def _run(self, writer) -> None:
+        get, add = self._queue.get, writer.add_message
+        while (item := get()) is not None:
+            if isinstance(item, threading.Event):
+                item.set()
+            elif self.error is None:
+                try:
+                    add(item[0], item[1], item[2], item[1])
+                except Exception as exc:  # noqa: BLE001 - handed to the caller by BagWriter
+                    self.error = exc
+
+    def put(self, channel_id: int, t_ns: int, data: bytes) -> None:
+        self._queue.put((channel_id, t_ns, data))
+
+    def drain(self) -> None:
+        """Return once every message put so far is in the mcap writer."""
+        done = threading.Event()
+        self._queue.put(done)
+        done.wait()
+
+    def stop(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+
+
 @dataclass
 class _Span:
     start: int = INFINITE_NS
@@ -290,12 +328,14 @@ class BagWriter:
     ``open()`` ... ``close()``.
 
     path: bag directory to create (must not exist); compression: "zstd" (default) or "none";
-    chunk_size: bytes of uncompressed records per chunk.
+    chunk_size: bytes of uncompressed records per chunk; background: hand messages to a worker
+    thread (same file, byte for byte; the caller does not wait for chunk compression).
     """
 
     path: Path
     compression: str = "zstd"
     chunk_size: int = DEFAULT_CHUNK_SIZE
+    background: bool = True
     custom_data: dict[str, str] = field(default_factory=dict)
     connections: list[Connection] = field(default_factory=list, init=False)
 
@@ -306,6 +346,7 @@ class BagWriter:
         if self.chunk_size < 1024:
             raise BagWriteError(f"bag chunk_size {self.chunk_size} B is below 1024 B")
         self._writer = None
+        self._background: _Background | None = None
         self._file: _UnbufferedFile | None = None
         self._span = _Span()
         self._schemas: dict[str, int] = {}
@@ -330,6 +371,8 @@ class BagWriter:
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=kind)
         self._writer.start(profile="ros2", library=f"wavedriver_sim bag_writer; {LIBRARY_IDENTIFIER}")
         self._write_metadata_record()
+        if self.background:
+            self._background = _Background(self._writer)
 
     def __enter__(self) -> Self:
         self.open()
@@ -346,6 +389,8 @@ class BagWriter:
             raise BagWriteError(f"bag {self.path} is not open")
         if topic in self._by_topic:
             raise BagWriteError(f"bag {self.path}: topic {topic} added twice")
+        if self._background is not None:
+            self._background.drain()  # the worker is idle while the channel is registered
         if msgtype not in self._schemas:
             self._schemas[msgtype] = self._writer.register_schema(
                 name=msgtype, encoding=SCHEMA_ENCODING, data=message_definition(msgtype).encode())
@@ -360,8 +405,14 @@ class BagWriter:
         return conn
 
     def write(self, conn: Connection, timestamp: int, data: bytes | memoryview) -> None:
-        """Append one serialized message; timestamp: ns, used as log and publish time."""
-        self._writer.add_message(conn.id, timestamp, data, timestamp)
+        """Append one serialized message; timestamp: ns, used as log and publish time.
+        BagWriteError once writing the file has failed (disk full, say)."""
+        if self._background is None:
+            self._writer.add_message(conn.id, timestamp, data, timestamp)
+        else:
+            if self._background.error is not None:
+                self._raise_background_error()
+            self._background.put(conn.id, timestamp, data if isinstance(data, bytes) else bytes(data))
         conn.msgcount += 1
         self._span.add(timestamp)
 
@@ -376,11 +427,21 @@ class BagWriter:
         if self._writer is None:
             return
         writer, self._writer = self._writer, None
+        if self._background is not None:
+            self._background.stop()
+            if self._background.error is not None:
+                self._file.close()
+                self._raise_background_error()
         self._write_metadata_record(writer)
         writer.finish()
         self._file.close()
         (self.path / "metadata.yaml").write_text(
             to_yaml({"rosbag2_bagfile_information": self.metadata()}) + "\n")
+
+    def _raise_background_error(self) -> None:
+        exc = self._background.error
+        raise BagWriteError(f"writing bag {self.path} failed: {getattr(exc, 'strerror', None) or exc}; "
+                            "messages after the failure are lost") from exc
 
     def _write_metadata_record(self, writer=None) -> None:
         (writer or self._writer).add_metadata("rosbag2", {"serialized_metadata": to_yaml(self.metadata())})
