@@ -139,7 +139,8 @@ def test_every_import_is_declared(package):
 def test_dependencies_point_one_way(package):
     workspace = {p.parent.name for p in SRC.glob("*/package.xml")}
     used = set(top_level_imports(package)) & workspace
-    assert used <= ALLOWED_WORKSPACE_DEPS[package], f"{package} imports {sorted(used - ALLOWED_WORKSPACE_DEPS[package])}"
+    extra = used - ALLOWED_WORKSPACE_DEPS[package]
+    assert not extra, f"{package} imports {sorted(extra)}"
     declared = set(runtime_depends(package)) & workspace
     assert declared <= ALLOWED_WORKSPACE_DEPS[package], f"{package}/package.xml declares {sorted(declared)}"
 

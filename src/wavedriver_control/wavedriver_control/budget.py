@@ -69,13 +69,13 @@ that passes the exact criterion, the like-for-like baseline for what continuous 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
 import math
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from wavedriver_sim.disturbances import psd_shape
 from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_sim.disturbances import psd_shape
 from wavedriver_sim.errors import require
 
 N_FREQ = 1000

@@ -12,8 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wavedriver_control.budget import (GAIN_MARGIN_MIN, PHASE_MARGIN_MIN_DEG, BudgetResult, discrete_loop,
-                                       open_loop_tf, rejection_tf, total_psd)
+from wavedriver_control.budget import (
+    GAIN_MARGIN_MIN,
+    PHASE_MARGIN_MIN_DEG,
+    BudgetResult,
+    discrete_loop,
+    open_loop_tf,
+    rejection_tf,
+    total_psd,
+)
 
 _C_OL, _C_CL, _C_ETF, _C_NYQ = "#3b528b", "#21918c", "#5ec962", "#440154"
 

@@ -18,12 +18,15 @@ from wavedriver_sim.errors import require
 def add_arguments(parser) -> None:
     parser.add_argument("--out", default="controllers_out", help="output directory (default: %(default)s)")
     parser.add_argument("--modes", type=int, default=4, help="independent modes simulated (default: %(default)s)")
-    parser.add_argument("--frames", type=int, default=12_000, help="frames per realisation, >= 6000 (default: %(default)s)")
+    parser.add_argument("--frames", type=int, default=12_000,
+                        help="frames per realisation, >= 6000 (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     parser.add_argument("--f0", type=float, default=2.0, help="input PSD break (Hz, default: %(default)s)")
     parser.add_argument("--alpha", type=float, default=-2.0, help="input PSD exponent (default: %(default)s)")
-    parser.add_argument("--wfe-in-pm", type=float, default=100.0, help="input rms over [1/600, 5] Hz (pm, default: %(default)s)")
-    parser.add_argument("--mv", type=float, default=-3.0, help="source V magnitude for the noise PSD (default: %(default)s)")
+    parser.add_argument("--wfe-in-pm", type=float, default=100.0,
+                        help="input rms over [1/600, 5] Hz (pm, default: %(default)s)")
+    parser.add_argument("--mv", type=float, default=-3.0,
+                        help="source V magnitude for the noise PSD (default: %(default)s)")
     parser.add_argument("--beta", type=float, default=0.5, help="WFS sensitivity beta (default: %(default)s)")
     parser.add_argument("--latency-ms", type=float, default=1.5, help="total loop latency (ms, default: %(default)s)")
     parser.add_argument("--frame-period", type=float, default=0.1, help="frame period Ts (s, default: %(default)s)")

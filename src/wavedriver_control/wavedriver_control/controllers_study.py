@@ -18,9 +18,9 @@ including the subframe content above the loop Nyquist).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 import sys
 import time
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -32,7 +32,6 @@ from wavedriver_control.loop_sim import LoopResult, LoopTiming, noise_rms_from_p
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.disturbances import generate_modal_series
 from wavedriver_sim.errors import require
-
 
 
 @dataclass
@@ -58,7 +57,8 @@ class StudyConfig:
 
     def __post_init__(self):
         require(1 <= self.n_modes <= 64, f"n_modes must be in [1, 64], got {self.n_modes}")
-        require(self.n_frames >= 6000, f"n_frames must be >= 6000 (10 min at 10 Hz for the 1/600 Hz band), got {self.n_frames}")
+        require(self.n_frames >= 6000,
+                f"n_frames must be >= 6000 (10 min at 10 Hz for the 1/600 Hz band), got {self.n_frames}")
         require(self.nn_training in ("supervised", "ddpg", "both"),
                 f"nn_training must be supervised, ddpg or both, got {self.nn_training!r}")
 
@@ -217,6 +217,7 @@ def _fpga_report(torch_latency_s) -> dict:
         "ours_111_node_parallel": fpga.estimate(paper_layers, 16, 1).to_dict(),
         "ours_111_node_stream": fpga.estimate(paper_layers, 16, 1, style="stream").to_dict(),
         "ours_201_256_256_1_parallel_min_reuse": fpga.estimate(ours, 16, fpga.min_reuse_to_fit(ours)).to_dict(),
-        "cpu_latency_numpy_s": {"111_node": fpga.cpu_latency_numpy(paper_layers), "201_256_256_1": fpga.cpu_latency_numpy(ours)},
+        "cpu_latency_numpy_s": {"111_node": fpga.cpu_latency_numpy(paper_layers),
+                                "201_256_256_1": fpga.cpu_latency_numpy(ours)},
         "cpu_latency_torch_observe_s": torch_latency_s,
     }

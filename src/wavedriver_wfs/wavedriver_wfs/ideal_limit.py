@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wavedriver_sim.errors import require
 from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_sim.errors import require
 
 
 def crb_mode_variance_rad2(mode_covariance: np.ndarray, photons: float) -> np.ndarray:

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.disturbances import frame_average, generate_modal_series
 from wavedriver_sim.errors import require
 from wavedriver_sim.photometry import collecting_area, photons_per_frame
-from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.psd import band_integral, mode_average, noise_sigma, one_sided_psd
 from wavedriver_wfs.ideal_limit import ideal_limit
 from wavedriver_wfs.sensor_base import SensorReconstructor, WavefrontSensor, image_response

@@ -11,12 +11,13 @@ from wavedriver_wfs import lantern
 from wavedriver_wfs.mzwfs import MachZehnderWFS
 from wavedriver_wfs.pcwfs import PupilChoppingWFS
 from wavedriver_wfs.pupils import make_basis, make_pupil
-from wavedriver_wfs.sensor_base import BinnedDetectorSensor, WavefrontSensor
+from wavedriver_wfs.sensor_base import BinnedDetectorSensor, OpticalSensor, WavefrontSensor
 from wavedriver_wfs.zwfs import ZernikeWFS
 
 MIN_SIM_PIXELS = 8      # below this the optics are simulated finely and read by a binned detector
 BINNED_SIM_PIXELS = 48  # fine sampling for a binned detector (rounded up to a multiple of its pixels)
-OPTICAL_SENSORS = {"zwfs": ZernikeWFS, "pcwfs": PupilChoppingWFS, "mzwfs": MachZehnderWFS}
+OPTICAL_SENSORS: dict[str, type[OpticalSensor]] = {
+    "zwfs": ZernikeWFS, "pcwfs": PupilChoppingWFS, "mzwfs": MachZehnderWFS}
 LANTERN_NAMES = tuple(lantern.LANTERN_WAVELENGTHS)  # pl-achromatic, pl-dispersed
 SENSOR_NAMES = (*OPTICAL_SENSORS, *LANTERN_NAMES)
 

@@ -93,9 +93,15 @@ class WavefrontSensor(Protocol):
     """
 
     name: str
-    n_modes: int
-    mode_names: list[str]
-    wavelength: float
+
+    @property
+    def wavelength(self) -> float: ...
+
+    @property
+    def n_modes(self) -> int: ...
+
+    @property
+    def mode_names(self) -> list[str]: ...
 
     def images(self, coeffs: np.ndarray) -> np.ndarray:
         """Noiseless images (n, n_pixels) for coefficient vectors (n, n_modes) in m rms.
@@ -115,6 +121,10 @@ class WavefrontSensor(Protocol):
 class PupilModes:
     """What a sensor derives from its ``pupil``, its modal ``basis`` and those unit-rms modes sampled
     inside the pupil (``_modes_in``)."""
+
+    pupil: Pupil
+    basis: ModalBasis
+    _modes_in: np.ndarray  # (n_modes, n_in)
 
     @property
     def n_modes(self) -> int:
@@ -149,6 +159,7 @@ class OpticalSensor(PupilModes, ABC):
     """
 
     name = "optical"
+    default_pixels_per_pupil: int  # each model's own sampling
 
     def __init__(self, pupil: Pupil, basis: ModalBasis, wavelength: float = DEFAULT_WAVELENGTH,
                  static_opd: np.ndarray | None = None, svd_cutoff: float = DEFAULT_SVD_CUTOFF,

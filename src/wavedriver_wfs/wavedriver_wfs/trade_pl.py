@@ -32,11 +32,16 @@ from pathlib import Path
 import numpy as np
 import scipy.fft
 
-from wavedriver_sim.errors import require
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
+from wavedriver_sim.errors import require
 from wavedriver_wfs.lantern import make_sensor as make_lantern
-from wavedriver_wfs.lantern.geometry import (PAPER_WAVELENGTHS, LanternGeometry, format_single_mode_table,
-                                             single_mode_cutoff_wavelength, single_mode_table)
+from wavedriver_wfs.lantern.geometry import (
+    PAPER_WAVELENGTHS,
+    LanternGeometry,
+    format_single_mode_table,
+    single_mode_cutoff_wavelength,
+    single_mode_table,
+)
 from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir

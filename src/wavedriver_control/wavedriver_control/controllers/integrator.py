@@ -185,7 +185,8 @@ def optimize_time_domain(
     n_frames = d.shape[0] // int(timing.subframes)
     if noise is None:
         sigma = np.broadcast_to(np.asarray(noise_rms, dtype=float), (d.shape[1],))
-        noise = (rng.standard_normal((n_frames, d.shape[1])) * sigma) if np.any(sigma > 0) else np.zeros((n_frames, d.shape[1]))
+        shape = (n_frames, d.shape[1])
+        noise = rng.standard_normal(shape) * sigma if np.any(sigma > 0) else np.zeros(shape)
     gains = GAINS if gains is None else np.asarray(gains, dtype=float)
     leaks = LEAKS if leaks is None else np.asarray(leaks, dtype=float)
     cand, refused = _admissible(gains, leaks, timing, min_gain_margin, min_phase_margin_deg)

@@ -29,9 +29,9 @@ is forked, not touched); loop noise from the numpy Generator passed in.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
 import sys
 import time
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
