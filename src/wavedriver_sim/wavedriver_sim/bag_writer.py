@@ -13,6 +13,8 @@ A bag is a directory holding ``<name>_0.mcap`` and ``metadata.yaml`` (version 9,
 - One channel per topic, encoding ``cdr``, metadata ``offered_qos_profiles`` (the YAML rosbag2
   writes) and ``topic_type_hash`` (RIHS01, from the type-description ``.json`` rosidl installs).
 - A ``rosbag2`` metadata record (the serialized metadata) at open and at close.
+- By default a worker thread feeds the mcap writer (same bytes as inline), so a caller's
+  ``write()`` does not wait for chunk compression.
 
 Timestamps: log time = publish time = the ns the caller passes (simulated time for WaveDriver);
 ``starting_time`` and ``duration`` span the messages' log times.
@@ -345,7 +347,7 @@ class BagWriter:
             raise BagWriteError(f"bag compression {self.compression!r} is not one of {', '.join(COMPRESSIONS)}")
         if self.chunk_size < 1024:
             raise BagWriteError(f"bag chunk_size {self.chunk_size} B is below 1024 B")
-        self._writer = None
+        self._writer: Any = None  # mcap.writer.Writer while open
         self._background: _Background | None = None
         self._file: _UnbufferedFile | None = None
         self._span = _Span()
@@ -368,7 +370,7 @@ class BagWriter:
         except OSError as exc:
             raise BagWriteError(f"cannot create bag {self.path}: {exc.strerror or exc}") from None
         kind = CompressionType.ZSTD if self.compression == "zstd" else CompressionType.NONE
-        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=kind)
+        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=kind)  # type: ignore[arg-type]
         self._writer.start(profile="ros2", library=f"wavedriver_sim bag_writer; {LIBRARY_IDENTIFIER}")
         self._write_metadata_record()
         if self.background:
@@ -411,7 +413,7 @@ class BagWriter:
             self._writer.add_message(conn.id, timestamp, data, timestamp)
         else:
             if self._background.error is not None:
-                self._raise_background_error()
+                self._raise_background_error(self._background.error)
             self._background.put(conn.id, timestamp, data if isinstance(data, bytes) else bytes(data))
         conn.msgcount += 1
         self._span.add(timestamp)
@@ -424,22 +426,21 @@ class BagWriter:
 
     def close(self) -> None:
         """Finish the .mcap (summary, footer) and write metadata.yaml; idempotent."""
-        if self._writer is None:
+        if self._writer is None or self._file is None:
             return
         writer, self._writer = self._writer, None
         if self._background is not None:
             self._background.stop()
             if self._background.error is not None:
                 self._file.close()
-                self._raise_background_error()
+                self._raise_background_error(self._background.error)
         self._write_metadata_record(writer)
         writer.finish()
         self._file.close()
         (self.path / "metadata.yaml").write_text(
             to_yaml({"rosbag2_bagfile_information": self.metadata()}) + "\n")
 
-    def _raise_background_error(self) -> None:
-        exc = self._background.error
+    def _raise_background_error(self, exc: BaseException) -> None:
         raise BagWriteError(f"writing bag {self.path} failed: {getattr(exc, 'strerror', None) or exc}; "
                             "messages after the failure are lost") from exc
 

@@ -33,8 +33,8 @@ class QosSpec:
         p = profiles[0]
         history = "keep_all" if p.get("history") == "keep_all" else "keep_last"
         depth = int(p.get("depth") or 0) or DEFAULT_DEPTH
-        reliability = p.get("reliability") if p.get("reliability") in ("reliable", "best_effort") else "reliable"
-        durability = p.get("durability") if p.get("durability") in ("volatile", "transient_local") else "volatile"
+        reliability = str(p.get("reliability")) if p.get("reliability") in ("reliable", "best_effort") else "reliable"
+        durability = str(p.get("durability")) if p.get("durability") in ("volatile", "transient_local") else "volatile"
         return cls(history, depth, reliability, durability)
 
 
