@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, fresh_ros_env
 
+from conftest import REPO, fresh_ros_env
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.sweep import grid_points, parse_grid, parse_seeds
 
@@ -170,3 +170,31 @@ def test_grid_is_the_cartesian_product_times_seeds():
     assert points[-1].params == {"/**.tau_s": 0.002, "hbdm_loop.controller": "nn"} and points[-1].seed == 8
     with pytest.raises(InputError, match="twice"):
         grid_points([axes[0], axes[0]], None)
+
+
+TRADE_TINY = ["trade", "lgs-wfs", "--frames", "40", "--mv-min", "-4", "--mv-max", "4", "--mv-step", "8", "--seeds", "2",
+              "--chop-amplitudes", "4,8", "--pixels-per-pupil", "26"]
+TIMINGS = ("wall_time_s", "images_wall_time_s", "subframes_per_s")
+
+
+def _without_timings(obj):
+    if isinstance(obj, dict):
+        return {k: _without_timings(v) for k, v in obj.items() if k not in TIMINGS}
+    if isinstance(obj, list):
+        return [_without_timings(v) for v in obj]
+    return obj
+
+
+def test_trade_lgs_wfs_on_the_engine_equals_the_serial_run(tmp_path):
+    # dask's worker processes run single-threaded BLAS (its pre-spawn environment), so the serial run
+    # uses one BLAS thread too: a sum split over two threads differs in its last bits
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
+    docs = []
+    for name, engine in (("serial", ["--serial"]), ("engine", ["--workers", "2"])):
+        proc = subprocess.run([sys.executable, "-m", "wavedriver_sim.cli", *TRADE_TINY, "--out", str(tmp_path / name),
+                               *engine], env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
+        assert proc.returncode == 0, proc.stderr
+        docs.append(_without_timings(json.loads((tmp_path / name / "trade_lgs_wfs.json").read_text())))
+    assert docs[0] == docs[1]
+    assert len(docs[0]["magnitude_sweep"]) == 4 and len(docs[0]["chop_scan"]["straight"]["rows"]) == 2

@@ -24,9 +24,12 @@ from wavedriver_sim.errors import InputError, require
 LOCALHOST = "127.0.0.1"
 
 
-def add_engine_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--workers N | --scheduler ADDRESS`` (mutually exclusive)."""
+def add_engine_arguments(parser: argparse.ArgumentParser, serial: bool = False) -> None:
+    """``--workers N | --scheduler ADDRESS`` (mutually exclusive); ``serial``: also ``--serial``."""
     group = parser.add_mutually_exclusive_group()
+    if serial:
+        group.add_argument("--serial", action="store_true",
+                           help="run every point in this process, one after another (no dask cluster)")
     group.add_argument("--workers", type=int, metavar="N",
                        help=f"worker processes of the local dask cluster (default: one per core, {os.cpu_count()})")
     group.add_argument("--scheduler", metavar="ADDRESS",
@@ -105,3 +108,30 @@ def run_points(client: Any, fn: Callable[[Any], Any], items: Sequence[Any], *, d
                 yield index[future.key], result
         finally:
             client.cancel([f for f in futures if not f.done()])
+
+
+def ordered_map(client: Any, description: str = "points", progress: bool = True) -> Callable[..., list]:
+    """A ``map_points(fn, items) -> list`` that runs on ``client``, results in the items' order."""
+    def map_points(fn: Callable[[Any], Any], items: Sequence[Any]) -> list:
+        items = list(items)
+        results: list[Any] = [None] * len(items)
+        for i, result in run_points(client, fn, items, description=description, progress=progress):
+            results[i] = result
+        return results
+    return map_points
+
+
+def serial_map(fn: Callable[[Any], Any], items: Sequence[Any]) -> list:
+    """``map_points`` in this process, one item after another."""
+    return [fn(item) for item in items]
+
+
+@contextlib.contextmanager
+def point_map(args: argparse.Namespace, description: str = "points") -> Iterator[Callable[..., list]]:
+    """The ``map_points`` the engine flags ask for: serial (--serial), or on a dask cluster."""
+    check_engine_arguments(args)
+    if getattr(args, "serial", False):
+        yield serial_map
+        return
+    with open_client(args.workers, args.scheduler) as client:
+        yield ordered_map(client, description)

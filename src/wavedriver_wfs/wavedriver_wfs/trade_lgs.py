@@ -18,12 +18,15 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from wavedriver_sim.conventions import SIGMA_10_M, SIGMA_10_PM
+from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
 from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import PM, StudyConfig, fit_mv, mv_at, noise_point, pupil_photons, simulate_noiseless
@@ -60,41 +63,44 @@ class LgsTradeConfig:
         return np.arange(self.mv_min, self.mv_max + 1e-9, self.mv_step)
 
 
-def magnitude_sweep(config: LgsTradeConfig) -> dict:
-    """Part 1: sigma_n vs mV for each configuration."""
-    out = {}
+def magnitude_sweep(config: LgsTradeConfig, map_points: Callable = serial_map) -> dict:
+    """Part 1: sigma_n vs mV for each configuration (one independent point per configuration)."""
+    return dict(zip((f"{wfs}/{pupil}" for wfs, pupil in CONFIGS),
+                    map_points(partial(magnitude_case, config), CONFIGS)))
+
+
+def magnitude_case(config: LgsTradeConfig, case: tuple[str, str]) -> dict:
+    """Part 1 for one (wfs, pupil): noiseless images once, Poisson noise per magnitude."""
+    wfs, pupil = case
     mvs = config.mvs
     study = StudyConfig(frames=config.frames, seed=config.seed, path=config.path)
-    for wfs, pupil in CONFIGS:
-        pix = config.pixels_per_pupil
-        sensor = make_sensor(wfs, pupil, "segments", pixels_per_pupil=pix)
-        t0 = time.monotonic()
-        run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{wfs}/{pupil} images"))
-        t_images = time.monotonic() - t0
-        bar = ProgressBar(f"{wfs}/{pupil} noise ")
-        points = []
-        i_psd = int(np.argmin(np.abs(mvs + 3.0)))  # PSD panel at mV closest to -3
-        for i, mv in enumerate(mvs):
-            pt = noise_point(sensor, run, pupil_photons(sensor, mv, study),
-                             np.random.default_rng([config.seed, 1, i]))
-            points.append({"mv": float(mv), **pt.summary()})
-            if i == i_psd:
-                psd = {"f": pt.f[1:].tolist(), "noise_psd_pm2_hz": (pt.noise_psd[1:] * PM**2).tolist(),
-                       "signal_psd_pm2_hz": (pt.signal_psd[1:] * PM**2).tolist(), "mv": float(mv)}
-            bar(i + 1, len(mvs))
-        sig = np.array([p["sigma_n_pm"] for p in points]) * 1e-12
-        tot = np.array([p["sigma_n_total_pm"] for p in points]) * 1e-12
-        fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
-        out[f"{wfs}/{pupil}"] = {
-            "wfs": wfs, "pupil": pupil, "n_modes": sensor.n_modes, "pixels_per_pupil": pix,
-            "n_pixels": int(sensor.reference_image.size), "points": points,
-            "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
-            "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
-            "mv_at_129pm": mv_at(fit, PAPER_ONE_MODE_SIGMA),
-            "images_wall_time_s": t_images, "subframes_per_s": config.frames * 10 / t_images, "psd": psd,
-        }
-        del run
-    return out
+    pix = config.pixels_per_pupil
+    sensor = make_sensor(wfs, pupil, "segments", pixels_per_pupil=pix)
+    t0 = time.monotonic()
+    run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{wfs}/{pupil} images"))
+    t_images = time.monotonic() - t0
+    bar = ProgressBar(f"{wfs}/{pupil} noise ")
+    points = []
+    i_psd = int(np.argmin(np.abs(mvs + 3.0)))  # PSD panel at mV closest to -3
+    for i, mv in enumerate(mvs):
+        pt = noise_point(sensor, run, pupil_photons(sensor, mv, study),
+                         np.random.default_rng([config.seed, 1, i]))
+        points.append({"mv": float(mv), **pt.summary()})
+        if i == i_psd:
+            psd = {"f": pt.f[1:].tolist(), "noise_psd_pm2_hz": (pt.noise_psd[1:] * PM**2).tolist(),
+                   "signal_psd_pm2_hz": (pt.signal_psd[1:] * PM**2).tolist(), "mv": float(mv)}
+        bar(i + 1, len(mvs))
+    sig = np.array([p["sigma_n_pm"] for p in points]) * 1e-12
+    tot = np.array([p["sigma_n_total_pm"] for p in points]) * 1e-12
+    fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
+    return {
+        "wfs": wfs, "pupil": pupil, "n_modes": sensor.n_modes, "pixels_per_pupil": pix,
+        "n_pixels": int(sensor.reference_image.size), "points": points,
+        "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
+        "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
+        "mv_at_129pm": mv_at(fit, PAPER_ONE_MODE_SIGMA),
+        "images_wall_time_s": t_images, "subframes_per_s": config.frames * 10 / t_images, "psd": psd,
+    }
 
 
 def low_order_check(config: LgsTradeConfig) -> dict:
@@ -107,29 +113,29 @@ def low_order_check(config: LgsTradeConfig) -> dict:
             **pt.summary(), "paper_sigma_n_pm": 25.0}
 
 
-def chop_scan(config: LgsTradeConfig) -> dict:
+def chop_scan(config: LgsTradeConfig, map_points: Callable = serial_map) -> dict:
     """Part 3: PCWFS single-frame noise vs chop amplitude for both ridgelines at mV = -5."""
     out = {}
-    bar = ProgressBar("pcwfs chop scan  ")
-    total, done = 2 * len(config.chop_amplitudes), 0
     for ridge in ("straight", "hexagonal"):
-        rows = []
-        for k, amp in enumerate(config.chop_amplitudes):
-            sensor = make_sensor("pcwfs", "eac1", "segments", pixels_per_pupil=config.pixels_per_pupil,
-                                 chop_amplitude=amp, ridgeline=ridge)
-            rng = np.random.default_rng([config.seed, 3, k])
-            coeffs = rng.normal(0.0, 100e-12, (config.seeds, sensor.n_modes))
-            photons = pupil_photons(sensor, -5.0)
-            expected = sensor.images(coeffs) * photons
-            rec = sensor.reconstructor
-            diff = rec.reconstruct(rng.poisson(expected), photons) - rec.reconstruct(expected, photons)
-            rows.append({"chop_amplitude_rad_pv": amp, "noise_rms_pm": float(np.sqrt(np.mean(diff**2))) * PM,
-                         "noise_rms_total_pm": float(np.sqrt(np.mean(np.sum(diff**2, axis=1)))) * PM})
-            done += 1
-            bar(done, total)
+        rows = map_points(partial(chop_row, config, ridge), list(enumerate(config.chop_amplitudes)))
         best = min(rows, key=lambda r: r["noise_rms_pm"])
         out[ridge] = {"rows": rows, "optimal_chop_amplitude_rad_pv": best["chop_amplitude_rad_pv"]}
     return out
+
+
+def chop_row(config: LgsTradeConfig, ridge: str, point: tuple[int, float]) -> dict:
+    """Part 3 for one ridgeline and chop amplitude (``point``: its index in the scan, amplitude in rad PV)."""
+    k, amp = point
+    sensor = make_sensor("pcwfs", "eac1", "segments", pixels_per_pupil=config.pixels_per_pupil,
+                         chop_amplitude=amp, ridgeline=ridge)
+    rng = np.random.default_rng([config.seed, 3, k])
+    coeffs = rng.normal(0.0, 100e-12, (config.seeds, sensor.n_modes))
+    photons = pupil_photons(sensor, -5.0)
+    expected = sensor.images(coeffs) * photons
+    rec = sensor.reconstructor
+    diff = rec.reconstruct(rng.poisson(expected), photons) - rec.reconstruct(expected, photons)
+    return {"chop_amplitude_rad_pv": amp, "noise_rms_pm": float(np.sqrt(np.mean(diff**2))) * PM,
+            "noise_rms_total_pm": float(np.sqrt(np.mean(np.sum(diff**2, axis=1)))) * PM}
 
 
 def phase_and_images(config: LgsTradeConfig):
@@ -215,14 +221,19 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
     return files
 
 
-def run_study(config: LgsTradeConfig, out_dir: Path) -> dict:
-    """All four parts; writes out_dir/trade_lgs_wfs.json and the PNGs, returns that summary."""
+def run_study(config: LgsTradeConfig, out_dir: Path, map_points: Callable = serial_map) -> dict:
+    """All four parts; writes out_dir/trade_lgs_wfs.json and the PNGs, returns that summary.
+
+    ``map_points(fn, items) -> list`` runs the independent points of parts 1 and 3 (in this
+    process by default; ``wavedriver_sim.engine.ordered_map`` runs them on a dask cluster).
+    Every point seeds its own random stream, so the results do not depend on the engine.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    sweep = magnitude_sweep(config)
+    sweep = magnitude_sweep(config, map_points)
     low = low_order_check(config)
-    scan = chop_scan(config)
+    scan = chop_scan(config, map_points)
     panels = phase_and_images(config)
     files = _plots(out_dir, sweep, scan, panels)
     summary = {

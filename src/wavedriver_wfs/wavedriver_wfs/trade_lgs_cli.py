@@ -5,6 +5,7 @@ import argparse
 import json
 from pathlib import Path
 
+from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
 from wavedriver_wfs.noise_study import PM
 from wavedriver_wfs.trade_lgs import DEFAULT_AMPLITUDES, LgsTradeConfig, run_study
@@ -32,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--path", choices=("optical", "linear"), default=DEFAULT.path, help="sensor path")
     parser.add_argument("--seed", type=int, default=DEFAULT.seed, help=f"master seed (default {DEFAULT.seed})")
     parser.add_argument("--json", action="store_true", help="also print the summary JSON to stdout")
+    add_engine_arguments(parser, serial=True)
 
 
 def config_from_args(args: argparse.Namespace) -> LgsTradeConfig:
@@ -48,7 +50,8 @@ def config_from_args(args: argparse.Namespace) -> LgsTradeConfig:
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     out_dir = Path(args.out)
-    summary = run_study(config, out_dir)
+    with point_map(args, "trade lgs-wfs") as map_points:
+        summary = run_study(config, out_dir, map_points)
     sweep, low, scan = summary["magnitude_sweep"], summary["low_order_check"], summary["chop_scan"]
     brief = {k: {"mv_at_sigma10": v["mv_at_sigma10"], "mv_at_sigma10_total": v["mv_at_sigma10_total"],
                  "mv_at_129pm": v["mv_at_129pm"],
