@@ -2,7 +2,8 @@
 
 Test tiers (markers registered in pyproject.toml): a test is ``graph`` when its module's code uses
 ROS (see :func:`module_uses_ros`) or it takes ``ros_env``, ``browser`` when its module says so, and
-``unit`` otherwise.  ``make test-fast`` runs ``-m unit``.
+``unit`` otherwise.  A tier marker set on a test or module by hand wins, so a ROS-free test in a
+ROS module can say ``@pytest.mark.unit``.  ``make test-fast`` runs ``-m unit``.
 """
 from __future__ import annotations
 
@@ -73,5 +74,5 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if any(item.get_closest_marker(tier) for tier in TIERS):
             continue
-        ros = "ros_env" in item.fixturenames or module_uses_ros(Path(item.path))
+        ros = "ros_env" in getattr(item, "fixturenames", ()) or module_uses_ros(Path(item.path))
         item.add_marker(pytest.mark.graph if ros else pytest.mark.unit)
