@@ -10,7 +10,10 @@ launch per point on the dask engine, :mod:`wavedriver_sim.sweep`) with
 
 - the 1D budget's optimal leaky integrator for that rate and noise (``refine``: exact discrete
   stability, since the graph loop is discrete; the ``grid`` pair is listed beside it), and
-- every pair of a small gain x leak grid (the time-domain-tuned pair is the best of all runs).
+- every pair of a small gain x leak grid.  The time-domain-tuned pair is the best run among the
+  pairs that keep the 1D rule's margins on the exact discrete loop (gain margin > 2.5, phase
+  margin > 45 deg), so it is compared with the 1D optimum on equal terms; the best run of any
+  pair is reported beside it (``*_any_margin``).
 
 The measured figure is the segment-mode closed-loop residual (/telescope/residual) without the
 global piston: in every frame the mean of the segments' piston coefficients is subtracted from
@@ -33,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from wavedriver_control.budget import BudgetParams, optimize
+from wavedriver_control.budget import BudgetParams, discrete_stability, optimize
 from wavedriver_sim.errors import InputError, require
 
 SCENARIO = "default"
@@ -253,12 +256,16 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
                           "segment_wfe_pm": (r.get("extra") or {}).get("closed_wfe_pm"),
                           "segment_wfe_with_global_piston_pm": (r.get("extra") or {}).get(
                               "closed_wfe_with_global_piston_pm"),
-                          "global_piston_pm": (r.get("extra") or {}).get("closed_global_piston_pm")} for r in runs]
+                          "global_piston_pm": (r.get("extra") or {}).get("closed_global_piston_pm"),
+                          "discrete_margins": margins(1.0 / rate, study.tau_s, r["params"]["gain"],
+                                                      r["params"]["leak"])} for r in runs]
                 ref = b["refine"]
                 budget_run = next((t for t in table if t["gain"] == _r6(min(ref["gain"] or -1, HBDM_GAIN_MAX))
                                    and t["leak"] == _r6(ref["leak"] or -1)), None) if ref["gain"] is not None else None
                 measured = [t for t in table if t["segment_wfe_pm"] is not None]
-                tuned = min(measured, key=lambda t: t["segment_wfe_pm"]) if measured else None
+                robust = [t for t in measured if t["discrete_margins"]["meets_1d_margins"]]
+                tuned = _best(robust)
+                tuned_any = _best(measured)
                 wfe_b = None if budget_run is None else budget_run["segment_wfe_pm"]
                 rows.append({
                     "rate_hz": rate, "budget_grid": b["grid"], "budget_refine": ref,
@@ -266,17 +273,20 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
                                    "leak": None if budget_run is None else budget_run["leak"], "segment_wfe_pm": wfe_b,
                                    "segment_wfe_with_global_piston_pm": None if budget_run is None
                                    else budget_run["segment_wfe_with_global_piston_pm"]},
-                    "end_to_end_tuned": None if tuned is None else {k: tuned[k] for k in ("gain", "leak",
-                                                                                         "segment_wfe_pm")},
+                    "end_to_end_tuned": tuned, "end_to_end_tuned_any_margin": tuned_any,
                     "meets_end_to_end": None if wfe_b is None else wfe_b <= study.target_pm,
                     "meets_end_to_end_tuned": None if tuned is None else tuned["segment_wfe_pm"] <= study.target_pm,
+                    "meets_end_to_end_tuned_any_margin": None if tuned_any is None
+                    else tuned_any["segment_wfe_pm"] <= study.target_pm,
                     "runs": table,
                 })
             rates = [r["rate_hz"] for r in rows]
             e2e, e2e_fail = _slowest_meeting(rates, [r["meets_end_to_end"] for r in rows])
             tuned, tuned_fail = _slowest_meeting(rates, [r["meets_end_to_end_tuned"] for r in rows])
+            any_margin, _ = _slowest_meeting(rates, [r["meets_end_to_end_tuned_any_margin"] for r in rows])
             cases.append({"f0_hz": f0, "m1_loop": m1_loop, "min_rate_hz_end_to_end": e2e,
                           "min_rate_hz_end_to_end_tuned": tuned,
+                          "min_rate_hz_end_to_end_tuned_any_margin": any_margin,
                           "min_rate_hz_budget_grid": budget_min[(f0, "grid")],
                           "min_rate_hz_budget_refine": budget_min[(f0, "refine")],
                           "fastest_failing_below_hz": e2e_fail, "fastest_failing_below_tuned_hz": tuned_fail,
@@ -287,6 +297,25 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
         "gains": study.gains, "leaks": study.leaks, "scenario": SCENARIO,
         "segment_residual": "closed-loop /telescope/residual segment modes, global piston (mean segment piston) "
                             "projected out, per-mode rms over n_segment_modes - 1, 1/duration..Nyquist"}}
+
+
+def _best(runs: Sequence[dict]) -> dict | None:
+    """The run with the lowest segment residual (its gain, leak, residual and margins), None if none."""
+    if not runs:
+        return None
+    best = min(runs, key=lambda t: t["segment_wfe_pm"])
+    return {k: best[k] for k in ("gain", "leak", "segment_wfe_pm", "discrete_margins")}
+
+
+def margins(ts: float, tau: float, gain: float, leak: float) -> dict:
+    """The exact discrete loop's stability of a pair, and whether it keeps the 1D rule's margins."""
+    st = discrete_stability(ts, tau, gain, leak)
+    return {"max_pole_radius": st.max_pole_radius, "gain_margin": _finite(st.gain_margin),
+            "phase_margin_deg": _finite(st.phase_margin_deg), "meets_1d_margins": st.stable}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def _r6(x: float) -> float:
@@ -365,21 +394,27 @@ def text_report(doc: dict) -> str:
         lines.append("")
         lines.append(f"f0 = {c['f0_hz']:g} Hz, {'HBDM + M1' if c['m1_loop'] else 'HBDM alone (M1 off)'}:")
         lines.append(f"  {'rate':>6} {'1D grid':>8} {'1D refine':>9} {'refine g/l':>13} {'graph':>7} "
-                     f"{'(w/ piston)':>11} {'tuned':>7} {'tuned g/l':>12}   [pm rms]")
+                     f"{'(w/ piston)':>11} {'tuned':>7} {'tuned g/l':>12} {'any margin':>10} {'g/l':>11}   [pm rms]")
         for r in c["rates"]:
             e, t, ref = r["end_to_end"], r["end_to_end_tuned"] or {}, r["budget_refine"]
+            a = r["end_to_end_tuned_any_margin"] or {}
             lines.append(f"  {r['rate_hz']:6g} {_f(r['budget_grid']['wfe_pm']):>8} {_f(ref['wfe_pm']):>9} "
                          f"{_f(ref['gain']) + '/' + _f(ref['leak'], '.4g'):>13} {_f(e['segment_wfe_pm']):>7} "
                          f"{_f(e['segment_wfe_with_global_piston_pm']):>11} {_f(t.get('segment_wfe_pm')):>7} "
-                         f"{_f(t.get('gain')) + '/' + _f(t.get('leak'), '.4g'):>12}")
+                         f"{_f(t.get('gain')) + '/' + _f(t.get('leak'), '.4g'):>12} {_f(a.get('segment_wfe_pm')):>10} "
+                         f"{_f(a.get('gain')) + '/' + _f(a.get('leak'), '.4g'):>11}")
             for run_ in r["runs"]:
                 if run_["status"] != "ok":
                     lines.append(f"         run g {run_['gain']:g} l {run_['leak']:g} failed: "
                                  f"{(run_['error'] or '').splitlines()[0]}")
         lines.append(f"  slowest rate meeting sigma_10: end to end {_f(c['min_rate_hz_end_to_end'])} Hz "
-                     f"(1D pair), {_f(c['min_rate_hz_end_to_end_tuned'])} Hz (tuned); 1D model: grid "
+                     f"(1D pair), {_f(c['min_rate_hz_end_to_end_tuned'])} Hz (tuned), "
+                     f"{_f(c['min_rate_hz_end_to_end_tuned_any_margin'])} Hz (tuned, any margin); 1D model: grid "
                      f"{_f(c['min_rate_hz_budget_grid'], '.4g')} Hz, refine {_f(c['min_rate_hz_budget_refine'], '.4g')}"
                      " Hz")
+    lines.append("")
+    lines.append("tuned: the best graph run whose pair keeps the 1D rule's margins (exact discrete loop: gain margin "
+                 "> 2.5, phase margin > 45 deg); any margin: the best graph run of all pairs")
     lines.append("")
     lines.append("paper's claims (HBDM alone):")
     for cl in doc["claims"]:
