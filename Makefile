@@ -28,10 +28,12 @@ demo: env
 # ruff on every Python file; mypy on the ROS-free library modules ([tool.mypy] files/exclude).
 lint: env
 	@$(ENV)
+	status=0
 	echo "[lint] ruff check"
-	ruff check --quiet .
+	ruff check --output-format concise . || status=1
 	echo "[lint] mypy (ROS-free library modules)"
-	mypy
+	mypy || status=1
+	exit $$status
 
 test: env torch system-deps lint
 	@$(ENV)
