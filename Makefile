@@ -25,14 +25,17 @@ demo: env
 	@$(ENV)
 	tools/demo.sh
 
-# ruff on every Python file; mypy on the ROS-free library modules ([tool.mypy] files/exclude).
+# ruff on every Python file; mypy on the ROS-free library modules: the packages' modules outside
+# nodes/ that do not import rclpy.  Settings for both in pyproject.toml.
+LIBRARY_DIRS := src/wavedriver_sim/wavedriver_sim src/wavedriver_wfs/wavedriver_wfs src/wavedriver_control/wavedriver_control
 lint: env
 	@$(ENV)
 	status=0
 	echo "[lint] ruff check"
 	ruff check --output-format concise . || status=1
-	echo "[lint] mypy (ROS-free library modules)"
-	mypy || status=1
+	library=$$(grep -rLE '^\s*(import|from) rclpy\b' --include='*.py' $(LIBRARY_DIRS) | grep -v '/nodes/' | sort)
+	echo "[lint] mypy on $$(wc -w <<< "$$library") ROS-free library modules"
+	mypy $$library || status=1
 	exit $$status
 
 test: env torch system-deps lint
