@@ -60,7 +60,7 @@ def test_metrology_sigma_n_is_measured_from_the_bag(tmp_path, ros_env):
 
 def test_telescope_ticks_clock_for_a_sim_time_subscriber(tmp_path, ros_env):
     """/clock is not recorded by default; a recorder asked for it gets one tick per frame, at the frame's end."""
-    topics = '["/clock:rosgraph_msgs/msg/Clock", "/telescope/residual:wavedriver_msgs/msg/ModalCoefficients"]'
+    topics = '["clock", "telescope/residual"]'
     run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "3", "--set", f"recorder.topics={topics}")
     assert run.returncode == 0, run.stderr
     stamps = {topic: [ts for _, _, ts, _ in iter_raw(tmp_path / "bag", [topic])]
@@ -120,7 +120,7 @@ def _wait_until_running(proc, extra_s: float = 1.0) -> None:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         log = run_dir / "telescope.log"
-        if log.exists() and "all nodes ready" in log.read_text():
+        if log.exists() and "graph wired" in log.read_text():
             time.sleep(extra_s)
             return
         time.sleep(0.1)

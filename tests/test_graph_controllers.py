@@ -117,7 +117,8 @@ def test_bad_controller_values_are_refused_before_any_node_starts(tmp_path, ros_
     assert "not one of integrator, lqg, nn" in run.stderr and "[launch] scenario" not in run.stderr, run.stderr
     assert not (tmp_path / "bag").exists()
     # the same validation (what launch runs before starting anything), in process
-    from wavedriver_sim.graph import tables
+    from wavedriver_sim.manifest import load
+    tables = load().tables
     from wavedriver_sim.launcher import resolve_scenario
     from wavedriver_sim.scenario import load_scenario
     for setting, words in (("nn_weights=/no/such/weights.pt", "file not found"),

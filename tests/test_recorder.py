@@ -20,55 +20,67 @@ from rosbags.rosbag2 import Reader  # noqa: E402
 from wavedriver_sim import bag_io  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RESIDUAL = "/telescope/residual:wavedriver_msgs/msg/ModalCoefficients"
-TOPICS = f"topics:=['{RESIDUAL}','/wavedriver/done:std_msgs/msg/String']"  # + the scenario, always recorded
 SCENARIO = {"seed": 7, "base_rate_hz": 100.0, "n_segment_modes": 2}
 
-# Publisher: waits for the recorder's /wavedriver/ready, publishes the scenario and ModalCoefficients
-# frames k = 0.. with coefficients [k, -2k, 3.5] pm, then per mode:
-#   done N EXTRA: N frames, then /wavedriver/done expecting N + EXTRA residual messages
+# A stand-in telescope written with plain rclpy (no project code): drives the recorder's lifecycle
+# through the standard lifecycle_msgs services (configure, activate), publishes the scenario and
+# ModalCoefficients frames k = 0.. with coefficients [k, -2k, 3.5] pm on telescope/residual, then per mode:
+#   done N: N frames, then run_status COMPLETE; waits for the recorder's own COMPLETE
 #   stream: frames at ~1 kHz until killed (prints "streaming" once started)
 PUBLISHER = textwrap.dedent("""
     import json, sys, time
     import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
     from rclpy.clock import Clock, ClockType
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import String
-    from wavedriver_msgs.msg import ModalCoefficients
+    from wavedriver_msgs.msg import ModalCoefficients, RunStatus, Scenario
 
-    mode, n, extra = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-    data = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+    mode, n = sys.argv[1], int(sys.argv[2])
+    lockstep = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     rclpy.init()
     node = rclpy.create_node("fake_telescope")
-    pub = node.create_publisher(ModalCoefficients, "/telescope/residual", data)
-    pub_scn = node.create_publisher(String, "/wavedriver/scenario", latched)
-    pub_done = node.create_publisher(String, "/wavedriver/done", latched)
-    ready = []
-    node.create_subscription(String, "/wavedriver/ready", lambda m: ready.append(m.data), latched)
+    pub = node.create_publisher(ModalCoefficients, "telescope/residual", lockstep)
+    pub_scn = node.create_publisher(Scenario, "scenario", latched)
+    pub_status = node.create_publisher(RunStatus, "run_status", latched)
+    done = []
+    node.create_subscription(RunStatus, "run_status",
+                             lambda m: done.append(m) if m.node == "/recorder" else None, latched)
+    change = node.create_client(ChangeState, "/recorder/change_state")
+    if not change.wait_for_service(timeout_sec=30):
+        sys.exit("no /recorder/change_state service")
+    for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        future = change.call_async(ChangeState.Request(transition=Transition(id=transition)))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+        if not future.result().success:
+            sys.exit(f"transition {transition} refused")
     t0 = time.monotonic()
-    while "recorder" not in ready:
-        rclpy.spin_once(node, timeout_sec=0.05)
+    while pub.get_subscription_count() == 0:
+        rclpy.spin_once(node, timeout_sec=0.01)
         if time.monotonic() - t0 > 20:
-            sys.exit("recorder never became ready")
-    pub_scn.publish(String(data=json.dumps(%(scenario)s)))
+            sys.exit("recorder never subscribed")
+    pub_scn.publish(Scenario(name="test", parameters_json=json.dumps(%(scenario)s)))
 
     def frame(k):
         m = ModalCoefficients(frame=k, basis="test_basis", first_mode=3,
                               coefficients=[k * 1e-12, -2 * k * 1e-12, 3.5e-12])
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 10_000_000, 1_000_000_000)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod((k + 1) * 10_000_000, 1_000_000_000)
         m.header.frame_id = "pupil"
         return m
 
     if mode == "done":
         for k in range(n):
             pub.publish(frame(k))
-        pub_done.publish(String(data=json.dumps({"frames": n, "expected": {"/telescope/residual": n + extra}})))
-        end = time.monotonic() + 10
-        while time.monotonic() < end:
+        status = RunStatus(node="/telescope", state=RunStatus.COMPLETE, frame=n, n_frames=n, duration=n / 100)
+        status.header.stamp.sec, status.header.stamp.nanosec = divmod(n * 10_000_000, 1_000_000_000)
+        pub_status.publish(status)
+        end = time.monotonic() + 20
+        while not done and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
+        print("recorder status:", done[-1].message if done else "none", flush=True)
     else:
         k = 0
         def tick():
@@ -80,12 +92,15 @@ PUBLISHER = textwrap.dedent("""
         node.create_timer(0.001, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         rclpy.spin(node)
 """) % {"scenario": repr(SCENARIO)}
+TOPICS = "topics:=['telescope/residual','scenario','run_status']"
 
 
-def _recorder_cmd(bag: Path, *extra: str, installed: bool = False) -> list[str]:
+def _recorder_cmd(bag: Path, frames: int, *extra: str, installed: bool = False) -> list[str]:
+    """The recorder of a run of ``frames`` frames at 100 Hz (M1 loop only), recording residual, scenario, status."""
     exe = [str(ROOT / "install/lib/wavedriver_sim/recorder")] if installed else [
         sys.executable, "-m", "wavedriver_sim.nodes.recorder"]
-    return [*exe, "--ros-args", "-p", f"bag_path:={bag}", "-p", TOPICS, *extra]
+    return [*exe, "--ros-args", "-p", f"bag_path:={bag}", "-p", TOPICS, "-p", "use_sim_time:=true",
+            "-p", "hbdm_rate_hz:=0.0", "-p", "m1_rate_hz:=100.0", "-p", f"duration_s:={frames / 100}", *extra]
 
 
 def _start(cmd: list[str], env: dict[str, str]) -> subprocess.Popen:
@@ -117,50 +132,50 @@ def _check_frames(bag: Path) -> bag_io.ModalStream:
     assert s.basis == "test_basis" and s.first_mode == 3
     k = np.arange(n) * 1e-12
     np.testing.assert_array_equal(s.values, np.column_stack([k, -2 * k, np.full(n, 3.5e-12)]))
-    np.testing.assert_allclose(s.stamp, np.arange(n) * 0.01, atol=1e-12)
+    np.testing.assert_allclose(s.stamp, (np.arange(n) + 1) * 0.01, atol=1e-12)
     return s
 
 
-def _record_until_done(cmd, env, n: int, extra: int):
-    """Run the recorder while a publisher sends n frames then /done expecting n + extra; (exit code, log)."""
+def _record_until_done(cmd, env, n: int):
+    """Run the recorder while the stand-in sends n frames then COMPLETE; (publisher's output, recorder's log)."""
     rec = _start(cmd, env)
-    pub = _publisher(env, "done", str(n), str(extra))
+    pub = _publisher(env, "done", str(n))
     try:
-        return _finish(rec)
+        _, pub_out = _finish(pub, timeout=60)
     finally:
-        pub.kill()
-        pub.communicate()
+        rec.send_signal(signal.SIGINT)
+        _, rec_out = _finish(rec)
+    return pub_out, rec_out
 
 
-def test_done_closes_bag_with_every_message(tmp_path, ros_env):
+def test_complete_run_closes_bag_with_every_message_on_one_timeline(tmp_path, ros_env):
     bag, n = tmp_path / "run", 60
-    code, out = _record_until_done(_recorder_cmd(bag, installed=True), ros_env, n, extra=0)
-    assert code == 0, out
-    assert f"bag closed: {bag}" in out
+    pub_out, rec_out = _record_until_done(_recorder_cmd(bag, n, installed=True), ros_env, n)
+    assert "recorder status: every expected message recorded" in pub_out, pub_out + rec_out
+    assert f"bag closed: {bag}" in rec_out
     s = _check_frames(bag)
     assert s.n_frames == n
     with Reader(bag) as reader:  # plain rosbags: metadata, custom data and bag timestamps
         counts = {c.topic: c.msgcount for c in reader.connections}
-        assert counts == {"/telescope/residual": n, "/wavedriver/scenario": 1, "/wavedriver/done": 1}
+        assert counts == {"/telescope/residual": n, "/scenario": 1, "/run_status": 1}
         assert json.loads(reader.storage.metadata.custom[bag_io.SCENARIO_KEY]) == SCENARIO
-        conns = [c for c in reader.connections if c.topic == "/telescope/residual"]
-        stamps = sorted(t for _, t, _ in reader.messages(connections=conns))
-    assert stamps == [k * 10_000_000 for k in range(n)]  # bag time = header stamp (simulated)
+        stamps = {c.topic: sorted(t for _, t, _ in reader.messages(connections=[c])) for c in reader.connections}
+    assert stamps["/telescope/residual"] == [(k + 1) * 10_000_000 for k in range(n)]  # header stamp (simulated)
+    assert stamps["/run_status"] == [n * 10_000_000] and stamps["/scenario"] == [0]  # control topics too
 
 
-def test_done_timeout_names_short_topic(tmp_path, ros_env):
-    bag, n = tmp_path / "short", 5
-    code, out = _record_until_done(_recorder_cmd(bag, "-p", "done_timeout_s:=0.3"), ros_env, n, extra=2)
-    assert code == 0, out
-    assert f"/telescope/residual {n}/{n + 2}" in out
+def test_short_run_names_the_short_topic(tmp_path, ros_env):
+    bag, n = tmp_path / "short", 15
+    pub_out, rec_out = _record_until_done(_recorder_cmd(bag, n + 2, "-p", "done_timeout_s:=0.3"), ros_env, n)
+    assert f"still short: /telescope/residual {n}/{n + 2}" in pub_out, pub_out + rec_out
     assert _check_frames(bag).n_frames == n
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_mid_run_leaves_readable_bag(tmp_path, ros_env, sig):
     bag = tmp_path / "interrupted"
-    rec = _start(_recorder_cmd(bag), ros_env)
-    pub = _publisher(ros_env, "stream", "0", "0")
+    rec = _start(_recorder_cmd(bag, 100000), ros_env)
+    pub = _publisher(ros_env, "stream", "0")
     try:
         deadline = time.monotonic() + 20
         while pub.stdout.readline().strip() != "streaming":
@@ -181,7 +196,7 @@ def test_existing_bag_path_refused(tmp_path, ros_env):
     bag = tmp_path / "exists"
     bag.mkdir()
     (bag / "keep.txt").write_text("not a bag")
-    code, out = _finish(_start(_recorder_cmd(bag), ros_env))
+    code, out = _finish(_start(_recorder_cmd(bag, 10), ros_env))
     assert code == 2
     assert "exists already; refusing to overwrite" in out
     assert sorted(p.name for p in bag.iterdir()) == ["keep.txt"]
@@ -190,6 +205,7 @@ def test_existing_bag_path_refused(tmp_path, ros_env):
 def test_bad_topic_entry_refused(tmp_path, ros_env):
     bag = tmp_path / "never"
     code, out = _finish(_start([sys.executable, "-m", "wavedriver_sim.nodes.recorder", "--ros-args",
-                                "-p", f"bag_path:={bag}", "-p", "topics:=['/x:nope/msg/Missing']"], ros_env))
-    assert code == 2 and "unknown message type nope/msg/Missing" in out
+                                "-p", f"bag_path:={bag}", "-p", "topics:=['x/nope']", "-p", "use_sim_time:=true"],
+                               ros_env))
+    assert code == 2 and "'x/nope' is not a manifest topic" in out
     assert not bag.exists()

@@ -12,7 +12,9 @@ import pytest
 pytest.importorskip("rclpy")
 from ament_index_python.packages import get_package_prefix  # noqa: E402
 
-from wavedriver_sim.graph import NODES  # noqa: E402
+from wavedriver_sim.manifest import load as load_manifest  # noqa: E402
+
+NODES = load_manifest().nodes
 
 REPO = Path(__file__).resolve().parents[1]
 

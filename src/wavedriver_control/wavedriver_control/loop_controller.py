@@ -144,6 +144,18 @@ class LoopController:
     def _error(self, text: str) -> None:
         self._log.error(text)
 
+    def set_integrator(self, gain: float | None = None, leak: float | None = None) -> None:
+        """New integrator gain and/or leak (every mode), used from the next :meth:`observe`.
+
+        InputError while another controller (LQG, NN) is in the loop: gain and leak are the integrator's.
+        """
+        require(self.active.kind == "integrator",
+                f"{self.name}: gain and leak belong to the integrator; the loop now runs the {self.active.kind}")
+        if gain is not None:
+            self.active.gain[:] = gain
+        if leak is not None:
+            self.active.leak[:] = leak
+
     def telemetry_gains(self) -> tuple[list[float], list[float]]:
         """(gain, leak) lists for LoopTelemetry: the integrator's; the LQG's Kalman gain on the current
         disturbance state (weight of the newest POL innovation) and no leak; nothing for the NN."""

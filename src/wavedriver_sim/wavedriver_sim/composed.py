@@ -1,8 +1,9 @@
 """All nodes of a run in one process on one executor (``wavedriver launch --composed``).
 
-Usage: python -m wavedriver_sim.composed PARAMS_FILE NODE[,NODE...]
-Same nodes, same parameters, same messages as separate processes; DDS still carries the
-topics (intra-process), so the bag is identical.
+Usage: python -m wavedriver_sim.composed NODE[,NODE...] [--manifest PATH] --ros-args ...
+The same lifecycle nodes with the same parameters and remaps as separate processes, driven by
+the launcher's lifecycle manager through their services; the process ends when every node has
+been shut down (or on Ctrl-C).  DDS still carries the topics, so the bag is identical.
 """
 from __future__ import annotations
 
@@ -12,55 +13,38 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.task import Future
 
+from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph import BY_NAME, node_class
-from wavedriver_sim.nodes.ros_common import Finishing, shutdown, spin_until
-
-
-def spin_until_finished(executor, finishing: dict[str, Finishing]) -> int:
-    """Spin until every finishing node (telescope, recorder) is done, or one fails: 0 or 1."""
-    all_done, failed = Future(), []
-
-    def on_done(name: str, future: Future) -> None:
-        if future.result():
-            failed.append(name)
-        if (failed or all(n.done.done() for n in finishing.values())) and not all_done.done():
-            all_done.set_result(None)
-
-    for name, node in finishing.items():
-        node.done.add_done_callback(lambda f, name=name: on_done(name, f))
-    spin_until(executor, all_done)
-    if failed:
-        print(f"composed: node {failed[0]} failed", file=sys.stderr)
-    return 1 if failed else 0
+from wavedriver_sim.nodes.ros_common import shutdown, spin_until, wait_all
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if len(argv) != 2 or argv[0] in ("-h", "--help"):
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    own = argv[:len(argv) - len(ros_args)]
+    if len(own) not in (1, 3) or own[0] in ("-h", "--help") or (len(own) == 3 and own[1] != "--manifest"):
         print(__doc__)
-        return 0 if argv[:1] in (["-h"], ["--help"]) else 2
-    params_file, names = argv[0], argv[1].split(",")
+        return 0 if own[:1] in (["-h"], ["--help"]) else 2
+    names = own[0].split(",")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=["--ros-args", "--params-file", params_file])
+    rclpy.init(args=["composed", *ros_args])
     executor = EventsExecutor()
-    nodes = {}
-    code = 0
+    nodes = []
     try:
+        graph = graph_manifest.load(own[2] if len(own) == 3 else None)
         for name in names:
-            nodes[name] = node_class(BY_NAME[name])()
-            executor.add_node(nodes[name])
-        code = spin_until_finished(executor, {n: node for n, node in nodes.items() if isinstance(node, Finishing)})
+            nodes.append(graph.node(name).node_class()())
+            executor.add_node(nodes[-1])
+        spin_until(executor, wait_all([n.done for n in nodes]))
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)
-        code = 2
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
+        pass
     finally:
-        shutdown(list(nodes.values()))
-    return code
+        shutdown(nodes)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,17 +1,19 @@
-"""``wavedriver launch``: validate a scenario, start the node graph, supervise it, keep the bag.
+"""``wavedriver launch``: validate a scenario, start the node graph, drive its lifecycle, keep the bag.
 
-Every node runs as its own process (the installed ament executables, as ``ros2 run`` would
-start them) or, with ``--composed``, all in one process on one executor.  The supervisor
-starts the recorder first and the telescope last, forwards Ctrl-C, and stops the graph with a
-message naming the node when one dies; the recorder is always stopped last so the bag closes.
+Every node of the graph manifest runs as its own process (the installed ament executables, as
+``ros2 run`` would start them) or, with ``--composed``, all in one process on one executor.
+Either way the launcher's lifecycle manager configures every node, activates them in the
+manifest's order (recorder first, telescope last), follows ``run_status`` and finally shuts them
+down through the lifecycle_msgs services.  A node that dies or fails stops the graph with a
+message naming it; the recorder is always stopped last so the bag closes.
 """
 from __future__ import annotations
 
 import argparse
 import datetime as dt
 import fcntl
+import hashlib
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -21,11 +23,15 @@ from pathlib import Path
 
 import yaml
 
+from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError, require
-from wavedriver_sim.graph import active_nodes, tables
 from wavedriver_sim.scenario import Scenario, load_scenario
 
 STOP_GRACE_S = 10.0
+PROGRESS_EVERY_S = 5.0
+DOMAIN_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if another wavedriver launch of the "
+               "same namespace holds it), else claims the first free id in 1..99; the first output line names it. "
+               "Discovery stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).")
 
 
 def scenario_dir() -> Path:
@@ -50,6 +56,7 @@ def resolve_scenario(name: str | None) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = DOMAIN_HELP
     parser.add_argument("scenario", nargs="?", help="scenario YAML file or installed name (default: default)")
     parser.add_argument("--duration", type=float, help="simulated seconds (overrides the scenario's duration_s)")
     parser.add_argument("--bag", type=Path, help="bag directory to write (default: bags/<scenario>-<time>)")
@@ -57,39 +64,96 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override one parameter (node '/**' for shared ones); repeatable")
     parser.add_argument("--composed", action="store_true", help="run every node in one process, one executor")
     parser.add_argument("--no-record", action="store_true", help="do not start the recorder")
+    parser.add_argument("--namespace", default="", metavar="NS",
+                        help="run the whole graph under this ROS namespace (its clock becomes /NS/clock)")
+    parser.add_argument("--node-name", dest="renames", action="append", default=[], metavar="NODE=NAME",
+                        help="run manifest node NODE under the ROS node name NAME (a __node remap); repeatable")
+    parser.add_argument("--manifest", type=Path, help="graph manifest YAML (default: the installed config/graph.yaml)")
+    parser.add_argument("--bag-compression", choices=("zstd", "none"), default="zstd",
+                        help="MCAP chunk compression of the bag (default zstd)")
 
 
-def prepare(args: argparse.Namespace) -> tuple[Scenario, Path | None, Path]:
-    """Validate everything before any node starts: scenario values, bag path."""
-    path = resolve_scenario(args.scenario)
-    scenario = load_scenario(path, tables(), args.overrides, args.duration)
-    bag = None
-    if not args.no_record:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        bag = args.bag or Path("bags") / f"{scenario.name}-{stamp}"
-        require(not bag.exists(), f"bag path {bag} already exists; choose another --bag")
-    names = [n.name for n in active_nodes(scenario.rates, record=bag is not None)]
-    params = scenario.as_param_file()
-    params = {n: params[n] for n in names}
-    params["telescope"]["ros__parameters"]["required_nodes"] = [n for n in names if n != "telescope"]
-    if bag is not None:
-        bag.parent.mkdir(parents=True, exist_ok=True)
-        rec = params["recorder"]["ros__parameters"]
-        rec["bag_path"] = str(bag.resolve())
-        if scenario.rates.hbdm and scenario.nodes["lgs_wfs"]["publish_image"]:
-            from wavedriver_sim.nodes.recorder import default_topics
-            rec["topics"] = default_topics(True) + ["/lgs_wfs/image:sensor_msgs/msg/Image"]
-    run_dir = Path(tempfile.mkdtemp(prefix="wavedriver-run-"))
-    (run_dir / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    return scenario, bag, run_dir
+def normalise_namespace(text: str) -> str:
+    """'' or 'sim2' or '/sim2/' -> '/' or '/sim2' (InputError for a name ROS would refuse)."""
+    ns = "/" + text.strip("/") if text.strip("/") else "/"
+    parts = [p for p in ns.split("/") if p]
+    require(all(p.replace("_", "a").isalnum() and not p[0].isdigit() for p in parts),
+            f"--namespace {text!r}: each part must be letters, digits and '_' and not start with a digit")
+    return ns
+
+
+def fqn(namespace: str, name: str) -> str:
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+class Plan:
+    """Everything decided before a node starts: scenario, nodes and their ROS names, files."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.manifest_path = Path(args.manifest).resolve() if args.manifest else None
+        self.manifest = graph_manifest.load(self.manifest_path)
+        path = resolve_scenario(args.scenario)
+        self.scenario: Scenario = load_scenario(path, self.manifest.tables(), args.overrides, args.duration)
+        self.namespace = normalise_namespace(args.namespace)
+        self.bag: Path | None = None
+        if not args.no_record:
+            stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+            self.bag = Path(args.bag or Path("bags") / f"{self.scenario.name}-{stamp}").resolve()
+            require(not self.bag.exists(), f"bag path {self.bag} already exists; choose another --bag")
+        self.nodes = [n.name for n in self.manifest.active_nodes(self.scenario.rates, record=self.bag is not None)]
+        self.ros_names = {n: n for n in self.nodes}
+        for text in args.renames:
+            node, sep, name = text.partition("=")
+            require(bool(sep) and node in self.ros_names, f"--node-name expects NODE=NAME with NODE one of "
+                    f"{', '.join(self.nodes)}, got {text!r}")
+            require(name.replace("_", "a").isalnum() and not name[0].isdigit(),
+                    f"--node-name {text!r}: NAME must be letters, digits and '_'")
+            self.ros_names[node] = name
+        require(len(set(self.ros_names.values())) == len(self.nodes), "--node-name gives two nodes the same name")
+        self.compression = args.bag_compression
+        self.composed = args.composed
+
+    def fqn(self, node: str) -> str:
+        return fqn(self.namespace, self.ros_names[node])
+
+    def param_file(self) -> dict:
+        """The ROS 2 parameter file of the run: one section per node, keyed by its fully qualified name."""
+        sc = self.scenario
+        out = {}
+        for node in self.nodes:
+            values = dict(sc.nodes[node], use_sim_time=True)
+            if self.manifest_path is not None:
+                values["graph_manifest"] = str(self.manifest_path)
+            out[self.fqn(node)] = {"ros__parameters": values}
+        out[self.fqn("telescope")]["ros__parameters"]["scenario_name"] = sc.name
+        if self.bag is not None:
+            from wavedriver_sim.nodes.recorder import resolve_topics
+
+            rec = out[self.fqn("recorder")]["ros__parameters"]
+            rec["bag_path"] = str(self.bag)
+            rec["compression"] = self.compression
+            topics = resolve_topics(self.manifest, sc.rates, list(rec["topics"]), sc.nodes)
+            rec["topics"] = [t.name for t in topics if t.when.holds(sc.rates, sc.nodes)]
+        return out
+
+    def ros_args(self) -> list[str]:
+        """Remaps every process gets: namespace, the namespaced clock, node names."""
+        args = []
+        if self.namespace != "/":
+            args += ["-r", f"__ns:={self.namespace}", "-r", f"/clock:={self.namespace}/clock"]
+        for node, name in self.ros_names.items():
+            if name != node:
+                args += ["-r", f"{node}:__node:={name}"]
+        return args
 
 
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir())
 
 
-def _lock(domain: int):
-    """Exclusive, non-blocking lock of ``domain`` among wavedriver launches; None if taken."""
-    handle = open(DOMAIN_LOCK_DIR / f"wavedriver-domain-{domain}.lock", "w")
+def _lock(domain: int, namespace: str):
+    """Exclusive, non-blocking lock of (``domain``, ``namespace``) among wavedriver launches; None if taken."""
+    tag = hashlib.sha1(namespace.encode()).hexdigest()[:8]
+    handle = open(DOMAIN_LOCK_DIR / f"wavedriver-domain-{domain}-{tag}.lock", "w")
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -98,22 +162,22 @@ def _lock(domain: int):
     return handle
 
 
-def claim_domain_id():
-    """A ROS_DOMAIN_ID no other ``wavedriver launch`` on this machine is using, and its lock.
+def claim_domain_id(namespace: str = "/"):
+    """A ROS_DOMAIN_ID where no other ``wavedriver launch`` on this machine runs this namespace, and its lock.
 
-    Two graphs on one domain would answer each other's frames.  An explicit ROS_DOMAIN_ID in
-    the environment is used if no other launch holds it (else a clear error); otherwise the
-    first free id in 1..99 is taken (tests use 100 and up).  The lock (flock on a file in the
-    temp dir) lives as long as the returned handle, i.e. the run.
+    Two graphs in one namespace of one domain would answer each other's frames.  An explicit
+    ROS_DOMAIN_ID is used if no other launch holds it for the namespace (else a clear error);
+    otherwise the first free id in 1..99 is taken (tests use 100 and up).  The lock (flock on a
+    file in the temp dir) lives as long as the returned handle, i.e. the run.
     """
     if "ROS_DOMAIN_ID" in os.environ:
         domain = int(os.environ["ROS_DOMAIN_ID"])
-        handle = _lock(domain)
-        require(handle is not None, f"ROS_DOMAIN_ID={domain} is in use by another wavedriver launch on this "
-                "machine; unset ROS_DOMAIN_ID to get a free one")
+        handle = _lock(domain, namespace)
+        require(handle is not None, f"ROS_DOMAIN_ID={domain} namespace {namespace} is in use by another wavedriver "
+                "launch on this machine; unset ROS_DOMAIN_ID to get a free domain, or use another --namespace")
         return domain, handle
     for domain in range(1, 100):
-        handle = _lock(domain)
+        handle = _lock(domain, namespace)
         if handle is not None:
             return domain, handle
     raise InputError("no free ROS_DOMAIN_ID in 1..99 (99 runs at once?); set ROS_DOMAIN_ID explicitly")
@@ -137,6 +201,12 @@ def executable(package: str, name: str) -> str:
     return str(exe)
 
 
+class NodeDied(RuntimeError):
+    def __init__(self, name: str, code: int):
+        super().__init__(f"node '{name}' exited with code {code}")
+        self.name = name
+
+
 class Supervisor:
     """Start node processes, watch them, stop them in order."""
 
@@ -145,6 +215,7 @@ class Supervisor:
         self.env = child_env(domain_id)
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        self.expect_exit = False
 
     def start(self, name: str, argv: list[str]) -> None:
         log = self.run_dir / f"{name}.log"
@@ -153,9 +224,28 @@ class Supervisor:
             self.procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True)
 
+    def poll(self) -> None:
+        """NodeDied naming the first process that exited while the graph still needs it."""
+        if self.expect_exit:
+            return
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None:
+                raise NodeDied(name, code)
+
     def tail(self, name: str, lines: int = 15) -> str:
         text = log_tail(self.logs[name]).splitlines()
         return "\n".join("    " + line for line in text[-lines:])
+
+    def wait_exit(self, timeout_s: float) -> list[str]:
+        """Wait for every process to exit by itself; the names of those still running."""
+        deadline = time.monotonic() + timeout_s
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        return [n for n, p in self.procs.items() if p.poll() is None]
 
     def stop(self, names: list[str]) -> None:
         """SIGINT the named processes, wait, then SIGKILL stragglers."""
@@ -176,9 +266,6 @@ class Supervisor:
                 proc.wait()
 
 
-PROGRESS = re.compile(r"progress: (frame \d+ of \d+ \([^)]*\))")
-
-
 def log_tail(log: Path, max_bytes: int = 16384) -> str:
     """The last ``max_bytes`` of a node log (it grows all run long), "" if it cannot be read."""
     try:
@@ -189,75 +276,103 @@ def log_tail(log: Path, max_bytes: int = 16384) -> str:
         return ""
 
 
-def latest_progress(log: Path) -> str | None:
-    """The telescope's latest "progress:" note in a node log ("frame k of n (...)"), if any."""
-    found = PROGRESS.findall(log_tail(log))
-    return found[-1] if found else None
+def progress_line(status, t0: float) -> str:
+    if status is None or status.n_frames == 0:
+        done = "starting up"
+    else:
+        rate = status.n_frames / status.duration
+        done = (f"frame {status.frame} of {status.n_frames} ({status.frame / rate:.0f} of {status.duration:g} s "
+                "simulated)")
+    return f"[launch] running: {done}, {time.monotonic() - t0:.0f} s wall"
 
 
-def supervise(sup: Supervisor, order: list[str], main_name: str, progress_every_s: float = 5.0) -> int:
-    """Wait for ``main_name`` (telescope or the composed process) to finish; stop the rest."""
-    rest = [n for n in order if n not in ("recorder", main_name)]
-    recorder = [n for n in order if n == "recorder"]
+def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
+    """Run the lifecycle of the graph; the exit code (0 done, 1 failed)."""
+    import rclpy
+
+    from wavedriver_sim.nodes.lifecycle_manager import GraphFailure, LifecycleManager
+    from lifecycle_msgs.msg import Transition
+
+    order = [plan.fqn(n) for n in plan.nodes]
+    timeout = plan.scenario.shared["startup_timeout_s"]
+    rclpy.init(args=[])
+    mgr = LifecycleManager(order, plan.namespace, poll=sup.poll)
     t0 = time.monotonic()
-    next_note = t0 + progress_every_s
+    code = 0
     try:
-        while True:
-            for name in order:
-                code = sup.procs[name].poll()
-                if code is None or (code == 0 and name == "recorder"):
-                    continue  # the recorder exits by itself once the bag is complete
-                if name == main_name and code == 0:
-                    if recorder:
-                        try:
-                            sup.procs["recorder"].wait(timeout=30)
-                        except subprocess.TimeoutExpired:
-                            print("[launch] recorder did not finish writing within 30 s", file=sys.stderr)
-                    sup.stop(rest + recorder)
-                    return 0
-                print(f"[launch] node '{name}' exited with code {code}; stopping the graph.\n"
-                      f"[launch] last lines of {sup.logs[name]}:\n{sup.tail(name)}", file=sys.stderr)
-                sup.stop([n for n in order if n != name and n not in recorder] + recorder)
-                return 1
-            if time.monotonic() > next_note:
-                done = latest_progress(sup.logs[main_name])
-                print(f"[launch] running: {done or 'starting up'}, {time.monotonic() - t0:.0f} s wall",
-                      file=sys.stderr)
-                next_note += progress_every_s
-            time.sleep(0.05)
-    except KeyboardInterrupt:
-        print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
-        sup.stop([main_name] + rest + recorder)
-        return 130
+        mgr.wait_for_services(timeout)
+        mgr.transition(order, Transition.TRANSITION_CONFIGURE, timeout)
+        for node in order:
+            mgr.transition([node], Transition.TRANSITION_ACTIVATE, timeout)
+        required = [plan.fqn(n) for n in ("recorder", "telescope") if n in plan.nodes]
+        mgr.wait_complete(required, plan.fqn("telescope"),
+                          lambda s: print(progress_line(s, t0), file=sys.stderr), PROGRESS_EVERY_S)
+        sup.expect_exit = True
+        for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
+                           Transition.TRANSITION_UNCONFIGURED_SHUTDOWN):
+            mgr.transition(order[::-1], transition, timeout)
+    except NodeDied as exc:
+        print(f"[launch] {exc}; stopping the graph.\n[launch] last lines of {sup.logs[exc.name]}:\n"
+              f"{sup.tail(exc.name)}", file=sys.stderr)
+        code = 1
+    except GraphFailure as exc:
+        print(f"[launch] {exc}; stopping the graph.", file=sys.stderr)
+        for name in dict.fromkeys(process_of.values()):
+            print(f"[launch] last lines of {sup.logs[name]}:\n{sup.tail(name, 8)}", file=sys.stderr)
+        code = 1
+    finally:
+        sup.expect_exit = True
+        mgr.close()
+        rclpy.try_shutdown()
+    return code
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario, bag, run_dir = prepare(args)
-    params_file = str(run_dir / "params.yaml")
-    specs = active_nodes(scenario.rates, record=bag is not None)
-    domain_id, _domain_lock = claim_domain_id()  # held until this process exits
-    print(f"[launch] scenario {scenario.name}: {scenario.shared['duration_s']:g} s simulated, "
-          f"base rate {scenario.rates.base_rate_hz:g} Hz, nodes {', '.join(s.name for s in specs)}"
-          f"{' (composed)' if args.composed else ''}, ROS_DOMAIN_ID {domain_id}; logs in {run_dir}",
-          file=sys.stderr)
+    plan = Plan(args)
+    run_dir = Path(tempfile.mkdtemp(prefix="wavedriver-run-"))
+    params_file = run_dir / "params.yaml"
+    params_file.write_text(yaml.safe_dump(plan.param_file(), sort_keys=False))
+    if plan.bag is not None:
+        plan.bag.parent.mkdir(parents=True, exist_ok=True)
+    domain_id, _domain_lock = claim_domain_id(plan.namespace)  # held until this process exits
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id)  # the lifecycle manager's own node
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    sc = plan.scenario
+    print(f"[launch] ROS_DOMAIN_ID {domain_id}, namespace {plan.namespace}; scenario {sc.name}: "
+          f"{sc.shared['duration_s']:g} s simulated, base rate {sc.rates.base_rate_hz:g} Hz, nodes "
+          f"{', '.join(plan.ros_names[n] for n in plan.nodes)}{' (composed)' if plan.composed else ''}; "
+          f"logs in {run_dir}", file=sys.stderr)
     sup = Supervisor(run_dir, domain_id)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    ros_args = ["--ros-args", "--params-file", str(params_file), *plan.ros_args()]
     t0 = time.monotonic()
-    if args.composed:
-        sup.start("composed", [sys.executable, "-m", "wavedriver_sim.composed", params_file,
-                               ",".join(s.name for s in specs)])
-        code = supervise(sup, ["composed"], "composed")
+    if plan.composed:
+        process_of = {n: "composed" for n in plan.nodes}
+        sup.start("composed", [sys.executable, "-m", "wavedriver_sim.composed", ",".join(plan.nodes),
+                               *(["--manifest", str(plan.manifest_path)] if plan.manifest_path else []), *ros_args])
     else:
-        for spec in specs:
-            sup.start(spec.name, [executable(spec.package, spec.executable), "--ros-args",
-                                  "--params-file", params_file])
-        code = supervise(sup, [s.name for s in specs], "telescope")
+        process_of = {n: n for n in plan.nodes}
+        for name in plan.nodes:
+            entry = plan.manifest.node(name)
+            sup.start(name, [executable(entry.package, entry.executable), *ros_args])
+    try:
+        code = drive(plan, sup, process_of)
+        left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
+        if left:
+            rest = [n for n in left if n != "recorder"]
+            sup.stop(rest + [n for n in left if n == "recorder"])
+    except KeyboardInterrupt:
+        print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
+        sup.expect_exit = True
+        names = list(sup.procs)
+        sup.stop([n for n in names if n != "recorder"] + [n for n in names if n == "recorder"])
+        code = 130
     wall = time.monotonic() - t0
-    sim = scenario.shared["duration_s"]
+    sim = sc.shared["duration_s"]
     if code == 0:
         print(f"[launch] done: {sim:g} s simulated in {wall:.1f} s wall "
               f"(real-time factor {sim / wall:.1f}x)", file=sys.stderr)
-    if bag is not None and bag.exists():
-        print(f"[launch] bag: {bag}", file=sys.stderr)
-        print(str(bag))
+    if plan.bag is not None and plan.bag.exists():
+        print(f"[launch] bag: {plan.bag}", file=sys.stderr)
+        print(str(plan.bag))
     return code

@@ -20,7 +20,7 @@ from wavedriver_sim.telescope_model import run_frames
 
 SEGMENT_MODES = {"eac1": 111, "eac3": 102}  # piston/tip/tilt per segment: 37 hexagons, 34 keystones
 # The LGS spacecraft publishes up to an M1 frame (+ lookahead_frames <= 400) of states ahead of the
-# telescope; that must stay within the topics' history depth (ros_common.DATA_QOS: 1000).
+# telescope; bounded so that its writer's unacknowledged history stays small.
 MAX_M1_RATIO = 500
 
 SHARED = (
@@ -37,8 +37,9 @@ SHARED = (
     Param("pupil", "eac1", "telescope pupil (sets the segment modes)", choices=tuple(SEGMENT_MODES)),
     Param("wall_timeout_s", 10.0, "wall-clock time the lockstep waits for a command before declaring a stall, s",
           0.5, 3600.0),
-    Param("startup_timeout_s", 900.0, "wall-clock time allowed for every node to become ready (a cold "
-          "photonic-lantern cache runs the beam propagation first), s", 1.0, 86400.0),
+    Param("startup_timeout_s", 900.0, "wall-clock time allowed for a node to configure (a cold photonic-lantern "
+          "cache runs the beam propagation first) and to see its endpoints matched, s", 1.0, 86400.0),
+    Param("graph_manifest", "", "graph manifest YAML (nodes and topics); empty = the installed config/graph.yaml"),
 )
 
 
@@ -67,7 +68,7 @@ def rates(shared: Mapping[str, Any]) -> Rates:
     pl_ratio = _ratio(base, shared["pl_rate_hz"], "pl_rate_hz") if hbdm else 0
     require(not hbdm or m1_ratio <= MAX_M1_RATIO,
             f"hbdm_rate_hz / m1_rate_hz = {m1_ratio} base frames per M1 frame; at most {MAX_M1_RATIO} are "
-            "supported (the LGS spacecraft publishes an M1 frame of states ahead, within the topics' history)")
+            "supported (the LGS spacecraft publishes an M1 frame of states ahead of the telescope)")
     require(shared["tau_s"] < 1.0 / base, f"tau_s={shared['tau_s']} s must be shorter than a base frame "
             f"(1/{base:g} Hz)")
     return Rates(base, m1_ratio, pl_ratio, hbdm)
@@ -134,6 +135,10 @@ def load_scenario(path: Path | str | None, tables: Mapping[str, Sequence[Param]]
         sections.setdefault(node if node == "/**" else node.lstrip("/"), {})[param] = value
     if duration_s is not None:
         sections.setdefault("/**", {})["duration_s"] = duration_s
+    for node, values in sections.items():
+        if "use_sim_time" in values:
+            require(values.pop("use_sim_time") is True, f"{node}.use_sim_time: always true in the WaveDriver graph "
+                    "(the telescope's clock is the graph's time)")
     unknown = sorted(set(sections) - set(tables) - {"/**"})
     require(not unknown, f"scenario names unknown node(s) {', '.join(unknown)}; nodes: {', '.join(tables)}")
     shared_names = {p.name for p in SHARED}

@@ -23,7 +23,7 @@ from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
 from wavedriver_sim.launcher import resolve_scenario
-from wavedriver_sim.graph import tables  # the node parameter tables (the one place this module names them)
+from wavedriver_sim.manifest import load as load_manifest  # the graph's nodes and their parameter tables
 from wavedriver_sim.scenario import load_scenario
 from wavedriver_sim.sweep import (
     Axis,
@@ -37,6 +37,7 @@ from wavedriver_sim.sweep import (
     point_key,
     run_point,
     science_loop,
+    store_cached,
 )
 
 
@@ -61,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def resolve_point(scenario: Path, overrides: Sequence[str], duration_s: float | None) -> dict[str, Any]:
     """Every node's validated parameters for one point (InputError naming a bad value)."""
-    return load_scenario(scenario, tables(), overrides, duration_s).nodes
+    return load_scenario(scenario, load_manifest().tables(), overrides, duration_s).nodes
 
 
 def plan(scenario: Path, axes: Sequence[Axis], seeds: Sequence[int] | None, fixed: Sequence[str],
@@ -105,6 +106,8 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
                                             already_done=len(jobs) - len(todo), progress=progress):
                     if record["key"] != jobs[todo[j]].key:
                         record["note"] = "sources changed while the sweep ran: cached under the code that ran"
+                    if record["status"] == "ok":
+                        store_cached(out, record)
                     records[todo[j]] = record
     finally:
         doc = {"points": [r for r in records if r is not None], "engine": engine,

@@ -19,58 +19,60 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from rclpy.node import Node
 from wavedriver_msgs.msg import ActuatorCommand, WfsMeasurement
 
-from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, command_msg,
-                                                  TelemetryWindow, controller_params, loop_timing, publishers)
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, run
+from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, TelemetryWindow, command_msg,
+                                                  controller_params, loop_timing, runtime_gains)
+from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes, rates, telemetry_every
+from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 from wavedriver_sim.telescope_model import N_TTF, basis_names
 
-NAME = "hbdm_loop"
-SUMMARY = "high-bandwidth DM loop driven by the LGS WFS (segments) and the PL NGS WFS (tip/tilt/focus)"
-TABLE = (*CONTROLLER_PARAMS,
-         *controller_params("ttf_", "tip/tilt/focus (per PL frame when ttf_from_pl) "),
-         Param("ttf_from_pl", True, "take tip/tilt/focus from the PL NGS sensor (true) or the LGS WFS (false)"))
 
+class HbdmLoop(GraphNode):
+    NAME = "hbdm_loop"
+    SUMMARY = "high-bandwidth DM loop driven by the LGS WFS (segments) and the PL NGS WFS (tip/tilt/focus)"
+    TABLE = (*CONTROLLER_PARAMS,
+             *controller_params("ttf_", "tip/tilt/focus (per PL frame when ttf_from_pl) "),
+             Param("ttf_from_pl", True, "take tip/tilt/focus from the PL NGS sensor (true) or the LGS WFS (false)"))
+    RUNTIME = ("gain", "leak", "ttf_gain", "ttf_leak")
 
-class HbdmLoop(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
+    def configure(self) -> None:
+        p = self.p
         self.n_seg = n_segment_modes(p)
-        self.rates = rates(p)
         self.rate_hz = self.rates.base_rate_hz
         self.ttf_from_pl = p["ttf_from_pl"]
         self.basis = basis_names(p["pupil"])[0]
         tau, log = p["tau_s"], self.get_logger()
         self.seg = LoopController(p["controller"], self.n_seg, loop_timing(1.0 / self.rate_hz, tau),
                                   gain=p["gain"], leak=p["leak"], identify_frames=p["identify_frames"],
-                                  nn_weights=p["nn_weights"], logger=log, name=f"{NAME} segments")
+                                  nn_weights=p["nn_weights"], logger=log, name=f"{self.NAME} segments")
         ttf_rate = p["pl_rate_hz"] if self.ttf_from_pl else self.rate_hz
         self.ttf = LoopController(p["ttf_controller"], N_TTF, loop_timing(1.0 / ttf_rate, tau),
                                   gain=p["ttf_gain"], leak=p["ttf_leak"], identify_frames=p["identify_frames"],
-                                  nn_weights=p["ttf_nn_weights"], logger=log, name=f"{NAME} tip/tilt/focus")
+                                  nn_weights=p["ttf_nn_weights"], logger=log, name=f"{self.NAME} tip/tilt/focus")
         self.ttf_command = np.zeros(N_TTF)
         self.lgs: dict[int, WfsMeasurement] = {}
         self.pl: dict[int, WfsMeasurement] = {}
         self.next_frame = 0
-        self.telemetry = TelemetryWindow("hbdm", self.seg, self.rate_hz, telemetry_every(self.rate_hz, p))
-        self.pub_cmd, self.pub_tel = publishers(self, "/hbdm/command", "/hbdm/telemetry", DATA_QOS)
-        subs = [self.create_subscription(WfsMeasurement, "/lgs_wfs/measurement", self._on_lgs, DATA_QOS)]
-        if self.ttf_from_pl:
-            subs.append(self.create_subscription(WfsMeasurement, "/pl_wfs/measurement", self._on_pl, DATA_QOS))
-        self.ready = ReadyAnnouncer(self, subs)
+        self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
+                                         telemetry_every(self.rate_hz, p))
+        self.pub_cmd = self.publisher("hbdm/command")
+        self.pub_tel = self.publisher("hbdm/telemetry")
+        self.subscribe("lgs_wfs/measurement", self._on_lgs)
+        self.subscribe("pl_wfs/measurement", self._on_pl)  # ignored unless ttf_from_pl
+
+    def on_runtime_parameters(self, values: dict) -> None:
+        runtime_gains(values, {"": self.seg, "ttf_": self.ttf})
 
     def _on_lgs(self, msg: WfsMeasurement) -> None:
         self.lgs[msg.frame] = msg
         self._try_step()
 
     def _on_pl(self, msg: WfsMeasurement) -> None:
-        self.pl[msg.frame] = msg
-        self._try_step()
+        if self.ttf_from_pl:
+            self.pl[msg.frame] = msg
+            self._try_step()
 
     def _try_step(self) -> None:
         """Run every frame whose inputs are all in (frames strictly in order)."""
@@ -99,4 +101,4 @@ class HbdmLoop(Node):
 
 
 def main(argv=None) -> int:
-    sys.exit(run(HbdmLoop, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(HbdmLoop, argv))

@@ -3,24 +3,25 @@
 The controller itself is :class:`wavedriver_control.loop_controller.LoopController` (no ROS);
 ``controller`` selects its kind.  Telemetry (LoopTelemetry): ``controller_type`` is the controller
 in the loop now ('integrator' during the LQG's identification); ``gain``/``leak`` are
-:meth:`~wavedriver_control.loop_controller.LoopController.telemetry_gains`.
+:meth:`~wavedriver_control.loop_controller.LoopController.telemetry_gains` of each of the loop's
+controllers in command order (the HBDM: segment modes, then tip/tilt/focus).  ``gain``/``leak``
+(and ``ttf_gain``/``ttf_leak``) are the parameters a loop takes at run time.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-from rclpy.node import Node
 from wavedriver_msgs.msg import ActuatorCommand, LoopTelemetry
 
 from wavedriver_control.controllers import KINDS
 from wavedriver_control.loop_controller import LoopController, load_nn, loop_timing
-from wavedriver_sim.errors import InputError
+from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.nodes.ros_common import float64_field
 from wavedriver_sim.params import Param
 
 __all__ = ["CONTROLLER_PARAMS", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
-           "controller_params", "load_nn", "loop_timing", "publishers", "stamp_of"]
+           "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_of"]
 
 
 class FileParam(Param):
@@ -69,10 +70,13 @@ def command_msg(stamp, actuator: int, frame: int, basis: str, command: np.ndarra
 
 
 class TelemetryWindow:
-    """LoopTelemetry once every ``every`` loop frames, summarising them (rms over the frames)."""
+    """LoopTelemetry once every ``every`` loop frames, summarising them (rms over the frames).
 
-    def __init__(self, loop_id: str, controller: LoopController, rate_hz: float, every: int):
-        self.loop_id, self.controller, self.rate_hz, self.every = loop_id, controller, rate_hz, every
+    ``controllers``: the loop's controllers in command order; the first names the controller type.
+    """
+
+    def __init__(self, loop_id: str, controllers: list[LoopController], rate_hz: float, every: int):
+        self.loop_id, self.controllers, self.rate_hz, self.every = loop_id, controllers, rate_hz, every
         self._reset()
 
     def _reset(self) -> None:
@@ -85,8 +89,12 @@ class TelemetryWindow:
         self._command_sq += float(command @ command)
         if (frame + 1) % self.every:
             return None
-        gain, leak = self.controller.telemetry_gains()
-        msg = LoopTelemetry(loop_id=self.loop_id, controller_type=self.controller.kind, frame=frame,
+        gain, leak = [], []
+        for controller in self.controllers:
+            g, lk = controller.telemetry_gains()
+            gain += g
+            leak += lk
+        msg = LoopTelemetry(loop_id=self.loop_id, controller_type=self.controllers[0].kind, frame=frame,
                             n_frames=self._n, rate_hz=self.rate_hz, gain=gain, leak=leak,
                             measured_rms=float(np.sqrt(self._measured_sq / self._n)),
                             command_rms=float(np.sqrt(self._command_sq / self._n)))
@@ -95,6 +103,19 @@ class TelemetryWindow:
         return msg
 
 
-def publishers(node: Node, command_topic: str, telemetry_topic: str, qos):
-    return (node.create_publisher(ActuatorCommand, command_topic, qos),
-            node.create_publisher(LoopTelemetry, telemetry_topic, qos))
+
+def runtime_gains(values: dict, controllers: dict[str, LoopController]) -> None:
+    """Apply run-time ``{prefix}gain`` / ``{prefix}leak`` changes to the controller of each prefix.
+
+    ``controllers``: parameter prefix ('' or 'ttf_') -> controller.  InputError if a controller is
+    not an integrator now (nothing is changed then).
+    """
+    changes = {}
+    for prefix, ctrl in controllers.items():
+        gain, leak = values.get(prefix + "gain"), values.get(prefix + "leak")
+        if gain is not None or leak is not None:
+            require(ctrl.active.kind == "integrator", f"{ctrl.name}: {prefix}gain and {prefix}leak belong to the "
+                    f"integrator; the loop now runs the {ctrl.active.kind}")
+            changes[prefix] = (gain, leak)
+    for prefix, (gain, leak) in changes.items():
+        controllers[prefix].set_integrator(gain, leak)

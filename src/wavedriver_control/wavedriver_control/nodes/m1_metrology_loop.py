@@ -1,8 +1,8 @@
 """M1 laser-metrology loop: senses the M1 segment error at the M1 rate, commands the segments.
 
-Input /telescope/m1_error (true segment error averaged over the metrology frame) plus white
-metrology noise (``metrology_noise_pm`` rms per mode per frame, seeded); output /m1/command,
-/m1/telemetry and /m1/measurement (what the metrology measured, with the noiseless truth, so the
+Input telescope/m1_error (true segment error averaged over the metrology frame) plus white
+metrology noise (``metrology_noise_pm`` rms per mode per frame, seeded); output m1/command,
+m1/telemetry and m1/measurement (what the metrology measured, with the noiseless truth, so the
 analysis measures its sigma_n as for the WFSs).  Controller per ``controller`` (see :mod:`.loop_common`), at Ts = 1/m1_rate_hz
 with the run's latency tau_s; the LQG uses the known metrology noise variance
 (metrology_noise_pm)^2 per mode.
@@ -12,26 +12,27 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from rclpy.node import Node
 from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients, WfsMeasurement
 
-from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, command_msg, loop_timing,
-                                                  TelemetryWindow, publishers, stamp_of)
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
+from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, TelemetryWindow, command_msg,
+                                                  loop_timing, runtime_gains, stamp_of)
+from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 
-NAME = "m1_metrology_loop"
-SUMMARY = "internal laser-metrology loop on M1 segment modes (default 10 Hz)"
-TABLE = (*CONTROLLER_PARAMS,
-         Param("metrology_noise_pm", 0.0, "metrology sensing noise per segment mode per frame, pm rms", 0.0, 1e6))
 SEED_OFFSET = 101  # this node's random stream: seed + SEED_OFFSET
 
 
-class M1MetrologyLoop(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
+class M1MetrologyLoop(GraphNode):
+    NAME = "m1_metrology_loop"
+    SUMMARY = "internal laser-metrology loop on M1 segment modes (default 10 Hz)"
+    TABLE = (*CONTROLLER_PARAMS,
+             Param("metrology_noise_pm", 0.0, "metrology sensing noise per segment mode per frame, pm rms",
+                   0.0, 1e6))
+    RUNTIME = ("gain", "leak")
+
+    def configure(self) -> None:
+        p = self.p
         self.n_modes = n_segment_modes(p)
         self.noise_m = p["metrology_noise_pm"] * 1e-12
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET)
@@ -39,13 +40,16 @@ class M1MetrologyLoop(Node):
         self.controller = LoopController(
             p["controller"], self.n_modes, loop_timing(1.0 / self.rate_hz, p["tau_s"]), gain=p["gain"],
             leak=p["leak"], identify_frames=p["identify_frames"], noise_var=self.noise_m**2,
-            nn_weights=p["nn_weights"], logger=self.get_logger(), name=NAME)
-        self.telemetry = TelemetryWindow("m1_metrology", self.controller, self.rate_hz,
+            nn_weights=p["nn_weights"], logger=self.get_logger(), name=self.NAME)
+        self.telemetry = TelemetryWindow("m1_metrology", [self.controller], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
-        self.pub_cmd, self.pub_tel = publishers(self, "/m1/command", "/m1/telemetry", DATA_QOS)
-        self.pub_meas = self.create_publisher(WfsMeasurement, "/m1/measurement", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_error, DATA_QOS)
-        self.ready = ReadyAnnouncer(self, [sub])
+        self.pub_cmd = self.publisher("m1/command")
+        self.pub_tel = self.publisher("m1/telemetry")
+        self.pub_meas = self.publisher("m1/measurement")
+        self.subscribe("telescope/m1_error", self._on_error)
+
+    def on_runtime_parameters(self, values: dict) -> None:
+        runtime_gains(values, {"": self.controller})
 
     def _on_error(self, msg: ModalCoefficients) -> None:
         truth = np.asarray(msg.coefficients)
@@ -65,4 +69,4 @@ class M1MetrologyLoop(Node):
 
 
 def main(argv=None) -> int:
-    sys.exit(run(M1MetrologyLoop, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(M1MetrologyLoop, argv))

@@ -4,8 +4,8 @@ One state per base frame.  The motion does not depend on the loop, so the node p
 ahead of the telescope, which keeps the spacecraft off the lockstep's critical path: it paces
 itself on the telescope's M1 frames (/telescope/m1_error, raw: only the stamp is read) and, when
 M1 frame j ends with base frame k, publishes up to frame k + m1_ratio + ``lookahead_frames``;
-the LGS WFS therefore always holds the state before the residual.  Deterministic for a seed;
-never more states than frames.
+the LGS WFS therefore always holds the state before the residual.  The first states go out on
+activation.  Deterministic for a seed; never more states than frames.
 """
 from __future__ import annotations
 
@@ -13,18 +13,15 @@ import sys
 
 import numpy as np
 from geometry_msgs.msg import Vector3
-from rclpy.node import Node
-from wavedriver_msgs.msg import LgsState, ModalCoefficients
+from wavedriver_msgs.msg import LgsState
 
 from wavedriver_sim.bag_io import cdr_leading_stamp_ns
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
+from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run, set_stamp
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
-from wavedriver_sim.scenario import n_frames, rates
+from wavedriver_sim.scenario import n_frames
 from wavedriver_sim.spacecraft import FormationConfig, LGSFormation
 
-NAME = "lgs_spacecraft"
-SUMMARY = "WaveDriver LGS spacecraft relative motion, LGS tip/tilt/focus and flux"
 _D = FormationConfig()
 TABLE = (
     Param("range_m", 0.0, "nominal range, m; 0 = quarter-wave sizing D^2/(2 lambda)", 0.0, 1e12),
@@ -46,11 +43,14 @@ def _vec(v) -> Vector3:
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-class LgsSpacecraftNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
-        self.dt = 1.0 / rates(p).base_rate_hz
+class LgsSpacecraftNode(GraphNode):
+    NAME = "lgs_spacecraft"
+    SUMMARY = "WaveDriver LGS spacecraft relative motion, LGS tip/tilt/focus and flux"
+    TABLE = TABLE
+
+    def configure(self) -> None:
+        p = self.p
+        self.dt = 1.0 / self.rates.base_rate_hz
         self.throughput = p["throughput"]
         cfg = FormationConfig(range_m=p["range_m"] or None, accel_max_m_s2=p["accel_max_m_s2"],
                               burn_period_s=p["burn_period_s"], box_half_width_m=p["box_half_width_m"],
@@ -58,16 +58,16 @@ class LgsSpacecraftNode(Node):
                               laser_divergence_full_rad=p["laser_divergence_full_rad"],
                               pointing_jitter_rad=p["pointing_jitter_rad"])
         self.model = LGSFormation(cfg, np.random.default_rng(p["seed"] + SEED_OFFSET))
-        r = rates(p)
+        r = self.rates
         self.n_frames = n_frames(p)
         self.base_rate_hz = r.base_rate_hz
-        self.lookahead = r.m1_ratio + p["lookahead_frames"]  # within DATA_QOS depth: see scenario.rates
+        self.lookahead = r.m1_ratio + p["lookahead_frames"]  # bounded: see scenario.MAX_M1_RATIO
         self.next_frame = 0
-        self.pub = self.create_publisher(LgsState, "/lgs/state", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/m1_error", self._on_m1_frame, DATA_QOS,
-                                       raw=True)
-        self.ready = ReadyAnnouncer(self, [sub])
-        self._publish_until(self.lookahead - 1)  # transient-local: late subscribers still get these
+        self.pub = self.publisher("lgs/state")
+        self.subscribe("telescope/m1_error", self._on_m1_frame, raw=True)
+
+    def activate(self) -> None:
+        self._publish_until(self.lookahead - 1)
 
     def _on_m1_frame(self, m1_error_cdr: bytes) -> None:
         frame = round(cdr_leading_stamp_ns(m1_error_cdr) * self.base_rate_hz / 1e9) - 1  # stamp: the frame's end
@@ -81,12 +81,11 @@ class LgsSpacecraftNode(Node):
                            photon_flux=float(photons_per_frame(s.lgs_magnitude, exposure_s=1.0,
                                                                throughput=self.throughput)),
                            tip_tilt_focus=float64_field(s.zernike_m))
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(round((k + 1) * 1e9 / self.base_rate_hz),
-                                                                    1_000_000_000)
+            set_stamp(msg, round((k + 1) * 1e9 / self.base_rate_hz))
             msg.header.frame_id = "pupil"
             self.pub.publish(msg)
             self.next_frame += 1
 
 
 def main(argv=None) -> int:
-    sys.exit(run(LgsSpacecraftNode, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(LgsSpacecraftNode, argv))

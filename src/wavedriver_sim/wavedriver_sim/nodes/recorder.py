@@ -1,167 +1,113 @@
-"""Recorder node: writes the graph's topics to a rosbag2 bag (MCAP storage) through ``rosbags``.
+"""Recorder node: writes the graph's topics to a rosbag2 bag (Jazzy layout, MCAP storage).
 
-Subscriptions are raw: the CDR bytes from DDS go into the bag unchanged (no re-encoding).
-Bag timestamps: for every message type that opens with a header (all wavedriver_msgs) or a
-builtin_interfaces/Time (rosgraph_msgs/Clock), the message's own stamp, read from the CDR bytes
--- i.e. simulated time, so the bag timeline is the simulation's.  Other types (std_msgs/String
-on the control topics) get the node's ROS time (simulated with use_sim_time, wall otherwise).
-The analysis orders data by frame index, not by bag timestamp.
-
-The scenario JSON (first message on /wavedriver/scenario) also goes into the bag's custom
-metadata under ``wavedriver_scenario``.  Once every data subscription has a publisher the node
-publishes "recorder" on /wavedriver/ready.  On /wavedriver/done (JSON {"expected": {topic:
-count}}) it records until each listed topic has its count (or ``done_timeout_s`` of wall time,
-then warns naming the short topics), closes the bag and exits 0.  SIGINT/SIGTERM close the bag
-cleanly too: they stop the process like Ctrl-C (KeyboardInterrupt, so a composed process stops
-as well), but a signal that lands during a write takes effect only once the write is whole.
+Configure opens the bag and subscribes (raw: the CDR bytes from DDS go into the bag unchanged)
+to the manifest topics it records, with each topic's QoS.  Every message is logged at its own
+simulated time: the header stamp (every graph type opens with one; rosgraph_msgs/Clock with its
+time), else the node's simulated ROS time, so the bag has one simulated timeline.  The scenario
+also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
+COMPLETE on ``run_status`` and every recorded topic holds the count the manifest gives for the run
+(or ``done_timeout_s`` of steady time later, with a warning naming the short topics), the bag is
+closed and the recorder reports COMPLETE.  SIGINT/SIGTERM close the bag cleanly too; a signal that
+lands during a write takes effect once the write is whole.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import signal
+import sys
 import time
 from pathlib import Path
 
-from rclpy.node import Node
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
-from std_msgs.msg import String
+from wavedriver_msgs.msg import RunStatus, Scenario
 
 from wavedriver_sim import bag_io
-from wavedriver_sim.errors import require
-from wavedriver_sim.nodes.ros_common import (CLOCK_QOS, DATA_QOS, DONE_TOPIC, LATCHED_QOS, READY_TOPIC, SCENARIO_TOPIC,
-                                             Finishing, ReadyAnnouncer, declare, run, steady_clock)
+from wavedriver_sim.bag_writer import COMPRESSIONS, BagWriter
+from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.manifest import expected_count
+from wavedriver_sim.nodes.ros_common import QOS, GraphNode, message_class, run, set_stamp, steady_clock
 from wavedriver_sim.params import Param
+from wavedriver_sim.scenario import n_frames
 
-NAME = "recorder"
-SUMMARY = "record the graph's topics (raw CDR) into a rosbag2 MCAP bag"
-_W = "wavedriver_msgs/msg/"
-# /clock is not among them: every bag timestamp is already simulated time (``ros2 bag play
-# --clock`` regenerates it); add "/clock:rosgraph_msgs/msg/Clock" to ``topics`` to record it.
-M1_TOPICS = (
-    f"{SCENARIO_TOPIC}:std_msgs/msg/String",
-    f"{READY_TOPIC}:std_msgs/msg/String",
-    f"{DONE_TOPIC}:std_msgs/msg/String",
-    f"/telescope/disturbance:{_W}ModalCoefficients",
-    f"/telescope/residual:{_W}ModalCoefficients",
-    f"/telescope/m1_error:{_W}ModalCoefficients",
-    f"/m1/command:{_W}ActuatorCommand",
-    f"/m1/telemetry:{_W}LoopTelemetry",
-    f"/m1/measurement:{_W}WfsMeasurement",
-)
-WAVEDRIVER_TOPICS = (
-    f"/telescope/ngs_residual:{_W}ModalCoefficients",
-    f"/lgs/state:{_W}LgsState",
-    f"/lgs_wfs/measurement:{_W}WfsMeasurement",
-    f"/pl_wfs/measurement:{_W}WfsMeasurement",
-    f"/hbdm/command:{_W}ActuatorCommand",
-    f"/hbdm/telemetry:{_W}LoopTelemetry",
-)
-CONTROL_TOPICS = {READY_TOPIC, DONE_TOPIC}  # recorded, but readiness does not wait for them
 AUTO = "auto"
-
 TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
-    Param("topics", [AUTO], "topics to record as 'name:type' (e.g. '/telescope/residual:wavedriver_msgs/msg/"
-          f"ModalCoefficients'); ['{AUTO}'] = the graph's topics for this scenario (hbdm_rate_hz 0: M1 loop only)"),
-    Param("done_timeout_s", 5.0, "after /wavedriver/done, wall time to wait for the expected messages, s",
+    Param("topics", [AUTO], f"manifest topics to record (relative names, e.g. 'telescope/residual'); '{AUTO}' "
+          "stands for the manifest's recorded-by-default topics of this run"),
+    Param("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
+    Param("done_timeout_s", 5.0, "after the telescope's COMPLETE, steady time to wait for the expected messages, s",
           0.0, 3600.0),
 )
 
 
-def default_topics(hbdm: bool) -> list[str]:
-    """The graph's topics as 'name:type' (with or without the WaveDriver/HBDM loop)."""
-    return list(M1_TOPICS) + (list(WAVEDRIVER_TOPICS) if hbdm else [])
-
-
-def parse_topics(entries: list[str]) -> list[tuple[str, str]]:
-    """'name:type' strings -> [(name, type)]; InputError naming a bad or unknown entry."""
-    store = bag_io.typestore()
-    out: list[tuple[str, str]] = []
+def resolve_topics(manifest, rates, entries: list[str], params=None) -> list:
+    """Manifest topics for ``recorder.topics`` entries ('auto' = the recorded-by-default ones)."""
+    chosen = []
     for entry in entries:
-        name, sep, msgtype = str(entry).partition(":")
-        require(bool(sep and name.startswith("/") and msgtype.count("/") == 2),
-                f"recorder.topics entry {entry!r} must be '/topic:pkg/msg/Type'")
-        require(msgtype in store.fielddefs, f"recorder.topics entry {entry!r}: unknown message type {msgtype}")
-        require(name not in {n for n, _ in out}, f"recorder.topics lists {name} twice")
-        out.append((name, msgtype))
-    return out
+        if entry == AUTO:
+            chosen += [t for t in manifest.recorded(rates, params or {}) if t not in chosen]
+            continue
+        try:
+            topic = manifest.topic(str(entry).lstrip("/"))
+        except KeyError:
+            known = ", ".join(t.name for t in manifest.topics)
+            raise InputError(f"recorder.topics: {entry!r} is not a manifest topic; known: {known}") from None
+        require(topic not in chosen, f"recorder.topics lists {entry} twice")
+        chosen.append(topic)
+    return chosen
 
 
-def _message_class(msgtype: str):
-    pkg, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+class RecorderNode(GraphNode):
+    NAME = "recorder"
+    SUMMARY = "record the graph's topics (raw CDR) into a rosbag2 MCAP bag"
+    TABLE = TABLE
 
-
-def _qos_for(topic: str) -> QoSProfile:
-    if topic == "/clock":
-        return CLOCK_QOS
-    if topic in CONTROL_TOPICS or topic == SCENARIO_TOPIC:
-        return LATCHED_QOS
-    return DATA_QOS
-
-
-def _bag_qos(qos: QoSProfile):
-    """rosbags Qos record of an rclpy profile (stored as the connection's offered QoS)."""
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
-    zero = QosTime(0, 0)
-    return Qos(history=QosHistory[qos.history.name], depth=qos.depth,
-               reliability=QosReliability[qos.reliability.name], durability=QosDurability[qos.durability.name],
-               deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=zero,
-               avoid_ros_namespace_conventions=False)
-
-
-class RecorderNode(Finishing, Node):
     def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
-        require(bool(p["bag_path"]), "recorder.bag_path is required (directory of the bag to create)")
-        self.bag_path = Path(p["bag_path"]).expanduser().resolve()
-        require(not self.bag_path.exists(),
-                f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
-        entries = list(p["topics"])
-        topics = parse_topics(default_topics(p["hbdm_rate_hz"] > 0) if entries in ([], [AUTO]) else entries)
-        if SCENARIO_TOPIC not in {name for name, _ in topics}:  # the scenario is always recorded
-            topics.append((SCENARIO_TOPIC, "std_msgs/msg/String"))
-        self.done_timeout_s = p["done_timeout_s"]
+        super().__init__(**kwargs)
+        require(bool(self.p["bag_path"]), "recorder.bag_path is required (directory of the bag to create)")
+        self.bag_path = Path(self.p["bag_path"]).expanduser().resolve()
+        require(not self.bag_path.exists(), f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
+        self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
+        self.writer: BagWriter | None = None
         self.interrupted: str | None = None
         self._writing = False
-        self.expected: dict[str, int] | None = None
-        self.done_deadline = 0.0
-        self.counts = {name: 0 for name, _ in topics}
+        self.completed = False
 
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        self.writer = Writer(self.bag_path, version=bag_io.ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
-        self.writer.set_custom_data("wavedriver_bag_timestamps",
-                                    "header stamp (simulated time) where the type has one, else recorder ROS time")
+    def configure(self) -> None:
+        frames = n_frames(self.p)
+        self.expected = {}
+        self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
+        self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
+        self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.open()
-        store = bag_io.typestore()
-        data_subs = []
-        for name, msgtype in topics:
-            qos = _qos_for(name)
-            conn = self.writer.add_connection(name, msgtype, typestore=store, offered_qos_profiles=[_bag_qos(qos)])
+        self.counts: dict[str, int] = {}
+        for topic in self.topics:
+            qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
+            conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
             sub = self.create_subscription(
-                _message_class(msgtype), name, self._recorder_for(name, conn, bag_io.starts_with_stamp(msgtype)),
-                qos, raw=True,
+                message_class(topic.msgtype), topic.name, self._recorder_for(name, conn, topic), qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
-            if name not in CONTROL_TOPICS:
-                data_subs.append(sub)
-        self.data_subs = data_subs
-        self.create_subscription(String, DONE_TOPIC, self._on_done, LATCHED_QOS)
-        self.ready = ReadyAnnouncer(self, data_subs)
-        self.started_wait = time.monotonic()
+            self._endpoints.append((sub, 1))
+            self.counts[name] = 0
+            count = expected_count(topic, frames, self.rates, self.p)
+            if count is not None:
+                self.expected[name] = count
+        if "run_status" not in {t.name for t in self.topics}:  # the end of the run is read from it
+            self.subscribe("run_status", self._on_status)
+        self.pub_status = self.publisher("run_status")
+        self.telescope_done_at: float | None = None
         self.create_timer(0.05, self._tick, clock=steady_clock())
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
-        self.get_logger().info(f"recording {len(topics)} topics to {self.bag_path}")
+        self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
 
     # --- recording ------------------------------------------------------------------------
-    def _recorder_for(self, topic: str, conn, stamped: bool):
+    def _recorder_for(self, name: str, conn, topic):
         counts = self.counts
+        stamped = bag_io.starts_with_stamp(topic.msgtype)
+        on_first = self._store_scenario if topic.name == "scenario" else None
+        on_status = self._on_status_cdr if topic.name == "run_status" else None
 
         def record(data: bytes) -> None:
             writer = self.writer
@@ -171,24 +117,21 @@ class RecorderNode(Finishing, Node):
             self._writing = True
             try:
                 writer.write(conn, ts, data)
-                counts[topic] += 1
-                if topic == SCENARIO_TOPIC and counts[topic] == 1:
-                    self._store_scenario(data)
+                counts[name] += 1
+                if on_first is not None and counts[name] == 1:
+                    on_first(data)
             finally:
                 self._writing = False
+            if on_status is not None:
+                on_status(data)
             if self.interrupted:  # a signal came during the write: interrupt now that it is whole
                 raise KeyboardInterrupt
 
         return record
 
     def _store_scenario(self, data: bytes) -> None:
-        text = deserialize_message(data, String).data
-        try:
-            json.loads(text)
-        except json.JSONDecodeError as exc:
-            self.get_logger().warning(f"{SCENARIO_TOPIC} is not JSON ({exc}); recorded on the topic only")
-            return
-        self.writer.set_custom_data(bag_io.SCENARIO_KEY, text)
+        msg = deserialize_message(data, Scenario)
+        self.writer.set_custom_data(bag_io.SCENARIO_KEY, msg.parameters_json)
 
     def _incompatible_for(self, topic: str):
         def report(status) -> None:
@@ -196,47 +139,34 @@ class RecorderNode(Finishing, Node):
                                     f"(policy id {status.last_policy_kind}); its messages are not recorded")
         return report
 
-    # --- readiness and stopping ------------------------------------------------------------
-    def _on_done(self, msg: String) -> None:
-        try:
-            expected = json.loads(msg.data).get("expected", {})
-            self.expected = {str(k): int(v) for k, v in expected.items()}
-        except (json.JSONDecodeError, AttributeError, TypeError, ValueError) as exc:
-            self.get_logger().warning(f"{DONE_TOPIC}: cannot read expected counts ({exc}); closing the bag now")
-            self.expected = {}
-        unknown = sorted(set(self.expected) - set(self.counts))
-        if unknown:
-            self.get_logger().warning(f"{DONE_TOPIC} expects topics that are not recorded: {', '.join(unknown)}")
-        self.done_deadline = time.monotonic() + self.done_timeout_s
+    # --- the end of the run ----------------------------------------------------------------
+    def _on_status_cdr(self, data: bytes) -> None:
+        self._on_status(deserialize_message(data, RunStatus))
+
+    def _on_status(self, msg: RunStatus) -> None:
+        if msg.node.rsplit("/", 1)[-1] != self.get_name() and msg.state == RunStatus.COMPLETE \
+                and self.telescope_done_at is None:
+            self.telescope_done_at = time.monotonic()
 
     def _short(self) -> dict[str, tuple[int, int]]:
-        assert self.expected is not None
-        return {t: (self.counts[t], n) for t, n in self.expected.items() if t in self.counts and self.counts[t] < n}
+        return {t: (self.counts[t], n) for t, n in self.expected.items() if self.counts[t] < n}
 
     def _tick(self) -> None:
-        if self.finished:
-            return
-        if self.expected is None:
-            self._report_waiting()
+        if self.completed or self.telescope_done_at is None:
             return
         short = self._short()
-        if not short:
-            self.finish(0)
-        elif time.monotonic() > self.done_deadline:
-            self.get_logger().warning(
-                f"run done but after {self.done_timeout_s:g} s still short: "
-                + ", ".join(f"{t} {got}/{n}" for t, (got, n) in sorted(short.items())))
-            self.finish(0)
-
-    def _report_waiting(self) -> None:
-        if self.started_wait is None or time.monotonic() - self.started_wait < 5.0:
+        if short and time.monotonic() < self.telescope_done_at + self.p["done_timeout_s"]:
             return
-        missing = [s.topic_name for s in self.data_subs if s.get_publisher_count() == 0]
-        if missing:
-            self.get_logger().info(f"not ready yet: no publisher on {', '.join(missing)}")
-            self.started_wait = time.monotonic()
-        else:
-            self.started_wait = None  # ready (announced by ReadyAnnouncer); stop reporting
+        message = "every expected message recorded"
+        if short:
+            message = (f"run done but after {self.p['done_timeout_s']:g} s still short: "
+                       + ", ".join(f"{t} {got}/{n}" for t, (got, n) in sorted(short.items())))
+            self.get_logger().warning(message)
+        self.close()
+        self.completed = True
+        status = RunStatus(node=self.get_fully_qualified_name(), state=RunStatus.COMPLETE, message=message)
+        set_stamp(status, self.get_clock().now().nanoseconds)
+        self.pub_status.publish(status)
 
     def _on_signal(self, signum, _frame) -> None:
         """SIGINT/SIGTERM: stop like Ctrl-C (KeyboardInterrupt), but never in the middle of a write."""
@@ -245,7 +175,7 @@ class RecorderNode(Finishing, Node):
             raise KeyboardInterrupt
 
     def close(self) -> None:
-        """Close the bag (idempotent); called by ros_common.run on every way out."""
+        """Close the bag (idempotent)."""
         writer, self.writer = self.writer, None
         if writer is None:
             return
@@ -258,8 +188,7 @@ class RecorderNode(Finishing, Node):
 
 
 def main(argv=None) -> int:
-    import sys
-    sys.exit(run(RecorderNode, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(RecorderNode, argv))
 
 
 if __name__ == "__main__":

@@ -1,38 +1,54 @@
-"""rclpy glue every WaveDriver node shares: parameters, QoS, readiness, the main() wrapper."""
+"""rclpy glue every WaveDriver node shares: the lifecycle base node, manifest-built endpoints, QoS, parameters.
+
+:class:`GraphNode` is an rclpy ``LifecycleNode``.  Construction declares the parameters (start-up
+ones read-only) and validates them; ``on_configure`` runs the node's set-up (calibration, caches,
+the bag) and creates its publishers and subscriptions from the graph manifest; ``on_activate``
+waits until every endpoint it owns is matched (so a lockstep message is never published into the
+void) and starts the node; deactivate, cleanup and shutdown close everything.  A lifecycle manager
+(``wavedriver launch``) drives the transitions through the standard lifecycle_msgs services.
+"""
 from __future__ import annotations
 
 import array
+import importlib
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
 from rclpy.task import Future
-from std_msgs.msg import String
 
+from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.params import Param, help_text, validate
-from wavedriver_sim.scenario import SHARED
+from wavedriver_sim.scenario import SHARED, rates
 
-# Lockstep never drops: reliable, deep history, and late-matching subscribers get early samples.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# /clock: volatile (the usual), but reliable and deep so a busy recorder keeps every tick.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-READY_TOPIC = "/wavedriver/ready"
-DONE_TOPIC = "/wavedriver/done"
-SCENARIO_TOPIC = "/wavedriver/scenario"
+QOS = {
+    "lockstep": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE),
+    "latched": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    "telemetry": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE),
+    "clock": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE),
+}
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+WIRING_POLL_S = 0.005
+# The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
+SPIN_SLICE_S = 0.5
 
 
 def float64_field(values) -> array.array:
@@ -40,37 +56,208 @@ def float64_field(values) -> array.array:
     return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
 
 
+def set_stamp(msg, stamp_ns: int) -> None:
+    """Set ``msg.header.stamp`` to ``stamp_ns`` nanoseconds of simulated time."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+
+
 def steady_clock() -> Clock:
-    """A wall (steady) clock for watchdog timers: they must tick before /clock exists."""
+    """A steady clock for watchdog timers: they must tick whether or not simulated time moves."""
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-# The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
-SPIN_SLICE_S = 0.5
+def message_class(msgtype: str):
+    """pkg/msg/Type -> the generated Python class."""
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
-class Finishing:
-    """Mixin of nodes that end the run themselves (telescope, recorder): ``finish(code)``, first call wins.
+def _descriptor(p: Param, read_only: bool) -> ParameterDescriptor:
+    desc = ParameterDescriptor(description=p.description, read_only=read_only)
+    if isinstance(p.default, float) and (p.min is not None or p.max is not None):
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float(p.min if p.min is not None else -1e308),
+            to_value=float(p.max if p.max is not None else 1e308))]
+    elif isinstance(p.default, int) and not isinstance(p.default, bool) and p.min is not None:
+        desc.integer_range = [IntegerRange(from_value=int(p.min), to_value=int(p.max if p.max is not None
+                                                                                 else 2**62))]
+    if p.choices:
+        desc.additional_constraints = "one of: " + ", ".join(p.choices)
+    return desc
 
-    ``done`` is an rclpy Future the executor spins until (in C++, no Python loop per event); its
-    result is the node's exit code.
+
+def declare(node, table: Sequence[Param], runtime: Sequence[str] = ()) -> dict[str, Any]:
+    """Declare SHARED + ``table`` on ``node`` (read-only unless named in ``runtime``); return validated values."""
+    values = {}
+    for p in (*SHARED, *table):
+        # list defaults must be non-empty (the parameter is typed by its element)
+        try:
+            node.declare_parameter(p.name, p.default, _descriptor(p, read_only=p.name not in runtime))
+        except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+            raise InputError(f"{node.get_name()}.{p.name}: {exc}") from None
+        values[p.name] = node.get_parameter(p.name).value
+    if not node.get_parameter("use_sim_time").value:
+        raise InputError(f"{node.get_name()}: use_sim_time must be true (the telescope's /clock is the graph's time)")
+    shared = validate(SHARED, {p.name: values[p.name] for p in SHARED}, node.get_name())
+    own = validate(table, {p.name: values[p.name] for p in table}, node.get_name())
+    return {**shared, **own}
+
+
+class SimTimeLogger:
+    """The node's rcutils logger, each line prefixed with the node's simulated time.
+
+    ROS 2 stamps log records with the system clock whatever the node's clock; the prefix puts
+    the simulated time (``[sim 12.340 s]``) in the text itself.
     """
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.done = Future()
+    def __init__(self, node: LifecycleNode):
+        self._node, self._logger = node, LifecycleNode.get_logger(node)
 
-    @property
-    def finished(self) -> bool:
-        return self.done.done()
+    def _text(self, message: str) -> str:
+        return f"[sim {self._node.get_clock().now().nanoseconds * 1e-9:.3f} s] {message}"
 
-    @property
-    def exit_code(self) -> int:
-        return self.done.result() if self.done.done() else 0
+    def debug(self, message: str) -> None:
+        self._logger.debug(self._text(message))
 
-    def finish(self, code: int = 0) -> None:
+    def info(self, message: str) -> None:
+        self._logger.info(self._text(message))
+
+    def warning(self, message: str) -> None:
+        self._logger.warning(self._text(message))
+
+    def error(self, message: str) -> None:
+        self._logger.error(self._text(message))
+
+
+class GraphNode(LifecycleNode):
+    """Base of every WaveDriver node: lifecycle, parameters, endpoints from the graph manifest.
+
+    Subclasses set NAME, SUMMARY, TABLE (and RUNTIME: parameters that may change while running)
+    and implement :meth:`configure` (create endpoints with :meth:`publisher` / :meth:`subscribe`,
+    heavy set-up), optionally :meth:`activate`, :meth:`on_runtime_parameters` and :meth:`close`.
+    """
+
+    NAME = ""
+    SUMMARY = ""
+    TABLE: tuple[Param, ...] = ()
+    RUNTIME: tuple[str, ...] = ()
+
+    def __init__(self, **kwargs):
+        kwargs.setdefault("parameter_overrides", [])
+        super().__init__(self.NAME, **kwargs)
+        self.p = declare(self, self.TABLE, self.RUNTIME)
+        self.rates = rates(self.p)
+        self.manifest = graph_manifest.load(self.p["graph_manifest"] or None)
+        self.done = Future()  # completes at the shutdown transition; the process then exits
+        self._sim_logger = SimTimeLogger(self)
+        self._endpoints: list[tuple[Any, int]] = []  # (publisher or subscription, minimum matches)
+        self._configured = False
+        if self.RUNTIME:
+            self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def get_logger(self):
+        """The node's logger; lines carry the simulated time (see :class:`SimTimeLogger`)."""
+        return getattr(self, "_sim_logger", None) or super().get_logger()
+
+    # --- endpoints from the manifest -------------------------------------------------------
+    def _topic(self, name: str) -> graph_manifest.TopicEntry:
+        return self.manifest.topic(name)
+
+    def publisher(self, name: str):
+        """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
+        topic = self._topic(name)
+        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, QOS[topic.qos])
+        self._endpoints.append((pub, len(self.manifest.consumers_running(topic, self.rates))))
+        return pub
+
+    def subscribe(self, name: str, callback: Callable, raw: bool = False):
+        """Subscription to manifest topic ``name``; ``raw`` hands the callback the CDR bytes."""
+        topic = self._topic(name)
+        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, QOS[topic.qos], raw=raw)
+        self._endpoints.append((sub, 1))
+        return sub
+
+    def unmatched(self) -> list[str]:
+        """Endpoints still short of their matches: the manifest's minimum, or every compatible one on the graph."""
+        out = []
+        for ep, minimum in self._endpoints:
+            if isinstance(ep, Publisher):
+                peers = self.get_subscriptions_info_by_topic(ep.topic_name)
+                compatible = sum(qos_check_compatible(ep.qos_profile, i.qos_profile)[0] == QoSCompatibility.OK
+                                 for i in peers)
+                have, kind = ep.get_subscription_count(), "subscriber"
+            else:
+                peers = self.get_publishers_info_by_topic(ep.topic_name)
+                compatible = sum(qos_check_compatible(i.qos_profile, ep.qos_profile)[0] == QoSCompatibility.OK
+                                 for i in peers)
+                have, kind = ep.get_publisher_count(), "publisher"
+            want = max(minimum, compatible)
+            if have < want:
+                out.append(f"{ep.topic_name} ({have} of {want} {kind}s matched)")
+        return out
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.configure()
+        except InputError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return FAILURE
+        self._configured = True
+        return SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        deadline = time.monotonic() + self.p["startup_timeout_s"]
+        while (missing := self.unmatched()) and time.monotonic() < deadline:
+            time.sleep(WIRING_POLL_S)
+        if missing:
+            self.get_logger().error(f"not wired after {self.p['startup_timeout_s']:g} s: {', '.join(missing)}")
+            return FAILURE
+        ret = super().on_activate(state)  # enables the lifecycle publishers
+        if ret == SUCCESS:
+            self.activate()
+        return ret
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        for ep, _ in self._endpoints:
+            if isinstance(ep, Publisher):
+                self.destroy_lifecycle_publisher(ep)
+            else:
+                self.destroy_subscription(ep)
+        self._endpoints = []
+        self._configured = False
+        return SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
         if not self.done.done():
-            self.done.set_result(code)
+            self.done.set_result(0)
+        return SUCCESS
+
+    def configure(self) -> None:
+        """Heavy set-up and endpoints (raise InputError for a clear configure failure)."""
+
+    def activate(self) -> None:
+        """Called once the node's endpoints are matched and its publishers enabled."""
+
+    def close(self) -> None:
+        """Release what configure opened (idempotent)."""
+
+    # --- run-time parameters -------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        table = {p.name: p for p in self.TABLE}
+        try:
+            values = {p.name: table[p.name].check(p.value, self.get_name()) for p in params if p.name in self.RUNTIME}
+            if values and self._configured:
+                self.on_runtime_parameters(values)
+        except InputError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.p.update(values)
+        return SetParametersResult(successful=True)
+
+    def on_runtime_parameters(self, values: dict[str, Any]) -> None:
+        """Apply RUNTIME parameter changes (already validated)."""
 
 
 def spin_until(executor, future: Future) -> None:
@@ -79,75 +266,51 @@ def spin_until(executor, future: Future) -> None:
         executor.spin_until_future_complete(future, timeout_sec=SPIN_SLICE_S)
 
 
-def declare(node: Node, table: Sequence[Param]) -> dict[str, Any]:
-    """Declare SHARED + ``table`` on ``node`` with descriptors; return validated values."""
-    values = {}
-    for p in (*SHARED, *table):
-        desc = ParameterDescriptor(description=p.description)
-        if isinstance(p.default, float) and (p.min is not None or p.max is not None):
-            desc.floating_point_range = [FloatingPointRange(
-                from_value=float(p.min if p.min is not None else -1e308),
-                to_value=float(p.max if p.max is not None else 1e308))]
-        elif isinstance(p.default, int) and not isinstance(p.default, bool) and p.min is not None:
-            desc.integer_range = [IntegerRange(from_value=int(p.min), to_value=int(p.max if p.max is not None
-                                                                                     else 2**62))]
-        if p.choices:
-            desc.additional_constraints = "one of: " + ", ".join(p.choices)
-        node.declare_parameter(p.name, p.default, desc)  # list defaults must be non-empty (typed by element)
-        values[p.name] = node.get_parameter(p.name).value
-    shared = validate(SHARED, {p.name: values[p.name] for p in SHARED}, node.get_name())
-    own = validate(table, {p.name: values[p.name] for p in table}, node.get_name())
-    return {**shared, **own}
+def wait_all(futures: Sequence[Future]) -> Future:
+    """A future that completes when every one of ``futures`` has."""
+    out = Future()
+
+    def check(_=None) -> None:
+        if all(f.done() for f in futures) and not out.done():
+            out.set_result(None)
+
+    for f in futures:
+        f.add_done_callback(check)
+    check()
+    return out
 
 
-class ReadyAnnouncer:
-    """Publishes the node's name on /wavedriver/ready once every subscription has a publisher."""
-
-    def __init__(self, node: Node, subscriptions: Sequence[Any]):
-        self._node, self._subs = node, list(subscriptions)
-        self._pub = node.create_publisher(String, READY_TOPIC, LATCHED_QOS)
-        self._timer = node.create_timer(0.05, self._check, clock=steady_clock())
-
-    def _check(self) -> None:
-        if all(s.get_publisher_count() > 0 for s in self._subs):
-            self._pub.publish(String(data=self._node.get_name()))
-            self._node.destroy_timer(self._timer)
-
-
-def run(make_node: Callable[[], Node], name: str, summary: str, table: Sequence[Param],
-        argv: Sequence[str] | None = None) -> int:
-    """Entry point body shared by every node: --help, init, spin until finished, clean shutdown."""
+def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
+    """Entry point of every node executable: --help, init, spin until the shutdown transition."""
     argv = list(sys.argv if argv is None else argv)
     user_args = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     if "-h" in user_args or "--help" in user_args:
-        print(help_text(name, summary, (*SHARED, *table)))
+        print(help_text(node_cls.NAME, node_cls.SUMMARY, (*SHARED, *node_cls.TABLE)))
+        print("\nA lifecycle node: it starts unconfigured; a lifecycle manager (wavedriver launch, or\n"
+              "'ros2 lifecycle set <node> configure' then 'activate') drives it.")
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=argv)
-    code = 0
     try:
-        node = make_node()
+        node = node_cls()
     except InputError as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
+        print(f"{node_cls.NAME}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        spin_until(executor, node.done if isinstance(node, Finishing) else Future())
-        code = int(getattr(node, "exit_code", 0))
+        spin_until(executor, node.done)
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
+        pass
     finally:
         shutdown([node])
-    return code
+    return 0
 
 
-def shutdown(nodes: Sequence[Node]) -> None:
+def shutdown(nodes: Sequence[GraphNode]) -> None:
     """Close (e.g. the recorder's bag) and destroy ``nodes`` in reverse start order, then rclpy."""
     for node in reversed(list(nodes)):
-        close = getattr(node, "close", None)
-        if close is not None:
-            close()
+        node.close()
         node.destroy_node()
     rclpy.try_shutdown()

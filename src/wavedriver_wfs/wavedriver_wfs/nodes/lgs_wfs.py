@@ -12,20 +12,17 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
+from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
-from wavedriver_sim.scenario import n_segment_modes, rates
+from wavedriver_sim.scenario import n_segment_modes
 from wavedriver_wfs.frame_sensor import FrameSensor
 from wavedriver_wfs.sensor import make_sensor
 
-NAME = "lgs_wfs"
-SUMMARY = "LGS wavefront sensor frames (ZWFS, PCWFS or MZWFS) with photon noise at the LGS flux"
 TABLE = (
     Param("wfs", "zwfs", "sensor model", choices=("zwfs", "pcwfs", "mzwfs")),
     Param("pixels_per_pupil", 24, "detector pixels across the pupil", 8, 256),
@@ -33,18 +30,20 @@ TABLE = (
     Param("use_spacecraft_flux", False, "take the LGS brightness from the spacecraft model (/lgs/state)"),
     Param("throughput", 0.1, "system throughput to the detector", 1e-6, 1.0),
     Param("photon_noise", True, "apply Poisson noise to the detector images"),
-    Param("publish_image", False, "also publish the segment sensor's detector image (counts) on /lgs_wfs/image"),
+    Param("publish_image", False, "also publish the segment sensor's detector image (counts) on lgs_wfs/image"),
 )
 SEED_OFFSET = 201
 
 
-class LgsWfsNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
-        self.p = p
+class LgsWfsNode(GraphNode):
+    NAME = "lgs_wfs"
+    SUMMARY = "LGS wavefront sensor frames (ZWFS, PCWFS or MZWFS) with photon noise at the LGS flux"
+    TABLE = TABLE
+
+    def configure(self) -> None:
+        p = self.p
         self.n_seg = n_segment_modes(p)
-        self.exposure_s = 1.0 / rates(p).base_rate_hz
+        self.exposure_s = 1.0 / self.rates.base_rate_hz
         self.get_logger().info(f"calibrating {p['wfs']} on {p['pupil']} at {p['pixels_per_pupil']} px/pupil")
         self.segments = FrameSensor(make_sensor(p["wfs"], p["pupil"], "segments", p["pixels_per_pupil"]))
         self.ttf = FrameSensor(make_sensor(p["wfs"], p["pupil"], "ttf", p["pixels_per_pupil"]))
@@ -54,11 +53,10 @@ class LgsWfsNode(Node):
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
         self.residuals: dict[int, ModalCoefficients] = {}
         self.states: dict[int, LgsState] = {}
-        self.pub = self.create_publisher(WfsMeasurement, "/lgs_wfs/measurement", DATA_QOS)
-        self.pub_image = self.create_publisher(Image, "/lgs_wfs/image", DATA_QOS) if p["publish_image"] else None
-        subs = [self.create_subscription(ModalCoefficients, "/telescope/residual", self._on_residual, DATA_QOS),
-                self.create_subscription(LgsState, "/lgs/state", self._on_state, DATA_QOS)]
-        self.ready = ReadyAnnouncer(self, subs)
+        self.pub = self.publisher("lgs_wfs/measurement")
+        self.pub_image = self.publisher("lgs_wfs/image") if p["publish_image"] else None
+        self.subscribe("telescope/residual", self._on_residual)
+        self.subscribe("lgs/state", self._on_state)
 
     def _on_residual(self, msg: ModalCoefficients) -> None:
         self.residuals[msg.frame] = msg
@@ -83,7 +81,7 @@ class LgsWfsNode(Node):
         seg_noisy, seg_clean, counts = self.segments.measure(truth[:self.n_seg], photons, self.rng,
                                                              return_counts=True)
         ttf_noisy, ttf_clean = self.ttf.measure(lgs_ttf, photons, self.rng)
-        msg = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=frame, basis=res.basis, first_mode=0,
+        msg = WfsMeasurement(sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=frame, basis=res.basis, first_mode=0,
                              coefficients=float64_field(np.concatenate((seg_noisy, ttf_noisy))),
                              noiseless_coefficients=float64_field(np.concatenate((seg_clean, ttf_clean))),
                              photons_per_frame=float(photons), exposure_time=self.exposure_s,
@@ -104,4 +102,4 @@ class LgsWfsNode(Node):
 
 
 def main(argv=None) -> int:
-    sys.exit(run(LgsWfsNode, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(LgsWfsNode, argv))

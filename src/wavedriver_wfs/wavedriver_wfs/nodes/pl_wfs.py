@@ -1,7 +1,7 @@
 """Photonic-lantern NGS WFS node: tip/tilt/focus of the science residual at the PL frame rate.
 
 Each PL frame the telescope publishes the residual's Zernike tip/tilt/focus averaged over that
-exposure (/telescope/ngs_residual); the node reconstructs the frame through the sensor model's
+exposure (telescope/ngs_residual); the node reconstructs the frame through the sensor model's
 linear path with photon noise at the NGS magnitude.  ``wfs: zwfs`` swaps in the achromatic ZWFS comparison sensor.
 """
 from __future__ import annotations
@@ -9,17 +9,14 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from rclpy.node import Node
 from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 
-from wavedriver_sim.nodes.ros_common import DATA_QOS, ReadyAnnouncer, declare, float64_field, run
+from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_wfs.frame_sensor import FrameSensor
 from wavedriver_wfs.sensor import make_sensor
 
-NAME = "pl_wfs"
-SUMMARY = "photonic-lantern NGS wavefront sensor on tip/tilt/focus at its own (slow) rate"
 TABLE = (
     Param("wfs", "pl-dispersed", "NGS sensor model", choices=("pl-dispersed", "pl-achromatic", "zwfs")),
     Param("ngs_mv", 5.0, "NGS (science star) V magnitude", -30.0, 30.0),
@@ -30,11 +27,13 @@ TABLE = (
 SEED_OFFSET = 301
 
 
-class PlWfsNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NAME, **kwargs)
-        p = declare(self, TABLE)
-        self.p = p
+class PlWfsNode(GraphNode):
+    NAME = "pl_wfs"
+    SUMMARY = "photonic-lantern NGS wavefront sensor on tip/tilt/focus at its own (slow) rate"
+    TABLE = TABLE
+
+    def configure(self) -> None:
+        p = self.p
         self.exposure_s = 1.0 / p["pl_rate_hz"]
         pixels = p["zwfs_pixels_per_pupil"] if p["wfs"] == "zwfs" else None
         pupil = "circular" if p["wfs"] == "zwfs" else p["pupil"]
@@ -45,13 +44,12 @@ class PlWfsNode(Node):
         self.sensor = FrameSensor(make_sensor(p["wfs"], pupil, "ttf", pixels, **extra))
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
-        self.pub = self.create_publisher(WfsMeasurement, "/pl_wfs/measurement", DATA_QOS)
-        sub = self.create_subscription(ModalCoefficients, "/telescope/ngs_residual", self._on_residual, DATA_QOS)
-        self.ready = ReadyAnnouncer(self, [sub])
+        self.pub = self.publisher("pl_wfs/measurement")
+        self.subscribe("telescope/ngs_residual", self._on_residual)
 
     def _on_residual(self, msg: ModalCoefficients) -> None:
         noisy, clean = self.sensor.measure(np.asarray(msg.coefficients), self.photons, self.rng)
-        out = WfsMeasurement(sensor_id=NAME, wfs_type=self.p["wfs"], frame=msg.frame, basis=msg.basis,
+        out = WfsMeasurement(sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=msg.frame, basis=msg.basis,
                              first_mode=msg.first_mode, coefficients=float64_field(noisy),
                              noiseless_coefficients=float64_field(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
@@ -60,4 +58,4 @@ class PlWfsNode(Node):
 
 
 def main(argv=None) -> int:
-    sys.exit(run(PlWfsNode, NAME, SUMMARY, TABLE, argv))
+    sys.exit(run(PlWfsNode, argv))

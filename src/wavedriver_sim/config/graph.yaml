@@ -1,0 +1,142 @@
+# The WaveDriver node graph: every node and every topic, declared once.
+#
+# Nodes are started and activated in the order listed (the recorder first, the telescope, which
+# owns the clock and starts frame 0, last).  `when: wavedriver` = only when hbdm_rate_hz > 0.
+#
+# Topics: names are relative to the graph's namespace (`./wavedriver launch --namespace NS` puts
+# them under /NS).  `per` = the loop frame the topic comes with: base (every telescope frame: the
+# HBDM frame, or the M1 frame without WaveDriver), m1, pl (photonic-lantern frame), run (once per
+# run), none (no fixed count); `every: telemetry` = one message per telemetry window of that loop
+# (telemetry_rate_hz).  `consumers`: the nodes the topic feeds (its publisher waits for them before
+# the run starts).  `when: node[param]` = only while the producer's boolean parameter is true.
+# QoS classes:
+#   lockstep   RELIABLE, VOLATILE, KEEP_ALL: nothing is dropped, a late subscriber gets no backlog
+#   latched    RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1: a late subscriber gets the newest fact
+#   telemetry  the ROS 2 default (RELIABLE, VOLATILE, KEEP_LAST 10)
+#   clock      RELIABLE, VOLATILE, KEEP_LAST 1 (rclpy's time source subscribes best-effort)
+# `producer`: the publishing node (or a list of them).  `record`: written to the bag by default.
+
+nodes:
+  recorder:
+    package: wavedriver_sim
+    executable: recorder
+    module: wavedriver_sim.nodes.recorder
+    class: RecorderNode
+  lgs_spacecraft:
+    package: wavedriver_sim
+    executable: lgs_spacecraft
+    module: wavedriver_sim.nodes.lgs_spacecraft
+    class: LgsSpacecraftNode
+    when: wavedriver
+  lgs_wfs:
+    package: wavedriver_wfs
+    executable: lgs_wfs
+    module: wavedriver_wfs.nodes.lgs_wfs
+    class: LgsWfsNode
+    when: wavedriver
+  pl_wfs:
+    package: wavedriver_wfs
+    executable: pl_wfs
+    module: wavedriver_wfs.nodes.pl_wfs
+    class: PlWfsNode
+    when: wavedriver
+  m1_metrology_loop:
+    package: wavedriver_control
+    executable: m1_metrology_loop
+    module: wavedriver_control.nodes.m1_metrology_loop
+    class: M1MetrologyLoop
+  hbdm_loop:
+    package: wavedriver_control
+    executable: hbdm_loop
+    module: wavedriver_control.nodes.hbdm_loop
+    class: HbdmLoop
+    when: wavedriver
+  telescope:
+    package: wavedriver_sim
+    executable: telescope
+    module: wavedriver_sim.nodes.telescope
+    class: TelescopeNode
+
+topics:
+  clock:
+    type: rosgraph_msgs/msg/Clock
+    producer: telescope
+    per: base
+    qos: clock
+    record: false
+  scenario:
+    type: wavedriver_msgs/msg/Scenario
+    producer: telescope
+    per: run
+    qos: latched
+  run_status:
+    type: wavedriver_msgs/msg/RunStatus
+    producer: [telescope, recorder]
+    per: none
+    qos: latched
+  telescope/disturbance:
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: telescope
+    per: base
+  telescope/residual:
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: telescope
+    consumers: [lgs_wfs]
+    per: base
+  telescope/m1_error:
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: telescope
+    consumers: [m1_metrology_loop, lgs_spacecraft]
+    per: m1
+  telescope/ngs_residual:
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: telescope
+    consumers: [pl_wfs]
+    per: pl
+    when: wavedriver
+  lgs/state:
+    type: wavedriver_msgs/msg/LgsState
+    producer: lgs_spacecraft
+    consumers: [lgs_wfs]
+    per: base
+  lgs_wfs/measurement:
+    type: wavedriver_msgs/msg/WfsMeasurement
+    producer: lgs_wfs
+    consumers: [hbdm_loop]
+    per: base
+  lgs_wfs/image:
+    type: sensor_msgs/msg/Image
+    producer: lgs_wfs
+    per: base
+    when: lgs_wfs[publish_image]
+  pl_wfs/measurement:
+    type: wavedriver_msgs/msg/WfsMeasurement
+    producer: pl_wfs
+    consumers: [hbdm_loop]
+    per: pl
+  hbdm/command:
+    type: wavedriver_msgs/msg/ActuatorCommand
+    producer: hbdm_loop
+    consumers: [telescope]
+    per: base
+  hbdm/telemetry:
+    type: wavedriver_msgs/msg/LoopTelemetry
+    producer: hbdm_loop
+    per: base
+    every: telemetry
+    qos: telemetry
+  m1/command:
+    type: wavedriver_msgs/msg/ActuatorCommand
+    producer: m1_metrology_loop
+    consumers: [telescope]
+    per: m1
+  m1/measurement:
+    type: wavedriver_msgs/msg/WfsMeasurement
+    producer: m1_metrology_loop
+    per: m1
+  m1/telemetry:
+    type: wavedriver_msgs/msg/LoopTelemetry
+    producer: m1_metrology_loop
+    per: m1
+    every: telemetry
+    qos: telemetry
