@@ -290,7 +290,8 @@ def _drive_gui(profile: Path, shots: Path) -> dict:
         before, after, png1, png2 = asyncio.run(asyncio.wait_for(scenario(), timeout=40.0))
         # while everything still runs: every Chromium process, the server and this thread (the client)
         namespaces = {f"chromium[{p}]": interfaces(p) for p in descendants(browser.pid)}
-        namespaces.update({f"gui server[{server.pid}]": interfaces(server.pid), "devtools client": interfaces("thread-self")})
+        namespaces[f"gui server[{server.pid}]"] = interfaces(server.pid)
+        namespaces["devtools client"] = interfaces("thread-self")
         return {"before": before, "after": after, "png1": png1, "png2": png2, "namespaces": namespaces,
                 "chromium_processes": len(descendants(browser.pid)),
                 "listening": listening_addresses(server.pid, port)}
