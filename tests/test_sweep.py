@@ -174,7 +174,7 @@ def test_grid_is_the_cartesian_product_times_seeds():
 
 TRADE_TINY = ["trade", "lgs-wfs", "--frames", "40", "--mv-min", "-4", "--mv-max", "4", "--mv-step", "8", "--seeds", "2",
               "--chop-amplitudes", "4,8", "--pixels-per-pupil", "26"]
-TIMINGS = ("wall_time_s", "images_wall_time_s", "subframes_per_s")
+TIMINGS = ("wall_time_s", "images_wall_time_s", "subframes_per_s", "timing_s")
 
 
 def _without_timings(obj):
@@ -185,16 +185,26 @@ def _without_timings(obj):
     return obj
 
 
-def test_trade_lgs_wfs_on_the_engine_equals_the_serial_run(tmp_path):
+TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "8", "--mv-step", "8",
+                 "--f-numbers", "5,6"]
+
+
+@pytest.mark.parametrize("study", [TRADE_TINY, TRADE_PL_TINY], ids=["lgs-wfs", "pl"])
+def test_trade_on_the_engine_equals_the_serial_run(tmp_path, study):
     # dask's worker processes run single-threaded BLAS (its pre-spawn environment), so the serial run
-    # uses one BLAS thread too: a sum split over two threads differs in its last bits
+    # (and the parts the engine run keeps in this process) use one BLAS thread too: a sum split over
+    # two threads differs in its last bits
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
            "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
+    name = "trade_lgs_wfs.json" if study[1] == "lgs-wfs" else "trade_pl.json"
     docs = []
-    for name, engine in (("serial", ["--serial"]), ("engine", ["--workers", "2"])):
-        proc = subprocess.run([sys.executable, "-m", "wavedriver_sim.cli", *TRADE_TINY, "--out", str(tmp_path / name),
+    for run, engine in (("serial", ["--serial"]), ("engine", ["--workers", "2"])):
+        proc = subprocess.run([sys.executable, "-m", "wavedriver_sim.cli", *study, "--out", str(tmp_path / run),
                                *engine], env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
         assert proc.returncode == 0, proc.stderr
-        docs.append(_without_timings(json.loads((tmp_path / name / "trade_lgs_wfs.json").read_text())))
+        docs.append(_without_timings(json.loads((tmp_path / run / name).read_text())))
     assert docs[0] == docs[1]
-    assert len(docs[0]["magnitude_sweep"]) == 4 and len(docs[0]["chop_scan"]["straight"]["rows"]) == 2
+    if study[1] == "lgs-wfs":
+        assert len(docs[0]["magnitude_sweep"]) == 4 and len(docs[0]["chop_scan"]["straight"]["rows"]) == 2
+    else:
+        assert len(docs[0]["lantern"]["sensitivity_scan"]["pl-dispersed"]) == 2 and "zwfs" in docs[0]["sweep"]

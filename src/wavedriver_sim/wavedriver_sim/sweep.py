@@ -169,6 +169,12 @@ def load_cached(out_dir: Path, key: str) -> dict | None:
     return record if record.get("status") == "ok" and record.get("key") == key else None
 
 
+def store_cached(out_dir: Path, record: Mapping[str, Any]) -> None:
+    """Cache a finished point's record under its key (written by the client, so a cluster whose
+    workers do not share the client's filesystem still fills the client's cache)."""
+    _write_atomic(cache_path(out_dir, record["key"]), json.dumps(record, indent=1) + "\n")
+
+
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -205,13 +211,14 @@ def launch_failure(code: int, log: Path, lines: int = ERROR_TAIL_LINES) -> str:
 
 
 def run_point(job: PointJob) -> dict:
-    """Launch the point's graph, analyse its bag, cache the record if it succeeded; never raises.
+    """Launch the point's graph and analyse its bag, on a worker; never raises.
 
     Returns the point record: key, params, seed, status ('ok'|'failed'), error, cached (False),
     wall_s (launch + analysis), analysis (the ``analyze --json`` summary, None on failure),
     code_version, and ``extra`` when the job names an extra analysis.  The key and code version
     are this worker's, read as the launch starts: if the sources changed since the sweep was set
-    up, the record is cached under the code that ran.
+    up, the record is cached under the code that ran.  Bag (with keep_bag) and launch log are
+    written under the job's DIR on the worker's host.
     """
     t0 = time.monotonic()
     out = Path(job.out_dir)
@@ -261,8 +268,6 @@ def run_point(job: PointJob) -> dict:
         if not job.keep_bag:
             shutil.rmtree(bag, ignore_errors=True)
     record["wall_s"] = round(time.monotonic() - t0, 3)
-    if record["status"] == "ok":
-        _write_atomic(cache_path(out, record["key"]), json.dumps(record, indent=1) + "\n")
     return record
 
 

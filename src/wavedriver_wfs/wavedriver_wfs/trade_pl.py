@@ -26,13 +26,16 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import scipy.fft
 
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
+from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
 from wavedriver_wfs.lantern import make_sensor as make_lantern
 from wavedriver_wfs.lantern.geometry import (
@@ -119,25 +122,32 @@ def integrated_noise_limit(f: np.ndarray, psd: np.ndarray, target: float, f_min:
     return float(np.interp(target**2, cum[i - 1:i + 1], f[i - 1:i + 1]))
 
 
-def sensitivity_scan(frames: int, numerics, cache, f_numbers, mv: float = 3.0) -> dict:
+def sensitivity_scan(frames: int, numerics, cache, f_numbers, mv: float = 3.0,
+                     map_points: Callable = serial_map) -> dict:
     """Linearised photon-noise sigma_n (tip/tilt/focus mean PSD, to Nyquist) at ``mv`` vs injection f-number."""
-    config = StudyConfig(frames=frames)
-    band = 2.0 * config.frame_time * (0.5 / config.frame_time - config.f_min)
     out = {"mv": mv, "f_numbers": list(f_numbers)}
-    for name in ("pl-achromatic", "pl-dispersed"):
-        rows = []
-        for f in f_numbers:
-            s = make_lantern(name, numerics=numerics, cache_dir=cache, f_number=f)
-            per_mode = s.photon_noise_per_frame(pupil_photons(s, mv, config)) * np.sqrt(band)
-            kept = s.reconstructor.linear.n_kept
-            # a mode dropped by the SVD cutoff is not sensed at all: no valid sigma_n then
-            sigma = float(np.sqrt(np.mean(per_mode**2)) * PM) if kept == s.n_modes else None
-            rows.append({"throughput": s.throughput, "per_mode_pm": (per_mode * PM).tolist(),
-                         "modes_sensed": kept, "sigma_n_pm": sigma})
-        out[name] = rows
-        best = int(np.nanargmin([np.nan if r["sigma_n_pm"] is None else r["sigma_n_pm"] for r in rows]))
+    names = ("pl-achromatic", "pl-dispersed")
+    rows = map_points(partial(sensitivity_point, frames, numerics, cache, mv),
+                      [(name, f) for name in names for f in f_numbers])
+    for k, name in enumerate(names):
+        out[name] = rows[k * len(f_numbers):(k + 1) * len(f_numbers)]
+        best = int(np.nanargmin([np.nan if r["sigma_n_pm"] is None else r["sigma_n_pm"] for r in out[name]]))
         out[f"{name}_most_sensitive_f_number"] = float(f_numbers[best])
     return out
+
+
+def sensitivity_point(frames: int, numerics, cache, mv: float, point: tuple[str, float]) -> dict:
+    """One lantern (name, injection f-number) of :func:`sensitivity_scan`."""
+    name, f = point
+    config = StudyConfig(frames=frames)
+    band = 2.0 * config.frame_time * (0.5 / config.frame_time - config.f_min)
+    s = make_lantern(name, numerics=numerics, cache_dir=cache, f_number=f)
+    per_mode = s.photon_noise_per_frame(pupil_photons(s, mv, config)) * np.sqrt(band)
+    kept = s.reconstructor.linear.n_kept
+    # a mode dropped by the SVD cutoff is not sensed at all: no valid sigma_n then
+    sigma = float(np.sqrt(np.mean(per_mode**2)) * PM) if kept == s.n_modes else None
+    return {"throughput": s.throughput, "per_mode_pm": (per_mode * PM).tolist(), "modes_sensed": kept,
+            "sigma_n_pm": sigma}
 
 
 def lantern_checks(geometry: LanternGeometry, sensors: dict, f_numbers: list[float]) -> dict:
@@ -171,32 +181,38 @@ def lantern_checks(geometry: LanternGeometry, sensors: dict, f_numbers: list[flo
     }
 
 
-def magnitude_sweep(config: PlTradeConfig, sensors: dict) -> tuple[dict, dict]:
-    """Part 2 (and the runs reused by parts 3-4): sigma_n vs mV for every sensor."""
+def magnitude_sweep(config: PlTradeConfig, sensors: dict, map_points: Callable = serial_map) -> tuple[dict, dict]:
+    """Part 2 (and the runs reused by parts 3-4): sigma_n vs mV for every sensor (one point per sensor)."""
+    results = map_points(partial(magnitude_point, config), list(sensors.items()))
+    out = {name: summary for name, (summary, _) in zip(sensors, results)}
+    runs = {name: run for name, (_, run) in zip(sensors, results)}
+    for name, res in out.items():
+        _log(f"{name:13s} sigma_10 crossed at mV = {res['mv_at_sigma10']:.2f} "
+             f"(quadrature sum: {res['mv_at_sigma10_total']:.2f}); non-linearity RMSE "
+             f"{res['nonlinearity_rmse_pm']:.3g} pm")
+    return out, runs
+
+
+def magnitude_point(config: PlTradeConfig, item: tuple[str, object]) -> tuple[dict, object]:
+    """Part 2 for one (name, sensor): its summary and its noiseless run."""
+    name, sensor = item
     mvs, seed = config.mvs, config.seed
     study = StudyConfig(frames=config.frames, seed=config.seed, path=config.path)
-    out, runs = {}, {}
-    for name, sensor in sensors.items():
-        t0 = time.monotonic()
-        run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{name:13s} images"))
-        runs[name] = run
-        points = []
-        for i, mv in enumerate(mvs):
-            pt = noise_point(sensor, run, pupil_photons(sensor, mv, study), np.random.default_rng([seed, 1, i]))
-            points.append({"mv": float(mv), **pt.summary(), "per_mode_pm": (pt.per_mode * PM).tolist()})
-        sig = np.array([p["sigma_n_pm"] for p in points]) / PM
-        tot = np.array([p["sigma_n_total_pm"] for p in points]) / PM
-        fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
-        out[name] = {"n_pixels": int(sensor.reference_image.size), "throughput": float(sensor.reference_image.sum()),
-                     "points": points, "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
-                     "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
-                     "sigma_n_at_mv3_pm": 10 ** (fit[0] + fit[1] * 3.0) * PM,
-                     "nonlinearity_rmse_pm": points[0]["linearity_error_pm"],
-                     "wall_time_s": time.monotonic() - t0}
-        _log(f"{name:13s} sigma_10 crossed at mV = {out[name]['mv_at_sigma10']:.2f} "
-             f"(quadrature sum: {out[name]['mv_at_sigma10_total']:.2f}); non-linearity RMSE "
-             f"{out[name]['nonlinearity_rmse_pm']:.3g} pm")
-    return out, runs
+    t0 = time.monotonic()
+    run = simulate_noiseless(sensor, study, progress=ProgressBar(f"{name:13s} images"))
+    points = []
+    for i, mv in enumerate(mvs):
+        pt = noise_point(sensor, run, pupil_photons(sensor, mv, study), np.random.default_rng([seed, 1, i]))
+        points.append({"mv": float(mv), **pt.summary(), "per_mode_pm": (pt.per_mode * PM).tolist()})
+    sig = np.array([p["sigma_n_pm"] for p in points]) / PM
+    tot = np.array([p["sigma_n_total_pm"] for p in points]) / PM
+    fit, fit_tot = fit_mv(mvs, sig), fit_mv(mvs, tot)
+    return {"n_pixels": int(sensor.reference_image.size), "throughput": float(sensor.reference_image.sum()),
+            "points": points, "fit_log10_sigma_n_m": {"intercept": fit[0], "slope_per_mag": fit[1]},
+            "mv_at_sigma10": mv_at(fit, SIGMA_10_M), "mv_at_sigma10_total": mv_at(fit_tot, SIGMA_10_M),
+            "sigma_n_at_mv3_pm": 10 ** (fit[0] + fit[1] * 3.0) * PM,
+            "nonlinearity_rmse_pm": points[0]["linearity_error_pm"],
+            "wall_time_s": time.monotonic() - t0}, run
 
 
 def loop_rate(mv: float, seed: int, sensor, run) -> dict:
@@ -292,8 +308,12 @@ def sweep_figure(sweep: dict, loop: dict, scan: dict, sens: dict, path: Path) ->
     plt.close(fig)
 
 
-def run_study(config: PlTradeConfig, out: Path) -> dict:
-    """All four parts; writes out/trade_pl.json and the PNGs, returns that result."""
+def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_map) -> dict:
+    """All four parts; writes out/trade_pl.json and the PNGs, returns that result.
+
+    ``map_points(fn, items) -> list`` runs the independent points (f-number scan, one magnitude
+    sweep per sensor): in this process by default, or ``wavedriver_sim.engine.ordered_map``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
@@ -310,7 +330,7 @@ def run_study(config: PlTradeConfig, out: Path) -> dict:
                 for name in ("pl-dispersed", "pl-achromatic")}
     t_lantern = time.monotonic() - t0
     checks = lantern_checks(geometry, lanterns, f_numbers)
-    checks["sensitivity_scan"] = sensitivity_scan(config.frames, numerics, cache, f_numbers)
+    checks["sensitivity_scan"] = sensitivity_scan(config.frames, numerics, cache, f_numbers, map_points=map_points)
     for key, row in checks["multimode_end"].items():
         _log(f"  MM end {key} nm: {row['guided_modes']} guided LP modes ({row['lp_families']} LP families)")
     fs = checks["f_number_scan"]
@@ -326,7 +346,7 @@ def run_study(config: PlTradeConfig, out: Path) -> dict:
     zwfs = BinnedDetectorSensor(fine, config.zwfs_pixels_per_pupil)
     zwfs.name = "zwfs"
     sensors = {**lanterns, "zwfs": zwfs}
-    sweep, runs = magnitude_sweep(config, sensors)
+    sweep, runs = magnitude_sweep(config, sensors, map_points)
     loop = loop_rate(config.loop_mv, config.seed, sensors["pl-achromatic"], runs["pl-achromatic"])
     opt = next(k for k in sensors if k.startswith("pl-achromatic@"))
     loop_opt = loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt]) | {"sensor": opt}

@@ -5,6 +5,7 @@ import argparse
 import json
 from pathlib import Path
 
+from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
 from wavedriver_wfs.trade_pl import PlTradeConfig, bpm_numerics, run_study
 
@@ -46,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="BPM pixel, um (default 0.5; the 144 um window is kept, so the grid grows)")
     parser.add_argument("--bpm-step-um", type=float, default=None, help="BPM step along z, um (default 2)")
     parser.add_argument("--json", action="store_true", help="also print the summary JSON to stdout")
+    add_engine_arguments(parser, serial=True)
 
 
 def config_from_args(args: argparse.Namespace) -> PlTradeConfig:
@@ -63,7 +65,9 @@ def config_from_args(args: argparse.Namespace) -> PlTradeConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    result = run_study(config_from_args(args), Path(args.out))
+    config = config_from_args(args)
+    with point_map(args, "trade pl") as map_points:
+        result = run_study(config, Path(args.out), map_points)
     loop, loop_opt = result["loop_rate"], result["loop_rate_optimal_f"]
     if args.json:
         print(json.dumps(result["comparison"] | {"loop_rate": loop, "loop_rate_optimal_f": loop_opt}, indent=2))
