@@ -75,13 +75,23 @@ def test_two_point_sweep_on_a_local_cluster(local_sweep):
 
 
 def test_rerun_reads_the_cache_and_launches_nothing(local_sweep):
-    root, first = local_sweep
-    proc, doc = run_sweep(root / "out", root / "tmp-rerun", *GRID)
-    assert proc.returncode == 0, proc.stderr
-    assert launches(root / "tmp-rerun") == 0
+    root, previous = local_sweep
+    for attempt in range(3):
+        tmp = root / f"tmp-rerun-{attempt}"
+        proc, doc = run_sweep(root / "out", tmp, *GRID)
+        assert proc.returncode == 0, proc.stderr
+        if launches(tmp) == 0:
+            break
+        # a miss is allowed only when the sources changed since the previous run (the working tree is
+        # shared with other editors): then every point that ran names a new code version
+        ran = {p["code_version"] for p in doc["points"] if not p["cached"]}
+        assert ran.isdisjoint(p["code_version"] for p in previous["points"]), "cache miss at an unchanged code version"
+        previous = doc
+    else:
+        pytest.fail("the sources changed during every rerun")
     assert all(p["cached"] for p in doc["points"])
     assert doc["engine"] == {"scheduler": None, "workers": 0}
-    assert figures(doc) == figures(first)
+    assert figures(doc) == figures(previous)
 
 
 def _start(argv: list[str], env: dict, log: Path) -> subprocess.Popen:
