@@ -17,7 +17,9 @@ setup(
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
-    description="WaveDriver control: 1D error budget, requirement limits, GUI, controllers (integrator, LQG, NN), loop nodes.",
+    description=(
+        "WaveDriver control: 1D error budget, requirement limits, GUI, controllers (integrator, LQG, NN), loop nodes."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

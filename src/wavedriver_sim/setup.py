@@ -20,7 +20,10 @@ setup(
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
-    description="WaveDriver environment physics (disturbances, photometry, LGS spacecraft, PSDs), telescope/spacecraft/recorder nodes, launcher and CLI.",
+    description=(
+        "WaveDriver environment physics (disturbances, photometry, LGS spacecraft, PSDs), "
+        "telescope/spacecraft/recorder nodes, launcher and CLI."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -16,7 +16,10 @@ setup(
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
-    description="WaveDriver wavefront sensors on hcipy (ZWFS, pupil-chopping, Mach-Zehnder, photonic lantern), reconstructors, noise studies, WFS nodes.",
+    description=(
+        "WaveDriver wavefront sensors on hcipy (ZWFS, pupil-chopping, Mach-Zehnder, photonic lantern), "
+        "reconstructors, noise studies, WFS nodes."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

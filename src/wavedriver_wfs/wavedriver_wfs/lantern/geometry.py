@@ -73,23 +73,27 @@ class LanternGeometry:
     design_wavelength: float = CENTRAL_WAVELENGTH
 
     def __post_init__(self) -> None:
-        require(self.taper_factor > 1.0, f"taper_factor must be > 1 (SM end larger than MM end), got {self.taper_factor}")
+        require(self.taper_factor > 1.0,
+                f"taper_factor must be > 1 (SM end larger than MM end), got {self.taper_factor}")
         for name in ("core_diameter", "core_spacing", "cladding_diameter", "taper_length"):
             value = getattr(self, name)
             require(np.isfinite(value) and value > 0, f"{name} must be > 0 m, got {value}")
         require(self.n_jacket >= 1.0, f"n_jacket must be >= 1, got {self.n_jacket}")
         require(
             self.n_core > self.n_cladding > self.n_jacket,
-            f"indices must satisfy n_core > n_cladding > n_jacket, got {self.n_core}, {self.n_cladding}, {self.n_jacket}",
+            f"indices must satisfy n_core > n_cladding > n_jacket, "
+            f"got {self.n_core}, {self.n_cladding}, {self.n_jacket}",
         )
         require(
             self.core_spacing > self.core_diameter,
-            f"core_spacing ({self.core_spacing * 1e6:.2f} um) must exceed core_diameter ({self.core_diameter * 1e6:.2f} um)",
+            f"core_spacing ({self.core_spacing * 1e6:.2f} um) must exceed "
+            f"core_diameter ({self.core_diameter * 1e6:.2f} um)",
         )
         require(
             self.core_spacing + self.core_diameter / 2 < self.cladding_diameter / 2,
             f"outer cores must lie inside the cladding: core_spacing + core radius < cladding radius "
-            f"({self.cladding_diameter / 2 * 1e6:.2f} um), got {(self.core_spacing + self.core_diameter / 2) * 1e6:.2f} um",
+            f"({self.cladding_diameter / 2 * 1e6:.2f} um), "
+            f"got {(self.core_spacing + self.core_diameter / 2) * 1e6:.2f} um",
         )
         check_wavelength(self.design_wavelength, "design_wavelength")
         v = self.port_v_number(self.design_wavelength)

@@ -91,7 +91,8 @@ class StepIndexFibre:
 
     def __post_init__(self) -> None:
         require(self.core_radius > 0, f"core_radius must be > 0 m, got {self.core_radius}")
-        require(self.n_core > self.n_cladding > 0, f"need n_core > n_cladding > 0, got {self.n_core}, {self.n_cladding}")
+        require(self.n_core > self.n_cladding > 0,
+                f"need n_core > n_cladding > 0, got {self.n_core}, {self.n_cladding}")
 
     def v_number(self, wavelength: float) -> float:
         return 2 * math.pi / wavelength * self.core_radius * math.sqrt(self.n_core**2 - self.n_cladding**2)

@@ -46,7 +46,8 @@ class PhotonicLanternSensor(PupilModes):
                  modes: str = "ttf", pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL,
                  svd_cutoff: float = PL_SVD_CUTOFF, poke_amplitude: float = DEFAULT_POKE,
                  cache_dir=None, progress: bool = False, batch_size: int = 500):
-        require(modes == "ttf", f"the 4-port photonic lantern senses tip/tilt/focus only: modes must be 'ttf', got {modes!r}")
+        require(modes == "ttf",
+                f"the 4-port photonic lantern senses tip/tilt/focus only: modes must be 'ttf', got {modes!r}")
         require(0.0 < svd_cutoff < 1.0, f"svd_cutoff must be in (0, 1), got {svd_cutoff}")
         require(poke_amplitude > 0, f"poke_amplitude must be > 0 m rms, got {poke_amplitude}")
         self.name = name
