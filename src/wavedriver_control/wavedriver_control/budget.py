@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import TypedDict
 
 import numpy as np
 
@@ -360,6 +361,17 @@ class BudgetResult:
         return out
 
 
+class _SearchFields(TypedDict):
+    # The BudgetResult fields that describe the search, shared by its stable and unstable outcome.
+    params: BudgetParams
+    optimizer: str
+    stable_pairs: int
+    gains: np.ndarray
+    leaks: np.ndarray
+    wfe_grid_pm: np.ndarray
+    open_loop_wfe_pm: float
+
+
 def _clean(x):
     if x is None:
         return None
@@ -473,8 +485,8 @@ def optimize(params: BudgetParams, optimizer: str = "grid", *, gains: np.ndarray
 def _grid_result(params: BudgetParams, ev: GridEvaluation, gains: np.ndarray, leaks: np.ndarray) -> BudgetResult:
     wfe_grid = np.where(ev.stable, ev.wfe_pm, np.nan)
     n_stable = int(np.count_nonzero(ev.stable))
-    common = dict(params=params, optimizer="grid", stable_pairs=n_stable, gains=gains.copy(),
-                  leaks=leaks.copy(), wfe_grid_pm=wfe_grid, open_loop_wfe_pm=open_loop_wfe_pm(params))
+    common = _SearchFields(params=params, optimizer="grid", stable_pairs=n_stable, gains=gains.copy(),
+                           leaks=leaks.copy(), wfe_grid_pm=wfe_grid, open_loop_wfe_pm=open_loop_wfe_pm(params))
     if n_stable == 0:
         return BudgetResult(output_wfe_pm=None, gain=None, leak=None, bandwidth_hz=None, gain_margin=None,
                             phase_margin_deg=None, message="no stable controller: every (gain, leak) pair on "
@@ -540,8 +552,8 @@ def _refine(params: BudgetParams, grid: BudgetResult, gains: np.ndarray, leaks: 
 
     ev = evaluate_grid(params, gains, leaks)
     disc = discrete_verdicts(params, gains, leaks)
-    starts = []
-    if grid.stable:
+    starts: list[tuple[float, float]] = []
+    if grid.gain is not None and grid.leak is not None:  # the grid found a stable pair
         starts.append((grid.gain, grid.leak))
     wfe_disc = np.where(disc, ev.wfe_pm, np.nan)
     if np.any(disc):
@@ -585,13 +597,13 @@ def _refine(params: BudgetParams, grid: BudgetResult, gains: np.ndarray, leaks: 
         "stability_disagreement": stability_disagreement(ev.stable, disc),
         "criterion": "exact discrete loop: closed-loop poles |z| < 1, gain margin > 2.5, phase margin > 45 deg",
     }
-    if grid.stable:
+    if grid.gain is not None and grid.leak is not None:
         gs = discrete_stability(params.ts, params.tau, grid.gain, grid.leak)
         info["grid_pair_discrete"] = {"stable": gs.stable, "max_pole_radius": gs.max_pole_radius,
                                       "gain_margin": gs.gain_margin, "phase_margin_deg": gs.phase_margin_deg}
-    common = dict(params=params, optimizer="refine", stable_pairs=int(np.count_nonzero(disc)),
-                  gains=gains.copy(), leaks=leaks.copy(), wfe_grid_pm=wfe_disc,
-                  open_loop_wfe_pm=grid.open_loop_wfe_pm)
+    common = _SearchFields(params=params, optimizer="refine", stable_pairs=int(np.count_nonzero(disc)),
+                           gains=gains.copy(), leaks=leaks.copy(), wfe_grid_pm=wfe_disc,
+                           open_loop_wfe_pm=grid.open_loop_wfe_pm)
     if best is None:
         return BudgetResult(output_wfe_pm=None, gain=None, leak=None, bandwidth_hz=None, gain_margin=None,
                             phase_margin_deg=None, message="no stable controller: no (gain, leak) found whose "
@@ -599,7 +611,7 @@ def _refine(params: BudgetParams, grid: BudgetResult, gains: np.ndarray, leaks: 
                             "margin > 45 deg", refine=info, **common)
     wfe, g, lk = best
     s = discrete_stability(params.ts, params.tau, g, lk)
-    if grid.stable:
+    if grid.output_wfe_pm is not None:
         info["improvement_pm"] = grid.output_wfe_pm - wfe
     if np.any(disc):
         info["best_discrete_grid_wfe_pm"] = float(np.nanmin(wfe_disc))

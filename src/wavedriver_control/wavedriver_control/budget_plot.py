@@ -9,6 +9,7 @@ loop L(exp(2 pi i f Ts)) whose margins it reports).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from wavedriver_control.budget import (
     total_psd,
 )
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 _C_OL, _C_CL, _C_ETF, _C_NYQ = "#3b528b", "#21918c", "#5ec962", "#440154"
 
 
@@ -29,14 +34,14 @@ _C_OL, _C_CL, _C_ETF, _C_NYQ = "#3b528b", "#21918c", "#5ec962", "#440154"
 class Panels:
     """Axes of the figure: PSD panel and its ETF twin, grid panel and colour bar, Nyquist panel."""
 
-    psd: object
-    etf: object
-    grid: object
-    cbar: object
-    nyquist: object
+    psd: Axes
+    etf: Axes
+    grid: Axes
+    cbar: Axes
+    nyquist: Axes
 
 
-def make_panels(fig, bottom: float = 0.12, top: float = 0.86) -> Panels:
+def make_panels(fig: Figure, bottom: float = 0.12, top: float = 0.86) -> Panels:
     """Create the five axes in a row on ``fig`` between ``bottom`` and ``top`` (figure fraction)."""
     h = top - bottom
     psd = fig.add_axes((0.05, bottom, 0.23, h))
@@ -70,7 +75,7 @@ def draw_budget(panels: Panels, result: BudgetResult) -> None:
     panels.etf.yaxis.set_label_position("right")
     panels.etf.patch.set_visible(False)
     panels.etf.set_yscale("log")
-    if result.stable:
+    if result.gain is not None and result.leak is not None:  # a stable controller was found
         etf = np.abs(rejection_tf(f, p.ts, p.tau, result.gain, result.leak)) ** 2
         ax.loglog(f, (p_in + p_n) * etf, color=_C_CL, ls="-.", label="CL")
         panels.etf.loglog(f, etf, color=_C_ETF, label="ETF")
@@ -79,8 +84,8 @@ def draw_budget(panels: Panels, result: BudgetResult) -> None:
             ax.axvline(result.bandwidth_hz, color=_C_ETF, lw=1)
         panels.etf.set_ylabel(f"optimal ETF |H$_{{rej}}$|$^2$\ngain={result.gain:.2f}, leak={result.leak:.4f}, "
                               f"BW={bw}", fontsize=9)
-    lines = [ln for ln in ax.get_lines() + panels.etf.get_lines() if not ln.get_label().startswith("_")]
-    ax.legend(lines, [ln.get_label() for ln in lines], loc="lower left", ncol=2, fontsize=8)
+    lines = [ln for ln in ax.get_lines() + panels.etf.get_lines() if not str(ln.get_label()).startswith("_")]
+    ax.legend(lines, [str(ln.get_label()) for ln in lines], loc="lower left", ncol=2, fontsize=8)
     ax.set_title(f"input {p.wfe_in_pm:g} pm, f$_0$={p.f0:g} Hz, $\\alpha$={p.alpha:g}, m$_V$={p.mv:g}, "
                  f"$\\beta$={p.beta:g}", fontsize=9)
 
@@ -100,7 +105,7 @@ def _draw_grid(panels: Panels, result: BudgetResult) -> None:
         mesh = ax.pcolormesh(_edges(x), _edges(result.gains), wfe, cmap="viridis", shading="flat")
         panels.psd.figure.colorbar(mesh, cax=panels.cbar, label="output WFE [pm rms]")
         panels.cbar.set_axis_on()
-    if result.stable:
+    if result.gain is not None and result.leak is not None:
         ax.plot(np.log10(1.0 - result.leak), result.gain, marker="*", color="red", ms=12, ls="none")
     ax.set_xlabel("log$_{10}$(1 - leak)")
     ax.set_ylabel("gain")
@@ -113,7 +118,7 @@ def _edges(centres: np.ndarray) -> np.ndarray:
     return np.r_[2 * centres[0] - mid[0], mid, 2 * centres[-1] - mid[-1]]
 
 
-def _draw_nyquist(ax, result: BudgetResult) -> None:
+def _draw_nyquist(ax: Axes, result: BudgetResult) -> None:
     t = np.linspace(-np.pi, np.pi, 400)
     ax.plot(np.cos(t), np.sin(t), color="k", ls=":", lw=1)
     ax.axvline(-1.0 / GAIN_MARGIN_MIN, color=_C_OL, ls="--", label=f"$\\Delta$g={GAIN_MARGIN_MIN:g}")
@@ -124,7 +129,7 @@ def _draw_nyquist(ax, result: BudgetResult) -> None:
     ax.plot(r * np.cos(ang), -r * np.sin(ang), color=_C_CL, ls="--")
     ax.plot([-1.0], [0.0], "o", color=_C_ETF, label="-1 point")
     p = result.params
-    if result.stable:
+    if result.gain is not None and result.leak is not None:
         f = total_psd(p)[0]
         h = open_loop_tf(f, p.ts, p.tau, result.gain, result.leak)
         hn = open_loop_tf(-f, p.ts, p.tau, result.gain, result.leak)

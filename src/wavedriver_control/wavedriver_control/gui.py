@@ -17,7 +17,7 @@ import ipaddress
 import math
 from dataclasses import dataclass
 
-from wavedriver_control.budget import BudgetParams, optimize
+from wavedriver_control.budget import BudgetParams, BudgetResult, optimize
 from wavedriver_control.budget_plot import draw_budget, make_panels, title_text
 from wavedriver_sim.errors import InputError
 
@@ -71,7 +71,7 @@ class Explorer:
             s = Slider(ax, spec.label, lo, hi, valinit=min(max(v, lo), hi))
             s.on_changed(self._on_change)
             self.sliders[spec.field] = s
-        self.result = None
+        self.result: BudgetResult | None = None  # the last successful optimisation
         self.update()
 
     def params(self) -> BudgetParams:

@@ -82,7 +82,7 @@ def requirement_point(base: BudgetParams, target_pm: float = SIGMA_10_PM, tau_se
     fine = _log_list(TS_MIN_S, TS_MAX_S, ts_per_decade)
     step = max(1, ts_per_decade // COARSE_PER_DECADE)
     coarse_idx = np.arange(0, fine.size, step)
-    passing = [i for i in coarse_idx if wfe(fine[i], tau_search) <= target_pm]
+    passing = [int(i) for i in coarse_idx if wfe(fine[i], tau_search) <= target_pm]
     if not passing:
         return RequirementPoint(base.f0, None, None, None, None)
     i0 = passing[-1]

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
           f"mV {curve.mv:g}, beta {curve.beta:g}; Ts searched at tau = {curve.tau_search_s * 1e3:g} ms")
     print(f"{'f0 [Hz]':>9} {'Ts [ms]':>9} {'rate [Hz]':>10} {'Ts limit [ms]':>14} {'max tau [ms]':>13}")
     for p in curve.points:
-        if p.ts_s is None:
+        if p.ts_s is None or p.ts_limit_s is None or p.tau_s is None:  # all None together: target unreachable
             print(f"{p.f0_hz:9.3g} {'unreachable':>9}")
         else:
             print(f"{p.f0_hz:9.3g} {p.ts_s * 1e3:9.3g} {p.frame_rate_hz:10.4g} {p.ts_limit_s * 1e3:14.4g} "
@@ -91,8 +91,8 @@ def save_requirements_figure(curve: RequirementCurve, path: str, f0_mark: float 
     ax2.loglog(f0, tau, color=orange, lw=2, marker="s", ms=3, label="largest latency $\\tau$ at that T$_s$")
     ax2.set_ylabel("largest latency $\\tau$ [ms]", color=orange)
     lines = ax.get_lines() + ax2.get_lines()
-    lines = [ln for ln in lines if not ln.get_label().startswith("_")]
-    ax.legend(lines, [ln.get_label() for ln in lines], loc="upper left", fontsize=8)
+    lines = [ln for ln in lines if not str(ln.get_label()).startswith("_")]
+    ax.legend(lines, [str(ln.get_label()) for ln in lines], loc="upper left", fontsize=8)
     ax.set_title(f"reaching {curve.target_pm:g} pm rms: WFE$_{{in}}$={curve.wfe_in_pm:g} pm, "
                  f"$\\alpha$={curve.alpha:g}, m$_V$={curve.mv:g}, $\\beta$={curve.beta:g}, "
                  f"T$_s$ at $\\tau$={curve.tau_search_s * 1e3:g} ms", fontsize=9)
