@@ -21,6 +21,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 
 import numpy as np
 
@@ -116,9 +117,10 @@ def run_study(cfg: StudyConfig, out_dir=None) -> tuple[dict, dict]:
     sigma_n = noise_rms_from_psd(noise_psd, cfg.frame_period)
     _progress(f"disturbances: {cfg.n_modes} modes x {cfg.n_frames} frames x 2 realisations; "
               f"noise {sigma_n * 1e12:.2f} pm per frame (mv={cfg.mv}, beta={cfg.beta})")
-    gen = dict(form="gui", f_min=BAND_MIN_HZ, f_max=5.0, rng=rng)
-    d_train = generate_modal_series(cfg.n_modes, n_samples, timing.dt, cfg.wfe_in, cfg.f0, cfg.alpha, **gen)
-    d_test = generate_modal_series(cfg.n_modes, n_samples, timing.dt, cfg.wfe_in, cfg.f0, cfg.alpha, **gen)
+    draw_disturbance = partial(generate_modal_series, cfg.n_modes, n_samples, timing.dt, cfg.wfe_in, cfg.f0,
+                               cfg.alpha, form="gui", f_min=BAND_MIN_HZ, f_max=5.0, rng=rng)
+    d_train = draw_disturbance()
+    d_test = draw_disturbance()
     noise_test = rng.standard_normal((cfg.n_frames, cfg.n_modes)) * sigma_n
     settle = 200
     report: dict = {"config": {**asdict(cfg), "nn_hidden": list(cfg.nn_hidden)},

@@ -201,7 +201,8 @@ def simulate(
         sigma = np.broadcast_to(np.asarray(noise_rms, dtype=float), (n_modes,))
         require(bool(np.all(sigma >= 0)), f"noise_rms must be >= 0 m, got {noise_rms}")
         if np.any(sigma > 0):
-            require(rng is not None, "a numpy Generator rng is needed to draw measurement noise")
+            if rng is None:
+                raise InputError("a numpy Generator rng is needed to draw measurement noise")
             noise = rng.standard_normal((n_frames, n_modes)) * sigma
         else:
             noise = np.zeros((n_frames, n_modes))

@@ -186,7 +186,12 @@ def optimize_time_domain(
     if noise is None:
         sigma = np.broadcast_to(np.asarray(noise_rms, dtype=float), (d.shape[1],))
         shape = (n_frames, d.shape[1])
-        noise = rng.standard_normal(shape) * sigma if np.any(sigma > 0) else np.zeros(shape)
+        if np.any(sigma > 0):
+            if rng is None:
+                raise InputError("a numpy Generator rng is needed to draw measurement noise")
+            noise = rng.standard_normal(shape) * sigma
+        else:
+            noise = np.zeros(shape)
     gains = GAINS if gains is None else np.asarray(gains, dtype=float)
     leaks = LEAKS if leaks is None else np.asarray(leaks, dtype=float)
     cand, refused = _admissible(gains, leaks, timing, min_gain_margin, min_phase_margin_deg)
@@ -195,8 +200,7 @@ def optimize_time_domain(
             f"no (gain, leak) candidate is stable with gain margin > {min_gain_margin} and phase margin > "
             f"{min_phase_margin_deg} deg; first refusal: {refused[0] if refused else 'none'}"
         )
-    kw = dict(f_min=f_min, f_max=f_max, settle_frames=settle_frames)
-    cost = time_domain_cost(cand, d, timing, noise, **kw)
+    cost = time_domain_cost(cand, d, timing, noise, f_min=f_min, f_max=f_max, settle_frames=settle_frames)
     best = np.argmin(cost, axis=0)
     gain, leak, rms = cand[best, 0].copy(), cand[best, 1].copy(), cost[best, np.arange(d.shape[1])].copy()
     all_cand = [cand]
@@ -209,7 +213,8 @@ def optimize_time_domain(
             refused += r2
             if len(c2) == 0:
                 continue
-            cost2 = time_domain_cost(c2, d[:, m:m + 1], timing, noise[:, m:m + 1], **kw)[:, 0]
+            cost2 = time_domain_cost(c2, d[:, m:m + 1], timing, noise[:, m:m + 1], f_min=f_min, f_max=f_max,
+                                     settle_frames=settle_frames)[:, 0]
             j = int(np.argmin(cost2))
             if cost2[j] < rms[m]:
                 gain[m], leak[m], rms[m] = c2[j, 0], c2[j, 1], cost2[j]
@@ -227,7 +232,7 @@ def optimize_1d(params, n_modes: int = 1, optimizer: str = "grid") -> Integrator
     from wavedriver_control import budget
 
     res = budget.optimize(params, optimizer)
-    if not res.stable:
+    if res.gain is None or res.leak is None or res.output_wfe_pm is None:
         raise InputError(f"1D budget ({optimizer}) found no stable (gain, leak): {res.message}")
     g, lk = float(res.gain), float(res.leak)
     return IntegratorOptimum(np.full(n_modes, g), np.full(n_modes, lk), np.full(n_modes, res.output_wfe_pm * 1e-12),

@@ -194,7 +194,8 @@ def _fit(model: nn.Module, loss_fn, tensors, config: NNTrainConfig, gen: torch.G
     order = torch.randperm(n, generator=gen)
     n_val = max(1, n // 10)
     val, train = order[:n_val], order[n_val:]
-    best, best_state = np.inf, None
+    best = np.inf
+    best_state: dict[str, torch.Tensor] | None = None
     for epoch in range(config.epochs):
         model.train()
         perm = train[torch.randperm(len(train), generator=gen)]
@@ -214,6 +215,9 @@ def _fit(model: nn.Module, loss_fn, tensors, config: NNTrainConfig, gen: torch.G
             best, best_state = held, {k: v.clone() for k, v in model.state_dict().items()}
         print(f"  {label} epoch {epoch + 1}/{config.epochs}: train loss {total / len(perm):.4g}, "
               f"held-out {held:.4g}", file=sys.stderr)
+    if best_state is None:
+        raise InputError(f"{label} training gave no finite held-out loss in {config.epochs} epochs "
+                         f"(lr = {config.lr:g} too large?)")
     model.load_state_dict(best_state)
     model.eval()
 
@@ -267,6 +271,8 @@ def train_supervised(disturbance: np.ndarray, timing: LoopTiming, behaviour: Con
         _fit(ctrl.policy, lambda a, b: torch.mean((ctrl.policy(a) - b) ** 2), (tx, ty), config, gen,
              log.loss, "policy")
     log.seconds = time.perf_counter() - t0
+    if ctrl is None:
+        raise RuntimeError("no training round ran (NNTrainConfig requires rounds >= 1)")
     ctrl.reset()
     return ctrl, log
 
@@ -314,6 +320,8 @@ def train_ddpg(disturbance: np.ndarray, timing: LoopTiming, behaviour: Controlle
         for p in dynamics.parameters():
             p.requires_grad_(True)
     log.seconds = time.perf_counter() - t0
+    if ctrl is None:
+        raise RuntimeError("no training round ran (NNTrainConfig requires rounds >= 1)")
     ctrl.reset()
     return ctrl, log
 
