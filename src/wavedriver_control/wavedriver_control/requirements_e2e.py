@@ -137,6 +137,8 @@ def segment_residual(bag: Path) -> dict:
     from wavedriver_sim.psd import band_integral, one_sided_psd
 
     data = read_bag(bag, (RESIDUAL, DISTURBANCE))
+    if data.scenario is None:
+        raise InputError(f"{bag}: the bag has no scenario (n_segment_modes, base_rate_hz)")
     n_seg = int(data.scenario["n_segment_modes"])
     rate = float(data.scenario["base_rate_hz"])
     require(n_seg % MODES_PER_SEGMENT == 0, f"{n_seg} segment modes is not {MODES_PER_SEGMENT} per segment")
@@ -199,6 +201,10 @@ def plan(study: Study, out: Path) -> tuple[list, dict]:
     from wavedriver_sim.sweep_cli import job_for
 
     scenario = resolve_scenario(SCENARIO)
+    for f0 in study.f0s:          # every (f0, case, rate) validated before the 1D optimisations run
+        for rate in study.rates:
+            for m1_loop in (False, True):
+                job_for(scenario, {}, study.overrides(f0, m1_loop, rate, 0.5, 0.99), None, out)
     budgets: dict[tuple[float, float], dict] = {}
     jobs, seen = [], set()
     progress = _progress(len(study.f0s) * len(study.rates), "1D budget (grid, refine)")
@@ -282,10 +288,10 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
                 })
             rates = [r["rate_hz"] for r in rows]
             e2e, e2e_fail = _slowest_meeting(rates, [r["meets_end_to_end"] for r in rows])
-            tuned, tuned_fail = _slowest_meeting(rates, [r["meets_end_to_end_tuned"] for r in rows])
+            tuned_hz, tuned_fail = _slowest_meeting(rates, [r["meets_end_to_end_tuned"] for r in rows])
             any_margin, _ = _slowest_meeting(rates, [r["meets_end_to_end_tuned_any_margin"] for r in rows])
             cases.append({"f0_hz": f0, "m1_loop": m1_loop, "min_rate_hz_end_to_end": e2e,
-                          "min_rate_hz_end_to_end_tuned": tuned,
+                          "min_rate_hz_end_to_end_tuned": tuned_hz,
                           "min_rate_hz_end_to_end_tuned_any_margin": any_margin,
                           "min_rate_hz_budget_grid": budget_min[(f0, "grid")],
                           "min_rate_hz_budget_refine": budget_min[(f0, "refine")],
@@ -339,7 +345,7 @@ def _verdict(claim_hz: float, slowest: float | None, failing_below: float | None
 
 
 def claims(cases: Sequence[dict], study: Study) -> list[dict]:
-    out = []
+    out: list[dict[str, Any]] = []
     for f0, rate, text in PAPER_CLAIMS:
         case = next((c for c in cases if c["f0_hz"] == f0 and not c["m1_loop"]), None)
         if case is None:
