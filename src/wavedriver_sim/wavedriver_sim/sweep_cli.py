@@ -113,7 +113,8 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
         doc = {"points": [r for r in records if r is not None], "engine": engine,
                "code_version": code_version(), "sigma10_pm": SIGMA_10_PM,
                "complete": all(r is not None for r in records)}
-        write_results(doc, out)
+        if doc["points"]:  # nothing half-written when no point finished (e.g. no scheduler to connect to)
+            write_results(doc, out)
     return doc
 
 
