@@ -32,6 +32,7 @@ from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import PM, StudyConfig, fit_mv, mv_at, noise_point, pupil_photons, simulate_noiseless
 from wavedriver_wfs.pupils import DEFAULT_PIXELS_PER_PUPIL
 from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensor_base import OpticalSensor
 
 PAPER_ONE_MODE_SIGMA = 129e-12  # m, methods figure
 CONFIGS = (("zwfs", "eac1"), ("pcwfs", "eac1"), ("mzwfs", "eac1"), ("zwfs", "eac3"))
@@ -143,6 +144,8 @@ def phase_and_images(config: LgsTradeConfig):
     panels = []
     for pupil, pix in (("eac1", config.pixels_per_pupil), ("eac3", config.pixels_per_pupil)):
         sensor = make_sensor("zwfs", pupil, "segments", pixels_per_pupil=pix)
+        if not isinstance(sensor, OpticalSensor):  # segment modes are never simulated on a binned detector
+            raise TypeError(f"expected an OpticalSensor with a pupil and static OPD, got {type(sensor).__name__}")
         rng = np.random.default_rng([config.seed, 4])
         coeffs = rng.normal(0.0, 100e-12, (1, sensor.n_modes))
         opd = sensor.static_opd + coeffs[0] @ sensor.basis.modes

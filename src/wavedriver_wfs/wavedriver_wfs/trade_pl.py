@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.fft
@@ -49,9 +50,18 @@ from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir
 from wavedriver_wfs.noise_cli import ProgressBar
-from wavedriver_wfs.noise_study import PM, StudyConfig, fit_mv, mv_at, noise_point, pupil_photons, simulate_noiseless
+from wavedriver_wfs.noise_study import (
+    PM,
+    NoiselessRun,
+    StudyConfig,
+    fit_mv,
+    mv_at,
+    noise_point,
+    pupil_photons,
+    simulate_noiseless,
+)
 from wavedriver_wfs.sensor import make_sensor
-from wavedriver_wfs.sensor_base import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor
+from wavedriver_wfs.sensor_base import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor, WavefrontSensor
 
 PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_mv3_pm": 8.0,
          "zwfs_sigma_n_mv3_pm": 22.0, "achromatic_sigma_n_mv9_pm": 108.0, "nonlinearity_rmse_pm": 0.032,
@@ -125,7 +135,7 @@ def integrated_noise_limit(f: np.ndarray, psd: np.ndarray, target: float, f_min:
 def sensitivity_scan(frames: int, numerics, cache, f_numbers, mv: float = 3.0,
                      map_points: Callable = serial_map) -> dict:
     """Linearised photon-noise sigma_n (tip/tilt/focus mean PSD, to Nyquist) at ``mv`` vs injection f-number."""
-    out = {"mv": mv, "f_numbers": list(f_numbers)}
+    out: dict[str, Any] = {"mv": mv, "f_numbers": list(f_numbers)}
     names = ("pl-achromatic", "pl-dispersed")
     rows = map_points(partial(sensitivity_point, frames, numerics, cache, mv),
                       [(name, f) for name in names for f in f_numbers])
@@ -193,7 +203,7 @@ def magnitude_sweep(config: PlTradeConfig, sensors: dict, map_points: Callable =
     return out, runs
 
 
-def magnitude_point(config: PlTradeConfig, item: tuple[str, object]) -> tuple[dict, object]:
+def magnitude_point(config: PlTradeConfig, item: tuple[str, WavefrontSensor]) -> tuple[dict, NoiselessRun]:
     """Part 2 for one (name, sensor): its summary and its noiseless run."""
     name, sensor = item
     mvs, seed = config.mvs, config.seed
@@ -239,7 +249,7 @@ def image_figure(image_mv: float, seed: int, sensors: dict, runs: dict, path: Pa
 
     rng = np.random.default_rng([seed, 3])
     config = runs["zwfs"].config
-    info = {"mv": image_mv}
+    info: dict[str, Any] = {"mv": image_mv}
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     for a, key, title in ((ax[0], "zwfs", "achromatic ZWFS"), (ax[1], "pl-dispersed", "dispersed PL ports")):
         s = sensors[key]
@@ -352,7 +362,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     loop_opt = loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt]) | {"sensor": opt}
     images = image_figure(config.image_mv, config.seed, sensors, runs, out / "trade_pl_images.png")
     sweep_figure(sweep, loop, checks["f_number_scan"], checks["sensitivity_scan"], out / "trade_pl_sigma_n.png")
-    result = {
+    result: dict[str, Any] = {
         "geometry": geometry.as_dict(), "bpm_numerics": dataclasses.asdict(numerics), "frames": config.frames,
         "path": config.path,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,

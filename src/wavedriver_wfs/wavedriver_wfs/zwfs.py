@@ -52,7 +52,7 @@ class ZernikeWFS(OpticalSensor):
         self._ay_back, self._ax_back = ay.conj().T / dy, ax.conj() / dx
 
     def _detect(self, field: hcipy.Field) -> np.ndarray:
-        e = np.asarray(field).reshape((-1,) + tuple(self.pupil.grid.shape))
+        e: np.ndarray = np.asarray(field).reshape((-1,) + tuple(self.pupil.grid.shape))  # (n, ny, nx)
         focal = self._ay_in @ (e[:, self._rows, self._cols] @ self._ax_in_t)  # (n, n_v, n_u)
         b = self._ay_back @ ((self._dot * focal) @ self._ax_back)  # (n, ny, nx)
         out = e - (1 - np.exp(1j * self.phase_step)) * b

@@ -68,7 +68,7 @@ class IndexProfile(Protocol):
     def delta_n2(self, z: float) -> np.ndarray: ...
 
 
-def disk_fraction(r: np.ndarray, radius: float, dx: float) -> np.ndarray:
+def disk_fraction(r: np.ndarray, radius: float | np.floating, dx: float | np.floating) -> np.ndarray:
     """Smooth (anti-aliased) inside-fraction of a disk of ``radius`` at distances r: linear ramp over one pixel."""
     return np.clip((radius - r) / dx + 0.5, 0.0, 1.0)
 
@@ -242,7 +242,8 @@ class LanternProfile:
     def delta_n2(self, z: float) -> np.ndarray:
         g, grid = self.geometry, self.grid
         s = g.scale(z)
-        out = np.float32(self._jacket) * (1.0 - disk_fraction(self._r, np.float32(s * g.cladding_diameter / 2), np.float32(grid.dx)))
+        inside_cladding = disk_fraction(self._r, np.float32(s * g.cladding_diameter / 2), np.float32(grid.dx))
+        out = np.float32(self._jacket) * (1.0 - inside_cladding)
         r_core = s * g.core_diameter / 2
         x = grid.x
         half = r_core + 2 * grid.dx
