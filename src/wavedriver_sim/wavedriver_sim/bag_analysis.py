@@ -219,11 +219,11 @@ def _rate(scenario: dict | None, key: str, stream: ModalStream | None, notes: li
             from_stamps = 1.0 / float(np.median(dstamp[ok] / dframe[ok]))
     if value:
         value = float(value)
-        if from_stamps is not None and abs(from_stamps / value - 1) > 0.01:
+        if stream is not None and from_stamps is not None and abs(from_stamps / value - 1) > 0.01:
             notes.append(f"{stream.topic}: stamps give {from_stamps:.6g} Hz but scenario {key} = {value:g} Hz; "
                          "using the scenario")
         return value
-    if from_stamps is not None:
+    if stream is not None and from_stamps is not None:
         notes.append(f"{key} not in the scenario; {from_stamps:.6g} Hz from the {stream.topic} stamps")
     return from_stamps
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.bag_analysis import TOPICS, SIGMA_10_M, Analysis, analyse, cumulative_wfe, flat_level, summary
+from wavedriver_sim.bag_analysis import SIGMA_10_M, TOPICS, Analysis, analyse, cumulative_wfe, flat_level, summary
 from wavedriver_sim.bag_io import read_bag
 
 GROUP_COLOURS = {"all": "black", "segment": "tab:blue", "ttf": "tab:orange"}
@@ -140,7 +140,8 @@ def write_plots(result: Analysis, out: Path) -> list[Path]:
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
 
-    labels, bars = [], {"open loop": [], "closed loop": [], "sigma_n": []}
+    labels: list[str] = []
+    bars: dict[str, list[float]] = {"open loop": [], "closed loop": [], "sigma_n": []}  # pm rms per loop
     for name, lp in result.loops.items():
         labels.append(name)
         bars["open loop"].append(1e12 * lp.open_wfe)

@@ -24,7 +24,7 @@ from wavedriver_sim.errors import InputError, require
 LOCALHOST = "127.0.0.1"
 
 
-def add_engine_arguments(parser: argparse.ArgumentParser, serial: bool = False) -> None:
+def add_engine_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, serial: bool = False) -> None:
     """``--workers N | --scheduler ADDRESS`` (mutually exclusive); ``serial``: also ``--serial``."""
     group = parser.add_mutually_exclusive_group()
     if serial:

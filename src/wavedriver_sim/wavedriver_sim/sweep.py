@@ -108,7 +108,8 @@ def _source_files(package: str) -> tuple[Path, list[Path]]:
     import importlib.util
 
     spec = importlib.util.find_spec(package)
-    require(spec is not None and bool(spec.submodule_search_locations), f"package {package} not importable")
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError(f"package {package} not importable")
     folder = Path(list(spec.submodule_search_locations)[0]).resolve().parent
     files = [p for p in (folder / package).rglob("*") if p.suffix in CODE_SUFFIXES and "__pycache__" not in p.parts]
     files += list((folder / "scenarios").glob("*.yaml"))
@@ -241,7 +242,7 @@ def run_point(job: PointJob) -> dict:
             proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=launch_env(),
                                     preexec_fn=_die_with_parent)
             try:
-                code = proc.wait(timeout=POINT_TIMEOUT_S)
+                exit_code = proc.wait(timeout=POINT_TIMEOUT_S)
             except BaseException:
                 proc.send_signal(signal.SIGINT)  # the launcher stops its graph and closes the bag
                 try:
@@ -249,8 +250,8 @@ def run_point(job: PointJob) -> dict:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                 raise
-        if code != 0:
-            raise RuntimeError(launch_failure(code, log))
+        if exit_code != 0:
+            raise RuntimeError(launch_failure(exit_code, log))
         from wavedriver_sim.bag_analysis import TOPICS, analyse, summary
         from wavedriver_sim.bag_io import read_bag
 

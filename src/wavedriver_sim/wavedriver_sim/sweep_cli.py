@@ -118,6 +118,7 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
     return doc
 
 
+SIGMA10_VERDICT: dict[bool | None, str] = {True: "meets", False: "fails"}  # table column, n/a when unknown
 CSV_FIXED = ("status", "cached", "wall_s", "closed_loop_wfe_pm", "open_loop_wfe_pm", "sigma_n_pm", "meets_sigma10",
              "m1_closed_loop_wfe_pm", "error", "key", "analysis")
 
@@ -151,18 +152,18 @@ def plot_wfe(doc: dict, keys: Sequence[str], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = [p for p in doc["points"] if p["status"] == "ok" and closed_loop_wfe_pm(p) is not None]
+    measured = [(p, wfe) for p in doc["points"] if p["status"] == "ok" and (wfe := closed_loop_wfe_pm(p)) is not None]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.5 * len(keys) + 0.8, 4), squeeze=False, layout="constrained")
     for ax, key in zip(axes[0], keys):
         values = list(dict.fromkeys(p["params"][key] for p in doc["points"]))
         numeric = all(_is_number(v) for v in values)
         xpos = {v: (float(v) if numeric else i) for i, v in enumerate(values)}
-        xs = [xpos[p["params"][key]] for p in ok]
-        ys = [closed_loop_wfe_pm(p) for p in ok]
+        xs = [xpos[p["params"][key]] for p, _ in measured]
+        ys = [wfe for _, wfe in measured]
         ax.plot(xs, ys, "o", ms=4, alpha=0.6, label="points")
         medians = []
         for v in values:
-            at = sorted(closed_loop_wfe_pm(p) for p in ok if p["params"][key] == v)
+            at = sorted(wfe for p, wfe in measured if p["params"][key] == v)
             if at:
                 medians.append((xpos[v], at[len(at) // 2] if len(at) % 2 else 0.5 * (at[len(at) // 2 - 1]
                                                                                         + at[len(at) // 2])))
@@ -194,7 +195,7 @@ def text_table(doc: dict) -> str:
         loop = science_loop(p.get("analysis")) or {}
         rows.append([*(str(p["params"].get(k)) for k in keys), str(p["seed"]), p["status"],
                      "yes" if p["cached"] else "no", f"{p['wall_s']:.1f}", "n/a" if wfe is None else f"{wfe:.3g}",
-                     {True: "meets", False: "fails"}.get(loop.get("meets_sigma10"), "n/a")])
+                     SIGMA10_VERDICT.get(loop.get("meets_sigma10"), "n/a")])
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths))]
     lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
