@@ -149,12 +149,14 @@ class LoopController:
 
         InputError while another controller (LQG, NN) is in the loop: gain and leak are the integrator's.
         """
-        require(self.active.kind == "integrator",
-                f"{self.name}: gain and leak belong to the integrator; the loop now runs the {self.active.kind}")
+        active = self.active
+        if not isinstance(active, LeakyIntegrator):
+            raise InputError(f"{self.name}: gain and leak belong to the integrator; "
+                             f"the loop now runs the {active.kind}")
         if gain is not None:
-            self.active.gain[:] = gain
+            active.gain[:] = gain
         if leak is not None:
-            self.active.leak[:] = leak
+            active.leak[:] = leak
 
     def telemetry_gains(self) -> tuple[list[float], list[float]]:
         """(gain, leak) lists for LoopTelemetry: the integrator's; the LQG's Kalman gain on the current

@@ -14,7 +14,7 @@
 #   latched    RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1: a late subscriber gets the newest fact
 #   telemetry  the ROS 2 default (RELIABLE, VOLATILE, KEEP_LAST 10)
 #   clock      RELIABLE, VOLATILE, KEEP_LAST 1 (rclpy's time source subscribes best-effort)
-# `producer`: the publishing node (or a list of them).  `record`: written to the bag by default.
+# `producer`: the publishing node (or a list of them; `external` = a node outside the graph, e.g. a user's).  `record`: written to the bag by default.
 
 nodes:
   recorder:

@@ -71,6 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--manifest", type=Path, help="graph manifest YAML (default: the installed config/graph.yaml)")
     parser.add_argument("--bag-compression", choices=("zstd", "none"), default="zstd",
                         help="MCAP chunk compression of the bag (default zstd)")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="serve the graph's topics live on a Foxglove WebSocket (foxglove_bridge node)")
+    parser.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
+    parser.add_argument("--foxglove-host", default="127.0.0.1",
+                        help="address the Foxglove WebSocket binds (default 127.0.0.1: this machine only)")
 
 
 def normalise_namespace(text: str) -> str:
@@ -112,6 +117,10 @@ class Plan:
         require(len(set(self.ros_names.values())) == len(self.nodes), "--node-name gives two nodes the same name")
         self.compression = args.bag_compression
         self.composed = args.composed
+        self.foxglove = (args.foxglove_host, args.foxglove_port) if args.foxglove else None
+        if self.foxglove is not None:
+            from wavedriver_sim.foxglove_live import check_port_free
+            check_port_free(*self.foxglove)
 
     def fqn(self, node: str) -> str:
         return fqn(self.namespace, self.ros_names[node])
@@ -134,7 +143,17 @@ class Plan:
             rec["compression"] = self.compression
             topics = resolve_topics(self.manifest, sc.rates, list(rec["topics"]), sc.nodes)
             rec["topics"] = [t.name for t in topics if t.when.holds(sc.rates, sc.nodes)]
+            for section in out.values():
+                section["ros__parameters"]["recorded_topics"] = list(rec["topics"])
         return out
+
+    def foxglove_argv(self) -> list[str]:
+        """The foxglove_bridge process: every topic of the run, live on the WebSocket."""
+        sc = self.scenario
+        topics = [f"{t.name}:{t.msgtype}" for t in self.manifest.active_topics(sc.rates, sc.nodes)]
+        host, port = self.foxglove
+        return [executable("wavedriver_sim", "foxglove_bridge"), "--ros-args", "-p", f"topics:={topics!r}",
+                "-p", f"host:={host}", "-p", f"port:={port}", "-p", "use_sim_time:=true", *self.ros_args()]
 
     def ros_args(self) -> list[str]:
         """Remaps every process gets: namespace, the namespaced clock, node names."""
@@ -289,9 +308,9 @@ def progress_line(status, t0: float) -> str:
 def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
     """Run the lifecycle of the graph; the exit code (0 done, 1 failed)."""
     import rclpy
+    from lifecycle_msgs.msg import Transition
 
     from wavedriver_sim.nodes.lifecycle_manager import GraphFailure, LifecycleManager
-    from lifecycle_msgs.msg import Transition
 
     order = [plan.fqn(n) for n in plan.nodes]
     timeout = plan.scenario.shared["startup_timeout_s"]
@@ -310,7 +329,7 @@ def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
         sup.expect_exit = True
         for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
                            Transition.TRANSITION_UNCONFIGURED_SHUTDOWN):
-            mgr.transition(order[::-1], transition, timeout)
+            mgr.transition(order[::-1], transition, STOP_GRACE_S)
     except NodeDied as exc:
         print(f"[launch] {exc}; stopping the graph.\n[launch] last lines of {sup.logs[exc.name]}:\n"
               f"{sup.tail(exc.name)}", file=sys.stderr)
@@ -355,8 +374,14 @@ def run(args: argparse.Namespace) -> int:
         for name in plan.nodes:
             entry = plan.manifest.node(name)
             sup.start(name, [executable(entry.package, entry.executable), *ros_args])
+    if plan.foxglove is not None:
+        sup.start("foxglove_bridge", plan.foxglove_argv())
+        print(f"[launch] Foxglove: ws://{plan.foxglove[0]}:{plan.foxglove[1]} (open connection -> Foxglove WebSocket)",
+              file=sys.stderr)
     try:
         code = drive(plan, sup, process_of)
+        if plan.foxglove is not None:
+            sup.stop(["foxglove_bridge"])
         left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
         if left:
             rest = [n for n in left if n != "recorder"]

@@ -20,6 +20,7 @@ from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.scenario import Rates, telemetry_every
 
 QOS_CLASSES = ("lockstep", "latched", "telemetry", "clock")
+EXTERNAL = "external"  # producer of a topic published by a node outside the graph (a user's)
 PER = ("base", "m1", "pl", "run", "none")
 MANIFEST_ENV = "WAVEDRIVER_MANIFEST"  # path of a manifest to use instead of the installed one
 
@@ -103,7 +104,7 @@ class Manifest:
         return [n for n in self.nodes if n.when.holds(rates, {}) and (record or n.name != "recorder")]
 
     def active_topics(self, rates: Rates, params: Mapping[str, Mapping[str, Any]]) -> list[TopicEntry]:
-        running = {n.name for n in self.active_nodes(rates)}
+        running = {n.name for n in self.active_nodes(rates)} | {EXTERNAL}
         return [t for t in self.topics if t.when.holds(rates, params) and set(t.producers) & running]
 
     def published_by(self, node: str, rates: Rates, params) -> list[TopicEntry]:
@@ -170,7 +171,7 @@ def _load(path: Path) -> Manifest:
         require(msgtype.count("/") == 2, f"{where}: type {msgtype!r} must be pkg/msg/Type")
         producers = tuple(body["producer"] if isinstance(body["producer"], list) else [body["producer"]])
         consumers = tuple(str(n) for n in body.get("consumers", []) or [])
-        unknown = sorted((set(producers) | set(consumers)) - names)
+        unknown = sorted((set(producers) - {EXTERNAL} | set(consumers)) - names)
         require(not unknown, f"{where}: unknown node(s) {', '.join(unknown)}")
         per = str(body.get("per", "base"))
         require(per in PER, f"{where}: per must be one of {', '.join(PER)}, got {per!r}")

@@ -40,6 +40,8 @@ SHARED = (
     Param("startup_timeout_s", 900.0, "wall-clock time allowed for a node to configure (a cold photonic-lantern "
           "cache runs the beam propagation first) and to see its endpoints matched, s", 1.0, 86400.0),
     Param("graph_manifest", "", "graph manifest YAML (nodes and topics); empty = the installed config/graph.yaml"),
+    Param("recorded_topics", [""], "the topics the recorder subscribes to (relative names; set by the launcher): "
+          "their publishers wait for it before the run starts"),
 )
 
 

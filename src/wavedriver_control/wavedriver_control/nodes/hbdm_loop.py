@@ -21,8 +21,15 @@ import sys
 import numpy as np
 from wavedriver_msgs.msg import ActuatorCommand, WfsMeasurement
 
-from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, TelemetryWindow, command_msg,
-                                                  controller_params, loop_timing, runtime_gains)
+from wavedriver_control.nodes.loop_common import (
+    CONTROLLER_PARAMS,
+    LoopController,
+    TelemetryWindow,
+    command_msg,
+    controller_params,
+    loop_timing,
+    runtime_gains,
+)
 from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every

@@ -3,7 +3,8 @@
 Input telescope/m1_error (true segment error averaged over the metrology frame) plus white
 metrology noise (``metrology_noise_pm`` rms per mode per frame, seeded); output m1/command,
 m1/telemetry and m1/measurement (what the metrology measured, with the noiseless truth, so the
-analysis measures its sigma_n as for the WFSs).  Controller per ``controller`` (see :mod:`.loop_common`), at Ts = 1/m1_rate_hz
+analysis measures its sigma_n as for the WFSs).  Controller per ``controller`` (see
+:mod:`.loop_common`), at Ts = 1/m1_rate_hz
 with the run's latency tau_s; the LQG uses the known metrology noise variance
 (metrology_noise_pm)^2 per mode.
 """
@@ -14,8 +15,15 @@ import sys
 import numpy as np
 from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients, WfsMeasurement
 
-from wavedriver_control.nodes.loop_common import (CONTROLLER_PARAMS, LoopController, TelemetryWindow, command_msg,
-                                                  loop_timing, runtime_gains, stamp_of)
+from wavedriver_control.nodes.loop_common import (
+    CONTROLLER_PARAMS,
+    LoopController,
+    TelemetryWindow,
+    command_msg,
+    loop_timing,
+    runtime_gains,
+    stamp_of,
+)
 from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every

@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 from wavedriver_msgs.msg import RunStatus
 
-from wavedriver_sim.nodes.ros_common import QOS, wait_all
+from wavedriver_sim.nodes.ros_common import QOS, keep_all, wait_all
 
 SPIN_S = 0.1
 TRANSITION_NAMES = {Transition.TRANSITION_CONFIGURE: "configure", Transition.TRANSITION_ACTIVATE: "activate",
@@ -39,7 +39,7 @@ class LifecycleManager(Node):
         self.change = {n: self.create_client(ChangeState, f"{n}/change_state") for n in self.nodes}
         self.get = {n: self.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         self.status: dict[str, RunStatus] = {}
-        self.create_subscription(RunStatus, "run_status", self._on_status, QOS["latched"])
+        self.create_subscription(RunStatus, "run_status", self._on_status, keep_all(QOS["latched"]))
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 

@@ -12,7 +12,6 @@ lands during a write takes effect once the write is whole.
 """
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import time
@@ -26,7 +25,7 @@ from wavedriver_sim import bag_io
 from wavedriver_sim.bag_writer import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.manifest import expected_count
-from wavedriver_sim.nodes.ros_common import QOS, GraphNode, message_class, run, set_stamp, steady_clock
+from wavedriver_sim.nodes.ros_common import QOS, GraphNode, keep_all, message_class, run, set_stamp, steady_clock
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_frames
 
@@ -67,7 +66,8 @@ class RecorderNode(GraphNode):
         super().__init__(**kwargs)
         require(bool(self.p["bag_path"]), "recorder.bag_path is required (directory of the bag to create)")
         self.bag_path = Path(self.p["bag_path"]).expanduser().resolve()
-        require(not self.bag_path.exists(), f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
+        require(not self.bag_path.exists(),
+                f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
         self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
         self.writer: BagWriter | None = None
         self.interrupted: str | None = None
@@ -85,8 +85,9 @@ class RecorderNode(GraphNode):
         for topic in self.topics:
             qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
             conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
-            sub = self.create_subscription(
-                message_class(topic.msgtype), topic.name, self._recorder_for(name, conn, topic), qos, raw=True,
+            sub = self.create_subscription(  # KEEP_ALL: a recorder that lags queues, never drops
+                message_class(topic.msgtype), topic.name, self._recorder_for(name, conn, topic), keep_all(qos),
+                raw=True,
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
             self._endpoints.append((sub, 1))
             self.counts[name] = 0

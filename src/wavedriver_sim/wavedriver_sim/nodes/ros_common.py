@@ -26,8 +26,14 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
-                       qos_check_compatible)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSCompatibility,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_check_compatible,
+)
 from rclpy.task import Future
 
 from wavedriver_sim import manifest as graph_manifest
@@ -46,6 +52,11 @@ QOS = {
                         durability=DurabilityPolicy.VOLATILE),
 }
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
+
+def keep_all(qos: QoSProfile) -> QoSProfile:
+    """``qos`` with KEEP_ALL history: a reader (the recorder, a manager) that must lose nothing queued."""
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability, durability=qos.durability)
 WIRING_POLL_S = 0.005
 # The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
 SPIN_SLICE_S = 0.5
@@ -167,7 +178,8 @@ class GraphNode(LifecycleNode):
         """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
         topic = self._topic(name)
         pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, QOS[topic.qos])
-        self._endpoints.append((pub, len(self.manifest.consumers_running(topic, self.rates))))
+        readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
+        self._endpoints.append((pub, readers))
         return pub
 
     def subscribe(self, name: str, callback: Callable, raw: bool = False):

@@ -1,0 +1,191 @@
+"""The graph as a ROS 2 user meets it: a plain rclpy probe beside a running graph, namespaces, the manifest."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rclpy")
+
+import rclpy  # noqa: E402
+from lifecycle_msgs.srv import GetState  # noqa: E402
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.parameter import Parameter as RclpyParameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
+from wavedriver_msgs.msg import LoopTelemetry, ModalCoefficients, RunStatus  # noqa: E402
+
+from graph_runs import FAST_NGS, launch, read_bag, start  # noqa: E402
+from wavedriver_sim import manifest  # noqa: E402
+from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
+
+NODES = ("recorder", "lgs_spacecraft", "lgs_wfs", "pl_wfs", "m1_metrology_loop", "hbdm_loop", "telescope")
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Probe:
+    """A plain rclpy node on sim time, with blocking service calls."""
+
+    def __init__(self, env: dict[str, str]):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("probe", context=self.context,
+                                      parameter_overrides=[RclpyParameter("use_sim_time", value=True)])
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.status: list[RunStatus] = []
+        self.node.create_subscription(RunStatus, "/run_status", self.status.append, LATCHED)
+
+    def spin_until(self, done, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            assert time.monotonic() < deadline, "probe: timed out"
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def call(self, srv_type, name: str, request):
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=30), name
+        future = client.call_async(request)
+        self.spin_until(future.done)
+        return future.result()
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def _double(name: str, value: float) -> Parameter:
+    return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+
+
+def test_probe_beside_a_running_graph(tmp_path, ros_env):
+    """Lifecycle states, sim time everywhere, read-only start-up parameters, a run-time gain, a late subscriber."""
+    proc = start(ros_env, tmp_path / "bag", "default", "--duration", "300", "--composed", *FAST_NGS)
+    probe = Probe(ros_env)
+    try:
+        probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+        for name in NODES:
+            assert probe.call(GetState, f"/{name}/get_state", GetState.Request()).current_state.label == "active"
+            got = probe.call(GetParameters, f"/{name}/get_parameters", GetParameters.Request(names=["use_sim_time"]))
+            assert got.values[0].bool_value is True, name
+        # The probe's own sim-time clock follows the telescope's /clock: now() is a frame end near the last stamp.
+        residuals: list[ModalCoefficients] = []
+        probe.node.create_subscription(ModalCoefficients, "/telescope/residual", residuals.append,
+                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        subscribed_at = probe.status[-1].frame
+        probe.spin_until(lambda: len(residuals) >= 5)
+        # Late joiner: no backlog, the first frame it gets is the current one or later.
+        assert residuals[0].frame >= subscribed_at - 1, (residuals[0].frame, subscribed_at)
+        now_ns = probe.node.get_clock().now().nanoseconds
+        last = residuals[-1].header.stamp
+        last_ns = last.sec * 10**9 + last.nanosec
+        assert now_ns % 10_000_000 == 0 and abs(now_ns - last_ns) <= 50_000_000, (now_ns, last_ns)
+        # A start-up parameter is read-only; a loop gain takes effect at run time; out of range is refused.
+        refused = probe.call(SetParameters, "/telescope/set_parameters",
+                             SetParameters.Request(parameters=[_double("duration_s", 5.0)])).results[0]
+        assert not refused.successful and "read-only" in refused.reason
+        bad = probe.call(SetParameters, "/hbdm_loop/set_parameters",
+                         SetParameters.Request(parameters=[_double("gain", 7.0)])).results[0]
+        assert not bad.successful
+        telemetry: list[LoopTelemetry] = []
+        probe.node.create_subscription(LoopTelemetry, "/hbdm/telemetry", telemetry.append, 10)
+        probe.spin_until(lambda: len(telemetry) >= 1)
+        assert telemetry[-1].gain[0] == pytest.approx(1.0)
+        ok = probe.call(SetParameters, "/hbdm_loop/set_parameters",
+                        SetParameters.Request(parameters=[_double("gain", 0.6)])).results[0]
+        assert ok.successful, ok.reason
+        n_before = len(telemetry)
+        probe.spin_until(lambda: len(telemetry) >= n_before + 2)
+        assert telemetry[-1].gain[0] == pytest.approx(0.6) and telemetry[-1].gain[-1] == pytest.approx(0.3)
+        probe.spin_until(lambda: probe.status[-1].frame > telemetry[-1].frame + 20)
+    finally:
+        probe.close()
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    # In the bag: the command follows c_k = leak c_{k-1} + g m_k with g 1.0 up to one frame, 0.6 from the next on.
+    store = typestore()
+    cmds = {m.frame: np.asarray(m.command[:111]) for m in (store.deserialize_cdr(d, t) for _, t, _, d in
+                                                          iter_raw(tmp_path / "bag", ["/hbdm/command"]))}
+    meas = {m.frame: np.asarray(m.coefficients[:111]) for m in (store.deserialize_cdr(d, t) for _, t, _, d in
+                                                               iter_raw(tmp_path / "bag", ["/lgs_wfs/measurement"]))}
+    frames = sorted(set(cmds) & set(meas))[1:]
+    gains = np.array([np.median((cmds[k] - 0.97 * cmds[k - 1]) / meas[k]) for k in frames])
+    assert set(np.round(gains, 6)) == {1.0, 0.6}
+    switch = int(np.argmax(np.isclose(gains, 0.6)))
+    assert np.allclose(gains[:switch], 1.0) and np.allclose(gains[switch:], 0.6)
+
+
+def _ns_run(env, bag: Path, *args: str) -> subprocess.Popen:
+    return start(env, bag, "m1_only", "--duration", "8", *args)
+
+
+def test_two_namespaced_graphs_in_one_domain_match_a_plain_run(tmp_path, ros_env):
+    plain = launch(ros_env, tmp_path / "plain", "m1_only", "--duration", "8", "--composed")
+    assert plain.returncode == 0, plain.stderr
+    runs = {ns: _ns_run(ros_env, tmp_path / ns, "--namespace", ns, *(["--composed"] if ns == "a" else []))
+            for ns in ("a", "b")}
+    outs = {ns: p.communicate(timeout=180) for ns, p in runs.items()}
+    for ns, p in runs.items():
+        assert p.returncode == 0, outs[ns][1]
+        assert f"ROS_DOMAIN_ID {ros_env['ROS_DOMAIN_ID']}, namespace /{ns}" in outs[ns][1].splitlines()[0]
+    reference = read_bag(tmp_path / "plain")
+    for ns in ("a", "b"):
+        bag = read_bag(tmp_path / ns)
+        assert {t for t in bag.topic_counts if not t.startswith(f"/{ns}/")} == set(), bag.topic_counts
+        for topic in ("telescope/residual", "m1/command"):
+            np.testing.assert_array_equal(bag.streams[f"/{ns}/{topic}"].values,
+                                          reference.streams[f"/{topic}"].values, err_msg=topic)
+
+
+def test_renamed_node_still_starts(tmp_path, ros_env):
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "2", "--node-name", "m1_metrology_loop=metro",
+                 "--node-name", "telescope=scope", timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert read_bag(tmp_path / "bag").streams["/telescope/residual"].n_frames == 20
+
+
+def test_a_manifest_copy_with_one_extra_topic_records_it(tmp_path, ros_env):
+    """A user's topic declared in a copy of the manifest is recorded, published by a plain rclpy node."""
+    graph = yaml.safe_load(manifest.default_path().read_text())
+    graph["topics"]["user/marker"] = {"type": "std_msgs/msg/Header", "producer": "external", "per": "none",
+                                      "qos": "telemetry"}
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    probe = Probe(ros_env)
+    pub = probe.node.create_publisher(Header, "/user/marker", 10)
+    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "20", "--manifest", str(path))
+    try:
+        probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+        for _ in range(3):
+            msg = Header(frame_id="marker")
+            msg.stamp = probe.node.get_clock().now().to_msg()
+            pub.publish(msg)
+            probe.executor.spin_once(timeout_sec=0.2)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        probe.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    marks = list(iter_raw(tmp_path / "bag", ["/user/marker"]))
+    assert len(marks) == 3
+
+
+def test_foxglove_port_in_use_is_refused_before_any_node_starts(tmp_path, ros_env):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "2", "--foxglove",
+                     "--foxglove-port", str(port), timeout=60)
+    assert run.returncode == 2 and str(port) in run.stderr, run.stderr
+    assert "[launch] ROS_DOMAIN_ID" not in run.stderr and not (tmp_path / "bag").exists()
