@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.bag_io import Bag, ModalStream
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_sided_psd
@@ -32,14 +33,30 @@ from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_s
 SIGMA_10_M = 10e-12  # the paper's sigma_10 requirement, m rms
 TTF_MODES = 3  # Zernike tip, tilt, focus after the segment modes
 
-DISTURBANCE = "/telescope/disturbance"
-RESIDUAL = "/telescope/residual"
-M1_ERROR = "/telescope/m1_error"
-LGS_WFS = "/lgs_wfs/measurement"
-PL_WFS = "/pl_wfs/measurement"
-M1_METROLOGY = "/m1/measurement"
-HBDM_COMMAND = "/hbdm/command"
+
+
+def _topic(name: str) -> str:
+    """A graph manifest topic as it is named in a bag recorded without a namespace."""
+    return "/" + graph_manifest.load().topic(name).name
+
+
+DISTURBANCE = _topic("telescope/disturbance")
+RESIDUAL = _topic("telescope/residual")
+M1_ERROR = _topic("telescope/m1_error")
+LGS_WFS = _topic("lgs_wfs/measurement")
+PL_WFS = _topic("pl_wfs/measurement")
+M1_METROLOGY = _topic("m1/measurement")
+HBDM_COMMAND = _topic("hbdm/command")
 TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY)  # what analyse() reads
+
+
+def bag_namespace(topics) -> str:
+    """The namespace a bag's graph ran under ('' for none), found from where its residual or M1 error is."""
+    for name in topics:
+        for own in (RESIDUAL, M1_ERROR):
+            if name.endswith(own):
+                return name[:-len(own)]
+    return ""
 
 
 @dataclass(frozen=True)
@@ -241,6 +258,10 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
     skip_s: leave out the first skip_s seconds (simulated) of every stream, e.g. the loops' start-up.
     """
     sc, s, notes = bag.scenario, bag.streams, list(bag.notes)
+    ns = bag_namespace(bag.topic_counts)
+    if ns:  # a graph run under --namespace: its topics without the prefix
+        s = {t[len(ns):]: st for t, st in s.items() if t.startswith(ns + "/")}
+        notes.append(f"graph namespace {ns}")
     if skip_s < 0 or not np.isfinite(skip_s):
         raise InputError(f"skip must be >= 0 s, got {skip_s}")
     if skip_s > 0:
@@ -251,7 +272,7 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
     if n_seg is None and M1_ERROR in s:
         n_seg = s[M1_ERROR].n_modes
         notes.append(f"n_segment_modes not in the scenario; {n_seg} from {M1_ERROR}")
-    hbdm_on = bool((sc or {}).get("hbdm", HBDM_COMMAND in bag.topic_counts))
+    hbdm_on = bool((sc or {}).get("hbdm", ns + HBDM_COMMAND in bag.topic_counts))
     loops: dict[str, LoopResult] = {}
     sensors: dict[str, SensorResult] = {}
     base_rate = _rate(sc, "base_rate_hz", s.get(RESIDUAL) or s.get(DISTURBANCE), notes)

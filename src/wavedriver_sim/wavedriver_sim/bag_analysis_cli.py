@@ -14,8 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.bag_analysis import SIGMA_10_M, TOPICS, Analysis, analyse, cumulative_wfe, flat_level, summary
-from wavedriver_sim.bag_io import read_bag
+from wavedriver_sim.bag_analysis import (
+    SIGMA_10_M,
+    TOPICS,
+    Analysis,
+    analyse,
+    bag_namespace,
+    cumulative_wfe,
+    flat_level,
+    summary,
+)
+from wavedriver_sim.bag_io import open_reader, read_bag
 
 GROUP_COLOURS = {"all": "black", "segment": "tab:blue", "ttf": "tab:orange"}
 
@@ -39,7 +48,10 @@ def default_out(bag: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     print(f"[analyze] reading {args.bag}", file=sys.stderr)
-    bag = read_bag(args.bag, TOPICS)
+    reader = open_reader(args.bag, [])
+    ns = bag_namespace([c.topic for c in reader.connections])  # '' unless recorded under --namespace
+    reader.close()
+    bag = read_bag(args.bag, [ns + t for t in TOPICS])
     print(f"[analyze] read {', '.join(f'{t} ({s.n_frames})' for t, s in bag.streams.items()) or 'nothing'}; "
           "computing PSDs", file=sys.stderr)
     result = analyse(bag, args.skip)

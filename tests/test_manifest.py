@@ -1,0 +1,89 @@
+"""The graph manifest (config/graph.yaml): loading, what a run has, expected counts, the README's sketch."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from wavedriver_sim import manifest
+from wavedriver_sim.errors import InputError
+from wavedriver_sim.scenario import SHARED, rates
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _shared(**values):
+    return {**{p.name: p.default for p in SHARED}, **values}
+
+
+def test_readme_graph_sketch_names_every_manifest_topic():
+    text = (REPO / "README.md").read_text()
+    sketch = text.split("## The node graph", 1)[1].split("```", 2)[1]
+    words = set(re.findall(r"[a-z0-9_]+(?:/[a-z0-9_]+)*", sketch))
+    missing = [t.name for t in manifest.load().topics if t.name not in words]
+    assert not missing, f"README graph sketch does not name {missing}"
+    nodes = [n.name for n in manifest.load().nodes if n.name not in words]
+    assert not nodes, nodes
+
+
+def test_every_name_is_relative_and_every_consumer_runs_with_its_producer():
+    graph = manifest.load()
+    for wavedriver in (True, False):
+        r = rates(_shared(hbdm_rate_hz=100.0 if wavedriver else 0.0))
+        running = {n.name for n in graph.active_nodes(r)}
+        for topic in graph.active_topics(r, {}):
+            assert not topic.name.startswith("/")
+            assert set(graph.consumers_running(topic, r)) <= running
+
+
+def test_m1_only_runs_three_nodes_and_records_the_m1_topics():
+    graph = manifest.load()
+    r = rates(_shared(hbdm_rate_hz=0.0))
+    assert [n.name for n in graph.active_nodes(r)] == ["recorder", "m1_metrology_loop", "telescope"]
+    assert [n.name for n in graph.active_nodes(r, record=False)] == ["m1_metrology_loop", "telescope"]
+    recorded = {t.name for t in graph.recorded(r, {})}
+    assert "telescope/m1_error" in recorded and "lgs_wfs/measurement" not in recorded and "clock" not in recorded
+
+
+def test_expected_counts_per_loop_frame_and_telemetry_window():
+    graph = manifest.load()
+    shared = _shared(hbdm_rate_hz=100.0, m1_rate_hz=10.0, pl_rate_hz=1.0, telemetry_rate_hz=10.0)
+    r = rates(shared)
+    count = {t.name: manifest.expected_count(t, 3000, r, shared) for t in graph.active_topics(r, {})}
+    assert count["telescope/residual"] == count["hbdm/command"] == 3000
+    assert count["telescope/m1_error"] == count["m1/command"] == 300
+    assert count["telescope/ngs_residual"] == count["pl_wfs/measurement"] == 30
+    assert count["hbdm/telemetry"] == 300 and count["m1/telemetry"] == 300  # 10 Hz windows
+    assert count["scenario"] == 1 and count["run_status"] is None
+
+
+def test_the_telescope_waits_for_the_commands_of_both_loops():
+    graph = manifest.load()
+    r = rates(_shared())
+    assert {(t.name, t.per) for t in graph.consumed_by("telescope", r, {})} == {("hbdm/command", "base"),
+                                                                                   ("m1/command", "m1")}
+
+
+def test_a_topic_condition_on_the_producers_parameter():
+    graph = manifest.load()
+    r = rates(_shared())
+    image = graph.topic("lgs_wfs/image")
+    assert not image.when.holds(r, {}) and image.when.holds(r, {"lgs_wfs": {"publish_image": True}})
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda g: g["topics"]["telescope/residual"].update(producer="nobody"), "unknown node(s) nobody"),
+    (lambda g: g["topics"].update({"/abs": {"type": "std_msgs/msg/Header", "producer": "telescope"}}), "relative"),
+    (lambda g: g["topics"]["m1/command"].update(qos="fast"), "qos must be one of"),
+    (lambda g: g["topics"]["m1/command"].update(per="hourly"), "per must be one of"),
+    (lambda g: g["nodes"]["telescope"].pop("module"), "missing module"),
+])
+def test_a_broken_manifest_is_refused_naming_the_entry(tmp_path, edit, message):
+    graph = yaml.safe_load(manifest.default_path().read_text())
+    edit(graph)
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    with pytest.raises(InputError, match=re.escape(message)):
+        manifest.load(path)
