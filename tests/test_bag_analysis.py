@@ -41,8 +41,10 @@ def write_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, 
             text = json.dumps(scenario)
             if scenario_in_metadata:
                 w.set_custom_data(bag_io.SCENARIO_KEY, text)
-            c = w.add_connection("/wavedriver/scenario", "std_msgs/msg/String", typestore=store)
-            w.write(c, 0, store.serialize_cdr(store.types["std_msgs/msg/String"](data=text), "std_msgs/msg/String"))
+            stype = "wavedriver_msgs/msg/Scenario"
+            c = w.add_connection("/scenario", stype, typestore=store)
+            w.write(c, 0, store.serialize_cdr(store.types[stype](header=_header(store, 0), name="test",
+                                                                  parameters_json=text), stype))
         conns, events = {}, []
         for topic, (msgtype, rate, values, *rest) in streams.items():
             conns[topic] = w.add_connection(topic, msgtype, typestore=store)
@@ -189,7 +191,7 @@ def test_m1_only_bag_and_scenario_from_topic(tmp_path):
                      "/telescope/residual": (W + "ModalCoefficients", M1, res),
                      "/telescope/m1_error": (W + "ModalCoefficients", M1, m1e)}, sc, scenario_in_metadata=False)
     a = analyse(bag_io.read_bag(path))
-    assert a.scenario == sc  # from the /wavedriver/scenario topic
+    assert a.scenario == sc  # from the scenario topic
     assert set(a.loops) == {"science", "m1_metrology"} and not a.sensors
     assert a.loops["m1_metrology"].closed_wfe / a.loops["m1_metrology"].open_wfe == pytest.approx(0.2, rel=1e-9)
 

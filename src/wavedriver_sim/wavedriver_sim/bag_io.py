@@ -29,7 +29,7 @@ import numpy as np
 from wavedriver_sim.errors import InputError
 
 MSG_PACKAGE = "wavedriver_msgs"
-SCENARIO_TOPIC = "/wavedriver/scenario"
+SCENARIO_TYPE = "wavedriver_msgs/msg/Scenario"  # the run's parameters (topic "scenario" of the manifest)
 SCENARIO_KEY = "wavedriver_scenario"  # key of the scenario JSON in the bag's custom_data
 ROSBAG2_VERSION = 8  # metadata version of bags written with rosbags (Jazzy-layout bags: bag_writer, 9)
 
@@ -459,7 +459,6 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
     path = Path(path)
     notes: list[str] = []
     store = typestore()
-    wanted = None if topics is None else set(topics) | {SCENARIO_TOPIC}
     rows: dict[str, list] = {}
     scenario_text = None
     bad: Counter = Counter()
@@ -468,11 +467,13 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
     try:
         counts = {c.topic: c.msgcount for c in reader.connections}
         types = {c.topic: c.msgtype for c in reader.connections}
+        scenario_topics = {t for t, ty in types.items() if ty == SCENARIO_TYPE}
+        wanted = None if topics is None else set(topics) | scenario_topics
         for topic, msgtype, _, data in _messages(reader, wanted, notes):
             read += 1
             try:
-                if topic == SCENARIO_TOPIC:
-                    scenario_text = store.deserialize_cdr(data, msgtype).data
+                if topic in scenario_topics:
+                    scenario_text = store.deserialize_cdr(data, msgtype).parameters_json
                 elif msgtype in VECTOR_FIELDS:
                     rows.setdefault(topic, []).append(_row(store.deserialize_cdr(data, msgtype), msgtype))
             except Exception:  # a damaged message: skip it, count it
@@ -486,7 +487,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
 
     scenario = None
     custom = _custom_data(path) if (path / "metadata.yaml").is_file() else {}
-    for source, text in ((f"custom_data[{SCENARIO_KEY}]", custom.get(SCENARIO_KEY)), (SCENARIO_TOPIC, scenario_text)):
+    sources = ((f"custom_data[{SCENARIO_KEY}]", custom.get(SCENARIO_KEY)), ("the scenario topic", scenario_text))
+    for source, text in sources:
         if text is None:
             continue
         try:
@@ -495,7 +497,7 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
         except json.JSONDecodeError as exc:
             notes.append(f"scenario in {source} is not valid JSON ({exc})")
     if scenario is None:
-        notes.append("no scenario found (neither bag custom metadata nor the /wavedriver/scenario topic)")
+        notes.append(f"no scenario found (neither bag custom metadata nor a {SCENARIO_TYPE} topic)")
 
     streams = {}
     for topic, r in rows.items():
