@@ -35,11 +35,11 @@ TYPES = {
     "/telescope/residual": "wavedriver_msgs/msg/ModalCoefficients",
     "/lgs_wfs/measurement": "wavedriver_msgs/msg/WfsMeasurement",
     "/lgs/state": "wavedriver_msgs/msg/LgsState",
-    "/wavedriver/scenario": "std_msgs/msg/String",
+    "/scenario": "wavedriver_msgs/msg/Scenario",
     "/clock": "rosgraph_msgs/msg/Clock",
     "/lgs_wfs/image": "sensor_msgs/msg/Image",
 }
-QOS = {"/wavedriver/scenario": LATCHED_QOS, "/clock": CLOCK_QOS}
+QOS = {"/scenario": LATCHED_QOS, "/clock": CLOCK_QOS}
 FRAME_NS = 10_000_000  # 100 Hz
 
 
@@ -59,11 +59,10 @@ def _messages(n: int, n_modes: int = 40, seed: int = 1):
     every 2nd, an image every 10th, the scenario once (at t = 0)."""
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
-    from std_msgs.msg import String
-    from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
+    from wavedriver_msgs.msg import LgsState, ModalCoefficients, Scenario, WfsMeasurement
 
     rng = np.random.default_rng(seed)
-    out = [("/wavedriver/scenario", 0, String(data='{"seed": 1, "units": "m rms"}'))]
+    out = [("/scenario", 0, Scenario(name="test", parameters_json='{"seed": 1, "units": "m rms"}'))]
     for k in range(n):
         t = (k + 1) * FRAME_NS
         res = rng.standard_normal(n_modes) * 1e-11
@@ -98,7 +97,8 @@ def _write(path: Path, messages, **kwargs) -> BagWriter:
         for topic, t, msg in messages:
             w.write(conns[topic], t, msg if isinstance(msg, bytes) else serialize_message(msg))
         first = messages[0][2]
-        w.set_custom_data("wavedriver_scenario", first if isinstance(first, str) else getattr(first, "data", ""))
+        w.set_custom_data("wavedriver_scenario",
+                          first if isinstance(first, str) else getattr(first, "parameters_json", ""))
     return w
 
 
@@ -164,7 +164,7 @@ def test_rosbags_reader_reads_it(bag):
         res = [c for c in reader.connections if c.topic == "/telescope/residual"]
         frames = [store.deserialize_cdr(d, c.msgtype).frame for c, _, d in reader.messages(connections=res)]
         assert frames == list(range(300))
-        assert reader.storage.metadata.custom["wavedriver_scenario"] == messages[0][2].data
+        assert reader.storage.metadata.custom["wavedriver_scenario"] == messages[0][2].parameters_json
 
 
 def test_metadata_span_covers_every_channel_and_jazzy_fields(bag):
@@ -184,7 +184,7 @@ def test_metadata_span_covers_every_channel_and_jazzy_fields(bag):
         assert start <= min(ts) and max(ts) <= end, topic
     topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
     assert topics["/lgs/state"]["message_count"] == 150
-    q = topics["/wavedriver/scenario"]["topic_metadata"]["offered_qos_profiles"][0]
+    q = topics["/scenario"]["topic_metadata"]["offered_qos_profiles"][0]
     assert q["history"] == "keep_last" and q["depth"] == 50 and q["reliability"] == "reliable"
     assert q["durability"] == "transient_local" and set(q["deadline"]) == {"sec", "nsec"}
 

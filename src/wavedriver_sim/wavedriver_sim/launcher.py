@@ -314,7 +314,9 @@ def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
 
     order = [plan.fqn(n) for n in plan.nodes]
     timeout = plan.scenario.shared["startup_timeout_s"]
-    rclpy.init(args=[])
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is the launcher's to handle
     mgr = LifecycleManager(order, plan.namespace, poll=sup.poll)
     t0 = time.monotonic()
     code = 0

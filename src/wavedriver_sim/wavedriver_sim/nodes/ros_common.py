@@ -139,6 +139,12 @@ class SimTimeLogger:
     def error(self, message: str) -> None:
         self._logger.error(self._text(message))
 
+    def fatal(self, message: str) -> None:
+        self._logger.fatal(self._text(message))
+
+    def __getattr__(self, name: str):  # the rest of rcutils' logger API (severity, children, ...)
+        return getattr(self._logger, name)
+
 
 class GraphNode(LifecycleNode):
     """Base of every WaveDriver node: lifecycle, parameters, endpoints from the graph manifest.
