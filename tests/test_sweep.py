@@ -218,3 +218,22 @@ def test_trade_on_the_engine_equals_the_serial_run(tmp_path, study):
         assert len(docs[0]["magnitude_sweep"]) == 4 and len(docs[0]["chop_scan"]["straight"]["rows"]) == 2
     else:
         assert len(docs[0]["lantern"]["sensitivity_scan"]["pl-dispersed"]) == 2 and "zwfs" in docs[0]["sweep"]
+
+
+def _processes_naming(text: str) -> list[str]:
+    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout.splitlines()
+    return [line for line in out if text in line and "ps -eo" not in line]
+
+
+def test_a_point_past_its_timeout_is_stopped_and_recorded(tmp_path):
+    out = tmp_path / "out"
+    proc, doc = run_sweep(out, tmp_path / "tmp", "m1_only", "--grid", "m1_metrology_loop.gain=1.1", "--duration",
+                          "600", "--point-timeout", "3", "--workers", "1")
+    assert proc.returncode == 1, proc.stderr
+    (point,) = doc["points"]
+    assert point["status"] == "failed" and "no result within 3 s wall" in point["error"]
+    assert point["wall_s"] < 60
+    deadline = time.monotonic() + 20
+    while _processes_naming(str(tmp_path)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not _processes_naming(str(tmp_path)), "the stopped launch left processes behind"  # launch, composed

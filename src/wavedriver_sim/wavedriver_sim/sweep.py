@@ -36,7 +36,7 @@ CODE_PACKAGES = ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")
 CODE_SUFFIXES = (".py", ".yaml", ".msg")
 SEED_KEY = "/**.seed"
 ERROR_TAIL_LINES = 12
-POINT_TIMEOUT_S = 6 * 3600.0
+POINT_TIMEOUT_S = 3600.0  # default wall-clock limit of one point's launch, s
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,7 @@ class PointJob:
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0
     extra: str = ""          # "module:function" called with the bag path; its JSON-ready result -> record["extra"]
+    timeout_s: float = POINT_TIMEOUT_S  # wall-clock limit of the launch; then it is stopped and the point fails
 
 
 def cache_path(out_dir: Path, key: str) -> Path:
@@ -211,6 +212,16 @@ def launch_failure(code: int, log: Path, lines: int = ERROR_TAIL_LINES) -> str:
     return head + f"\nlast lines of {log}:\n" + "\n".join(text[-lines:])
 
 
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT a launch (it stops its graph and closes the bag), SIGKILL it after 30 s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def run_point(job: PointJob) -> dict:
     """Launch the point's graph and analyse its bag, on a worker; never raises.
 
@@ -242,13 +253,13 @@ def run_point(job: PointJob) -> dict:
             proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=launch_env(),
                                     preexec_fn=_die_with_parent)
             try:
-                exit_code = proc.wait(timeout=POINT_TIMEOUT_S)
+                exit_code = proc.wait(timeout=job.timeout_s)
+            except subprocess.TimeoutExpired:
+                _stop(proc)
+                raise RuntimeError(f"launch gave no result within {job.timeout_s:g} s wall: stopped; last lines of "
+                                   f"{log}:\n" + "\n".join(log.read_text(errors="replace").splitlines()[-5:])) from None
             except BaseException:
-                proc.send_signal(signal.SIGINT)  # the launcher stops its graph and closes the bag
-                try:
-                    proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+                _stop(proc)
                 raise
         if exit_code != 0:
             raise RuntimeError(launch_failure(exit_code, log))

@@ -26,6 +26,7 @@ from wavedriver_sim.launcher import resolve_scenario
 from wavedriver_sim.manifest import load as load_manifest  # the graph's nodes and their parameter tables
 from wavedriver_sim.scenario import load_scenario
 from wavedriver_sim.sweep import (
+    POINT_TIMEOUT_S,
     Axis,
     PointJob,
     closed_loop_wfe_pm,
@@ -54,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a fixed override applied to every point; repeatable")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="results, plot, cache (a rerun into the same DIR resumes) and logs")
+    parser.add_argument("--point-timeout", type=float, default=POINT_TIMEOUT_S, metavar="S",
+                        help=f"wall-clock limit of one point's launch, s; then it is stopped and the point fails "
+                             f"(default {POINT_TIMEOUT_S:g})")
     add_engine_arguments(parser)
     parser.add_argument("--keep-bags", action="store_true", help="keep every point's bag under DIR/bags")
     parser.add_argument("--json", action="store_true", help="print the results document as JSON")
@@ -66,20 +70,22 @@ def resolve_point(scenario: Path, overrides: Sequence[str], duration_s: float | 
 
 
 def plan(scenario: Path, axes: Sequence[Axis], seeds: Sequence[int] | None, fixed: Sequence[str],
-         duration_s: float | None, out: Path, keep_bags: bool, extra: str = "") -> list[PointJob]:
+         duration_s: float | None, out: Path, keep_bags: bool, extra: str = "",
+         timeout_s: float = POINT_TIMEOUT_S) -> list[PointJob]:
     """One job per grid point, every point validated first (InputError before anything runs)."""
-    return [job_for(scenario, dict(point.params), (*fixed, *point.overrides), duration_s, out, keep_bags, extra)
-            for point in grid_points(axes, seeds)]
+    return [job_for(scenario, dict(point.params), (*fixed, *point.overrides), duration_s, out, keep_bags, extra,
+                    timeout_s) for point in grid_points(axes, seeds)]
 
 
 def job_for(scenario: Path, params: dict[str, Any], overrides: Sequence[str], duration_s: float | None, out: Path,
-            keep_bag: bool = False, extra: str = "") -> PointJob:
+            keep_bag: bool = False, extra: str = "", timeout_s: float = POINT_TIMEOUT_S) -> PointJob:
     """The validated job of one point (``params``: what the point's table shows of it)."""
     resolved = resolve_point(scenario, overrides, duration_s)
     seed = int(next(iter(resolved.values()))["seed"])
     return PointJob(key=point_key(resolved, code_version(), extra), resolved=resolved,
                     scenario=str(scenario.resolve()), overrides=tuple(overrides), duration_s=duration_s,
-                    out_dir=str(out.resolve()), keep_bag=keep_bag, params=params, seed=seed, extra=extra)
+                    out_dir=str(out.resolve()), keep_bag=keep_bag, params=params, seed=seed, extra=extra,
+                    timeout_s=timeout_s)
 
 
 def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, scheduler: str | None = None,
@@ -214,7 +220,9 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     scenario = resolve_scenario(args.scenario)
     require(not args.out.exists() or args.out.is_dir(), f"--out {args.out} exists and is not a directory")
-    jobs = plan(scenario, axes, seeds, args.overrides, args.duration, args.out, args.keep_bags)
+    require(args.point_timeout > 0, f"--point-timeout must be > 0 s, got {args.point_timeout!r}")
+    jobs = plan(scenario, axes, seeds, args.overrides, args.duration, args.out, args.keep_bags,
+                timeout_s=args.point_timeout)
     print(f"[sweep] {len(jobs)} point(s) of {scenario.stem}, code version {code_version()}, results in {args.out}",
           file=sys.stderr)
     doc = sweep(jobs, args.out, args.workers, args.scheduler, progress=not args.no_progress)
