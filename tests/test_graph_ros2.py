@@ -189,3 +189,24 @@ def test_foxglove_port_in_use_is_refused_before_any_node_starts(tmp_path, ros_en
                      "--foxglove-port", str(port), timeout=60)
     assert run.returncode == 2 and str(port) in run.stderr, run.stderr
     assert "[launch] ROS_DOMAIN_ID" not in run.stderr and not (tmp_path / "bag").exists()
+
+
+def test_a_killed_launcher_takes_its_graph_down_and_leaves_a_readable_bag(tmp_path, ros_env):
+    """SIGKILL of the launcher: its node processes get SIGTERM (no orphan graph stays on the domain)."""
+    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000")
+    probe = Probe(ros_env)
+    try:
+        probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+    finally:
+        probe.close()
+    run_dir = proc.stderr.readline().rsplit("logs in ", 1)[1].strip()
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        left = subprocess.run(["pgrep", "-f", run_dir], capture_output=True, text=True).stdout.split()
+        if not left:
+            break
+        time.sleep(0.2)
+    assert not left, f"node processes of {run_dir} outlived their launcher"
+    assert read_bag(tmp_path / "bag").streams["/telescope/residual"].n_frames > 0

@@ -166,12 +166,14 @@ class Plan:
         return args
 
 
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir())
+# One place for every launch on this machine, whatever TMPDIR each has (a sweep's points set their own).
+DOMAIN_LOCK_DIR = Path("/tmp/wavedriver-domain-locks")
 
 
 def _lock(domain: int, namespace: str):
     """Exclusive, non-blocking lock of (``domain``, ``namespace``) among wavedriver launches; None if taken."""
     tag = hashlib.sha1(namespace.encode()).hexdigest()[:8]
+    DOMAIN_LOCK_DIR.mkdir(mode=0o1777, exist_ok=True)
     handle = open(DOMAIN_LOCK_DIR / f"wavedriver-domain-{domain}-{tag}.lock", "w")
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -187,7 +189,7 @@ def claim_domain_id(namespace: str = "/"):
     Two graphs in one namespace of one domain would answer each other's frames.  An explicit
     ROS_DOMAIN_ID is used if no other launch holds it for the namespace (else a clear error);
     otherwise the first free id in 1..99 is taken (tests use 100 and up).  The lock (flock on a
-    file in the temp dir) lives as long as the returned handle, i.e. the run.
+    file in DOMAIN_LOCK_DIR) lives as long as the returned handle, i.e. the run.
     """
     if "ROS_DOMAIN_ID" in os.environ:
         domain = int(os.environ["ROS_DOMAIN_ID"])
@@ -226,6 +228,14 @@ class NodeDied(RuntimeError):
         self.name = name
 
 
+def _die_with_launcher() -> None:
+    """In a node process (Linux): SIGTERM when the launcher dies, so no orphan graph lingers on its domain."""
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 class Supervisor:
     """Start node processes, watch them, stop them in order."""
 
@@ -241,7 +251,7 @@ class Supervisor:
         self.logs[name] = log
         with open(log, "wb") as fh:
             self.procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
-                                                start_new_session=True)
+                                                start_new_session=True, preexec_fn=_die_with_launcher)
 
     def poll(self) -> None:
         """NodeDied naming the first process that exited while the graph still needs it."""
