@@ -77,7 +77,9 @@ class RecorderNode(GraphNode):
     def configure(self) -> None:
         frames = n_frames(self.p)
         self.expected = {}
-        self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
+        # inline writes: a worker thread woken per message costs the lockstep more in GIL hand-offs (measured
+        # 1.9 -> 1.0 ms a frame composed) than overlapping the chunk compression saves
+        self.writer = BagWriter(self.bag_path, compression=self.p["compression"], background=False)
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.open()
