@@ -294,7 +294,7 @@ sys.path.insert(0, {tests!r})
 from test_bag_writer import _messages, TYPES, QOS, DATA_QOS
 from rclpy.serialization import serialize_message
 from wavedriver_sim.bag_writer import BagWriter
-w = BagWriter({path!r}, chunk_size=64 * 1024)
+w = BagWriter({path!r}, chunk_size=64 * 1024, background=False)  # as the recorder writes
 w.open()
 conns = {{t: w.add_connection(t, m, offered_qos_profiles=[QOS.get(t, DATA_QOS)]) for t, m in TYPES.items()}}
 for i, (topic, t, msg) in enumerate(_messages(3000)):
