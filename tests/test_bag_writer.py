@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import fresh_ros_env
+
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
 
@@ -24,7 +26,7 @@ from rosbags.rosbag2 import Reader
 
 from wavedriver_sim.bag_writer import BagWriteError, BagWriter
 
-DOMAIN_ID = 230
+DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,

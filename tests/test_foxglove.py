@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import fresh_ros_env
+
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
 websockets = pytest.importorskip("websockets")
@@ -29,7 +31,7 @@ from wavedriver_sim.errors import InputError  # noqa: E402
 from wavedriver_sim.foxglove_live import check_port_free, layout  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 232  # this file's own
+DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
 SUBPROTOCOL = "foxglove.sdk.v1"
 RESIDUAL = "/telescope/residual"
 

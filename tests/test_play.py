@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import fresh_ros_env
+
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
 
@@ -22,7 +24,7 @@ from wavedriver_sim.bag_writer import BagWriter  # noqa: E402
 from wavedriver_sim.play import Pacer, QosSpec, namespaced  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 231  # this file's own (Fast DDS refuses ids above 232)
+DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
 FRAME_NS = 10_000_000
 N = 150  # 1.5 s of bag time
 LOCKSTEP = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
