@@ -339,9 +339,11 @@ def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
         mgr.wait_complete(required, plan.fqn("telescope"),
                           lambda s: print(progress_line(s, t0), file=sys.stderr), PROGRESS_EVERY_S)
         sup.expect_exit = True
-        for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
-                           Transition.TRANSITION_UNCONFIGURED_SHUTDOWN):
+        for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP):
             mgr.transition(order[::-1], transition, STOP_GRACE_S)
+        process = {plan.fqn(n): process_of[n] for n in plan.nodes}
+        mgr.transition(order[::-1], Transition.TRANSITION_UNCONFIGURED_SHUTDOWN, STOP_GRACE_S,
+                       gone=lambda node: sup.procs[process[node]].poll() is not None)
     except NodeDied as exc:
         print(f"[launch] {exc}; stopping the graph.\n[launch] last lines of {sup.logs[exc.name]}:\n"
               f"{sup.tail(exc.name)}", file=sys.stderr)

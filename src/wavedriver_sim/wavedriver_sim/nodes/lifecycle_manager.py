@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 from wavedriver_msgs.msg import RunStatus
 
-from wavedriver_sim.nodes.ros_common import QOS, keep_all, wait_all
+from wavedriver_sim.nodes.ros_common import QOS, keep_all
 
 SPIN_S = 0.1
 TRANSITION_NAMES = {Transition.TRANSITION_CONFIGURE: "configure", Transition.TRANSITION_ACTIVATE: "activate",
@@ -63,15 +63,20 @@ class LifecycleManager(Node):
             missing = [n for n in self.nodes if not self.change[n].service_is_ready()]
             raise GraphFailure(f"no lifecycle services from {', '.join(missing)} within {timeout_s:g} s") from None
 
-    def transition(self, nodes: Sequence[str], transition: int, timeout_s: float) -> None:
-        """Request ``transition`` of every node in ``nodes`` at once; GraphFailure naming those that refused."""
+    def transition(self, nodes: Sequence[str], transition: int, timeout_s: float,
+                   gone: Callable[[str], bool] = lambda node: False) -> None:
+        """Request ``transition`` of every node in ``nodes`` at once; GraphFailure naming those that refused.
+
+        ``gone(node)``: the node's process has exited, which answers a shutdown as well as the reply
+        (a process that exits right after its shutdown may take the reply with it).
+        """
         futures: dict[str, Future] = {}
         for n in nodes:
             futures[n] = self.change[n].call_async(ChangeState.Request(transition=Transition(id=transition)))
-        everything = wait_all(list(futures.values()))
         name = TRANSITION_NAMES.get(transition, str(transition))
-        self.spin_until(everything.done, timeout_s, f"{name} of {', '.join(nodes)}")
-        refused = [n for n, f in futures.items() if not f.result().success]
+        self.spin_until(lambda: all(f.done() or gone(n) for n, f in futures.items()), timeout_s,
+                        f"{name} of {', '.join(nodes)}")
+        refused = [n for n, f in futures.items() if f.done() and not f.result().success]
         if refused:
             raise GraphFailure(f"{name} failed on {', '.join(refused)} (see its log)")
 
