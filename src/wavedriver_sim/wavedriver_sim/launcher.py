@@ -87,10 +87,6 @@ def normalise_namespace(text: str) -> str:
     return ns
 
 
-def fqn(namespace: str, name: str) -> str:
-    return f"{namespace.rstrip('/')}/{name}"
-
-
 class Plan:
     """Everything decided before a node starts: scenario, nodes and their ROS names, files."""
 
@@ -123,7 +119,7 @@ class Plan:
             check_port_free(*self.foxglove)
 
     def fqn(self, node: str) -> str:
-        return fqn(self.namespace, self.ros_names[node])
+        return f"{self.namespace.rstrip('/')}/{self.ros_names[node]}"
 
     def param_file(self) -> dict:
         """The ROS 2 parameter file of the run: one section per node, keyed by its fully qualified name."""

@@ -32,6 +32,18 @@ class ProgressBar:
         self.stream.flush()
 
 
+def add_magnitude_sweep_arguments(parser: argparse.ArgumentParser, default) -> None:
+    """--frames and the --mv-min/--mv-max/--mv-step sweep of a trade study, defaults from its config."""
+    parser.add_argument("--frames", type=int, default=default.frames,
+                        help=f"0.1 s frames per time series (default {default.frames})")
+    parser.add_argument("--mv-min", type=float, default=default.mv_min,
+                        help=f"brightest V magnitude (default {default.mv_min:g})")
+    parser.add_argument("--mv-max", type=float, default=default.mv_max,
+                        help=f"faintest V magnitude (default {default.mv_max:g})")
+    parser.add_argument("--mv-step", type=float, default=default.mv_step,
+                        help=f"magnitude step (default {default.mv_step:g})")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wfs", default="zwfs", help=f"sensor: {', '.join(SENSOR_NAMES)} (default zwfs)")
     parser.add_argument("--pupil", default=None,

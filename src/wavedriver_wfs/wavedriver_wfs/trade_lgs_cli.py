@@ -7,6 +7,7 @@ from pathlib import Path
 
 from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
+from wavedriver_wfs.noise_cli import add_magnitude_sweep_arguments
 from wavedriver_wfs.noise_study import PM
 from wavedriver_wfs.trade_lgs import DEFAULT_AMPLITUDES, LgsTradeConfig, run_study
 
@@ -16,16 +17,9 @@ DEFAULT = LgsTradeConfig()
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     amplitudes = ",".join(f"{a:g}" for a in DEFAULT_AMPLITUDES)
     parser.add_argument("--out", required=True, help="output directory for trade_lgs_wfs.json and PNGs")
-    parser.add_argument("--frames", type=int, default=DEFAULT.frames,
-                        help=f"0.1 s frames per time series (default {DEFAULT.frames})")
+    add_magnitude_sweep_arguments(parser, DEFAULT)
     parser.add_argument("--pixels-per-pupil", type=int, default=DEFAULT.pixels_per_pupil,
                         help=f"pupil sampling for the EAC cases (default {DEFAULT.pixels_per_pupil})")
-    parser.add_argument("--mv-min", type=float, default=DEFAULT.mv_min,
-                        help=f"brightest V magnitude (default {DEFAULT.mv_min:g})")
-    parser.add_argument("--mv-max", type=float, default=DEFAULT.mv_max,
-                        help=f"faintest V magnitude (default {DEFAULT.mv_max:g})")
-    parser.add_argument("--mv-step", type=float, default=DEFAULT.mv_step,
-                        help=f"magnitude step (default {DEFAULT.mv_step:g})")
     parser.add_argument("--seeds", type=int, default=DEFAULT.seeds,
                         help=f"error seeds per chop amplitude (default {DEFAULT.seeds})")
     parser.add_argument("--chop-amplitudes", default=amplitudes,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
+from wavedriver_wfs.noise_cli import add_magnitude_sweep_arguments
 from wavedriver_wfs.trade_pl import PlTradeConfig, bpm_numerics, run_study
 
 DEFAULT = PlTradeConfig()
@@ -14,14 +15,7 @@ DEFAULT = PlTradeConfig()
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output directory for trade_pl.json and PNGs")
-    parser.add_argument("--frames", type=int, default=DEFAULT.frames,
-                        help=f"0.1 s frames per time series (default {DEFAULT.frames})")
-    parser.add_argument("--mv-min", type=float, default=DEFAULT.mv_min,
-                        help=f"brightest V magnitude (default {DEFAULT.mv_min:g})")
-    parser.add_argument("--mv-max", type=float, default=DEFAULT.mv_max,
-                        help=f"faintest V magnitude (default {DEFAULT.mv_max:g})")
-    parser.add_argument("--mv-step", type=float, default=DEFAULT.mv_step,
-                        help=f"magnitude step (default {DEFAULT.mv_step:g})")
+    add_magnitude_sweep_arguments(parser, DEFAULT)
     parser.add_argument("--image-mv", type=float, default=DEFAULT.image_mv,
                         help=f"magnitude of the noisy-image figure (default {DEFAULT.image_mv:g})")
     parser.add_argument("--loop-mv", type=float, default=DEFAULT.loop_mv,

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
+from lifecycle_msgs.srv import ChangeState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
@@ -37,7 +37,6 @@ class LifecycleManager(Node):
         self.nodes = list(nodes)
         self.poll = poll
         self.change = {n: self.create_client(ChangeState, f"{n}/change_state") for n in self.nodes}
-        self.get = {n: self.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         self.status: dict[str, RunStatus] = {}
         self.create_subscription(RunStatus, "run_status", self._on_status, keep_all(QOS["latched"]))
         self.executor_ = SingleThreadedExecutor()
@@ -56,7 +55,7 @@ class LifecycleManager(Node):
 
     def wait_for_services(self, timeout_s: float) -> None:
         def ready() -> bool:
-            return all(c.service_is_ready() for c in (*self.change.values(), *self.get.values()))
+            return all(c.service_is_ready() for c in self.change.values())
         try:
             self.spin_until(ready, timeout_s, "lifecycle services")
         except GraphFailure:
@@ -79,11 +78,6 @@ class LifecycleManager(Node):
         refused = [n for n, f in futures.items() if f.done() and not f.result().success]
         if refused:
             raise GraphFailure(f"{name} failed on {', '.join(refused)} (see its log)")
-
-    def state(self, node: str, timeout_s: float = 5.0) -> str:
-        future = self.get[node].call_async(GetState.Request())
-        self.spin_until(future.done, timeout_s, f"get_state of {node}")
-        return future.result().current_state.label
 
     def wait_complete(self, required: Sequence[str], main: str, progress: Callable[[RunStatus | None], None],
                       every_s: float) -> None:

@@ -177,12 +177,9 @@ class GraphNode(LifecycleNode):
         return getattr(self, "_sim_logger", None) or super().get_logger()
 
     # --- endpoints from the manifest -------------------------------------------------------
-    def _topic(self, name: str) -> graph_manifest.TopicEntry:
-        return self.manifest.topic(name)
-
     def publisher(self, name: str):
         """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
-        topic = self._topic(name)
+        topic = self.manifest.topic(name)
         pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, QOS[topic.qos])
         readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
         self._endpoints.append((pub, readers))
@@ -190,7 +187,7 @@ class GraphNode(LifecycleNode):
 
     def subscribe(self, name: str, callback: Callable, raw: bool = False):
         """Subscription to manifest topic ``name``; ``raw`` hands the callback the CDR bytes."""
-        topic = self._topic(name)
+        topic = self.manifest.topic(name)
         sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, QOS[topic.qos], raw=raw)
         self._endpoints.append((sub, 1))
         return sub
