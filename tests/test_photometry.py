@@ -78,3 +78,49 @@ def test_laser_magnitude_hand_calculation():
 def test_bad_input(call, name):
     with pytest.raises(InputError, match=name):
         call()
+
+
+def test_paper_1d_photons_reproduce_the_1d_budget_noise_constant():
+    """paper-1d: the derived photons, read back through sigma^2 = 1/(4 N) rad^2 per frame and a white
+    one-sided PSD 2 sigma^2 Ts, give the 1D budget's own noise PSD at every magnitude and frame time."""
+    from wavedriver_control.budget import noise_psd
+    from wavedriver_sim import paper_photometry as pp
+
+    for mv in (-8.0, -3.0, 0.0, 4.5):
+        for ts, lam in ((0.1, 500e-9), (0.01, 545e-9)):
+            n = pp.photons_per_frame(mv, lam, ts)
+            variance_rad2 = 1.0 / (4.0 * n)
+            psd_pm2_hz = 2.0 * variance_rad2 * (lam / (2 * np.pi)) ** 2 * ts * 1e24
+            assert psd_pm2_hz == pytest.approx(float(noise_psd(np.array([1.0]), mv, 0.5)[0]), rel=1e-12)
+            assert pp.noise_psd_from_photons(n, lam, ts) == pytest.approx(psd_pm2_hz * 1e-24, rel=1e-12)
+    # magnitude scaling 10^(-0.4 dm), proportional to the frame time, to lambda^2
+    n0 = pp.photons_per_frame(-3.0, 500e-9, 0.1)
+    assert pp.photons_per_frame(-0.5, 500e-9, 0.1) / n0 == pytest.approx(10 ** (-0.4 * 2.5), rel=1e-12)
+    assert pp.photons_per_frame(-3.0, 500e-9, 0.2) / n0 == pytest.approx(2.0, rel=1e-12)
+    assert pp.photons_per_frame(-3.0, 1000e-9, 0.1) / n0 == pytest.approx(4.0, rel=1e-12)
+    # the 1D beta scaling: beta = 1 has a quarter of the beta = 0.5 noise PSD
+    assert pp.noise_psd_m2_hz(0.0, beta=1.0) / pp.noise_psd_m2_hz(0.0) == pytest.approx(0.25, rel=1e-12)
+
+
+def test_paper_1d_is_about_a_thousandth_of_the_first_principles_count():
+    """The issue's comparison, from the two formulas: ~4e7 vs ~3.9e10 photons per 0.1 s frame at mV = -3."""
+    from wavedriver_sim import paper_photometry as pp
+
+    paper = pp.photons_per_frame(-3.0, 500e-9, 0.1)
+    physics = ph.photons_per_frame(-3.0)
+    hand = 0.1 * (500e-9 / (2 * np.pi)) ** 2 / (2 * 8e-24)  # Ts (lambda/2pi)^2 / (2 S0)
+    assert paper == pytest.approx(hand, rel=1e-12)
+    assert 3.5e7 < paper < 4.5e7 and 3.5e10 < physics < 4.5e10
+    assert 500 < physics / paper < 2000
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"mv": float("nan"), "wavelength_m": 5e-7, "frame_time_s": 0.1}, "mv"),
+    ({"mv": 0.0, "wavelength_m": -1.0, "frame_time_s": 0.1}, "wavelength_m"),
+    ({"mv": 0.0, "wavelength_m": 5e-7, "frame_time_s": 0.0}, "frame_time_s"),
+])
+def test_paper_1d_bad_input(kwargs, match):
+    from wavedriver_sim import paper_photometry as pp
+
+    with pytest.raises(InputError, match=match):
+        pp.photons_per_frame(**kwargs)

@@ -75,7 +75,7 @@ from typing import TypedDict
 
 import numpy as np
 
-from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_sim.conventions import BAND_MIN_HZ, PAPER_1D_NOISE_BETA, PAPER_1D_NOISE_MV, PAPER_1D_NOISE_PSD_PM2_HZ
 from wavedriver_sim.disturbances import psd_shape
 from wavedriver_sim.errors import require
 
@@ -142,7 +142,8 @@ def input_psd(f: np.ndarray, wfe_in_pm: float, f0: float, alpha: float) -> np.nd
 
 def noise_psd(f: np.ndarray, mv: float, beta: float) -> np.ndarray:
     """Flat measurement-noise PSD (pm^2/Hz): 0.5^2/beta^2 * 8 * 10^((mv + 3)/2.5) (Douglas et al. 2019)."""
-    level = 0.5**2 / beta**2 * 8.0 * 10.0 ** ((mv + 3.0) / 2.5)
+    level = (PAPER_1D_NOISE_BETA**2 / beta**2 * PAPER_1D_NOISE_PSD_PM2_HZ
+             * 10.0 ** ((mv - PAPER_1D_NOISE_MV) / 2.5))
     return np.full(np.shape(f), level)
 
 
