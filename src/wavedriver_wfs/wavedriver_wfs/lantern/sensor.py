@@ -2,8 +2,11 @@
 
 Outputs ("images") are the LP01 port fluxes of the four ports, one block of 4 per wavelength: the achromatic
 lantern uses the central wavelength only, the dispersed lantern 5 wavelengths 502.5-587.5 nm concatenated, each
-wavelength receiving 1/5 of the photons entering the pupil.  Units: fraction of the photons entering the pupil,
-so the image sums to the lantern's port throughput (< 1: light not in the port modes is lost).
+wavelength receiving 1/5 of the photons entering the pupil.  Units: fraction of the photons entering the pupil.
+Flux convention (``flux``): ``detected`` (default, physical) keeps the lantern's loss, so the image sums to the
+port throughput (< 1: light not in the port modes is lost); ``incident`` (the paper's) rescales each
+wavelength's block of 4 ports, frame by frame, to its share of the photons entering the lantern (1/5 each), so
+every frame sums to 1.
 The reconstructor divides each image by its own total port flux, subtracts the flat-wavefront signal and applies
 the VMM of push-pull pokes (singular-value cutoff 1/30, paper).  Modes: tip, tilt, focus (Noll 2-4), rms-normalised
 over the pupil, m rms.
@@ -20,10 +23,13 @@ from wavedriver_wfs.reconstructor import push_pull_interaction_matrix
 from wavedriver_wfs.sensor_base import DEFAULT_POKE, PupilModes, SensorReconstructor
 
 from .geometry import LanternGeometry, check_wavelength
-from .injection import Injection, flat_pupil_field, port_projector
+from .injection import PAPER_F_NUMBER, Injection, flat_pupil_field, port_projector
+from .presets import PAPER_LITERAL, geometry_record, lantern_geometry, preset_geometry
 from .transfer import BPMNumerics, transfer_matrix
 
 PL_SVD_CUTOFF = 1.0 / 30.0
+#: Flux conventions: port flux after the lantern's loss, or each wavelength rescaled to its incident share.
+FLUX_MODES = ("detected", "incident")
 DEFAULT_PIXELS_PER_PUPIL = 48
 
 
@@ -41,16 +47,24 @@ class PortFluxReconstructor(SensorReconstructor):
 class PhotonicLanternSensor(PupilModes):
     """4-port photonic lantern behind a 6 m telescope at one or several wavelengths (m)."""
 
-    def __init__(self, name: str, wavelengths, geometry: LanternGeometry = LanternGeometry(),
-                 numerics: BPMNumerics = BPMNumerics(), f_number: float = 5.656, pupil: str = "circular",
+    def __init__(self, name: str, wavelengths, geometry: LanternGeometry | str = LanternGeometry(),
+                 numerics: BPMNumerics = BPMNumerics(), f_number: float = PAPER_F_NUMBER, pupil: str = "circular",
                  modes: str = "ttf", pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL,
                  svd_cutoff: float = PL_SVD_CUTOFF, poke_amplitude: float = DEFAULT_POKE,
-                 cache_dir=None, progress: bool = False, batch_size: int = 500):
+                 cache_dir=None, progress: bool = False, batch_size: int = 500, flux: str = "detected",
+                 preset: str | None = None):
         require(modes == "ttf",
                 f"the 4-port photonic lantern senses tip/tilt/focus only: modes must be 'ttf', got {modes!r}")
         require(0.0 < svd_cutoff < 1.0, f"svd_cutoff must be in (0, 1), got {svd_cutoff}")
         require(poke_amplitude > 0, f"poke_amplitude must be > 0 m rms, got {poke_amplitude}")
+        require(flux in FLUX_MODES, f"flux must be one of {', '.join(FLUX_MODES)}; got {flux!r}")
+        if isinstance(geometry, str):  # a preset name
+            geometry, preset = lantern_geometry(geometry), geometry
+        elif preset is None:
+            preset = PAPER_LITERAL if geometry == preset_geometry(PAPER_LITERAL) else "custom"
         self.name = name
+        self.flux = flux
+        self.preset = preset
         self.wavelengths = tuple(check_wavelength(float(w)) for w in np.atleast_1d(wavelengths))
         require(len(self.wavelengths) >= 1, "at least one wavelength is needed")
         self.geometry = geometry
@@ -85,7 +99,9 @@ class PhotonicLanternSensor(PupilModes):
         return self.n_ports * len(self.wavelengths)
 
     def images(self, coeffs: np.ndarray) -> np.ndarray:
-        """Noiseless port fluxes (n, 4 * n_wavelengths), fraction of pupil photons, for coeffs (n, 3) m rms."""
+        """Noiseless port fluxes (n, 4 * n_wavelengths), fraction of pupil photons, for coeffs (n, 3) m rms.
+
+        ``flux`` incident: each wavelength block divided by its own sum and by n_wavelengths."""
         coeffs = self._coefficients(coeffs)
         out = np.empty((coeffs.shape[0], self.n_pixels))
         for i in range(0, coeffs.shape[0], self.batch_size):
@@ -93,6 +109,9 @@ class PhotonicLanternSensor(PupilModes):
             for j, (wl, q) in enumerate(zip(self.wavelengths, self._projectors)):
                 field = self._field0 * np.exp(1j * (2 * np.pi / wl) * opd)
                 out[i:i + len(opd), 4 * j:4 * j + 4] = np.abs(field @ q.T) ** 2
+        if self.flux == "incident":
+            blocks = out.reshape(out.shape[0], len(self.wavelengths), self.n_ports)
+            blocks /= blocks.sum(axis=2, keepdims=True) * len(self.wavelengths)
         return out
 
     @functools.cached_property
@@ -126,8 +145,24 @@ class PhotonicLanternSensor(PupilModes):
 
     @property
     def throughput(self) -> float:
-        """Flat-wavefront fraction of pupil photons reaching the ports (all wavelengths)."""
+        """Flat-wavefront fraction of pupil photons in the image (all wavelengths): 1 for ``flux`` incident."""
         return float(self.reference_image.sum())
+
+    @functools.cached_property
+    def port_throughput_per_wavelength(self) -> np.ndarray:
+        """(n_wavelengths,) flat-wavefront fraction of each wavelength's pupil photons reaching the ports."""
+        return np.array([float(np.sum(np.abs(q @ self._field0) ** 2)) * len(self.wavelengths)
+                         for q in self._projectors])
+
+    @property
+    def port_throughput(self) -> float:
+        """Flat-wavefront fraction of pupil photons reaching the ports (physical, whatever ``flux``)."""
+        return float(np.mean(self.port_throughput_per_wavelength))
+
+    def lantern_record(self) -> dict:
+        """JSON: ``lantern`` (preset + geometry), ``f_number``, ``flux``."""
+        return {"lantern": geometry_record(self.preset, self.geometry), "f_number": self.injection.f_number,
+                "flux": self.flux}
 
     def image_panels(self, image: np.ndarray) -> list[np.ndarray]:
         """One (n_wavelengths, 4) panel of port fluxes (rows: wavelengths, columns: centre, outer 0/120/240 deg)."""

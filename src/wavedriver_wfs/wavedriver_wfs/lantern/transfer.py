@@ -30,7 +30,7 @@ from .geometry import LanternGeometry, check_wavelength
 from .modes import LPMode, StepIndexFibre, sampled_modes
 
 #: Bump when the physics or numerics of the transfer computation change (invalidates caches).
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 
 
 @dataclass(frozen=True)
