@@ -261,3 +261,76 @@ def test_broken_bags_exit_2_naming_the_problem(synthetic, tmp_path, capsys, dama
         (bag / "broken.mcap").write_bytes(b"not an mcap file at all" * 10)
     code, _, err = _run_cli(capsys, bag, "--out", tmp_path / "o")
     assert code == 2 and expect in err and "Traceback" not in err, err
+
+
+# ---- global piston ------------------------------------------------------------------------
+
+def _with_piston(rng, n: int, sigma: float, piston_rms: float):
+    """White (n, N_SEG + 3) series of sigma per mode plus a white global piston of piston_rms (m)."""
+    from wavedriver_sim.bag_analysis import global_piston_direction
+    base = rng.standard_normal((n, N_SEG + 3)) * sigma
+    piston = rng.standard_normal(n) * piston_rms
+    u = np.r_[global_piston_direction(N_SEG), np.zeros(3)]
+    return base, piston, base + piston[:, None] * u[None, :]
+
+
+def test_global_piston_is_projected_out_and_reported():
+    """A 90 pm global piston on top of 8 pm/mode white: the segment figures stay those without it."""
+    from wavedriver_sim.bag_analysis import compare_loop, mode_groups
+    rng = np.random.default_rng(21)
+    n = 4000
+    base_c, piston_c, closed = _with_piston(rng, n, 8e-12, 90e-12)
+    base_o, piston_o, open_ = _with_piston(rng, n, 50e-12, 200e-12)
+    groups = mode_groups(N_SEG + 3, N_SEG)
+    lp = compare_loop("hbdm", closed, open_, 1 / BASE, groups, n_segment_modes=N_SEG)
+    bare = compare_loop("hbdm", base_c, base_o, 1 / BASE, groups, n_segment_modes=N_SEG)
+    seg = lp.groups["segment"]
+    assert seg.n_modes == N_SEG - 1 and lp.groups["all"].n_modes == N_SEG + 2 and lp.groups["ttf"].n_modes == 3
+    # the injected piston leaves every projected figure exactly as without it
+    for g in ("segment", "all", "ttf"):
+        assert lp.groups[g].closed_wfe == pytest.approx(bare.groups[g].closed_wfe, rel=1e-9)
+        assert lp.groups[g].open_wfe == pytest.approx(bare.groups[g].open_wfe, rel=1e-9)
+    np.testing.assert_allclose(lp.closed_rms["segment"], bare.closed_rms["segment"], rtol=1e-9)
+    # white: the per-mode figure is the level per mode (the piston kept would give ~38 pm)
+    assert seg.closed_wfe == pytest.approx(8e-12, rel=0.05)
+    assert seg.closed_wfe_with_global_piston == pytest.approx(np.sqrt(8e-12**2 + (90e-12)**2 / N_SEG), rel=0.05)
+    assert lp.groups["ttf"].closed_wfe_with_global_piston is None
+    # the piston on its own: its rms over the pupil
+    assert lp.global_piston.closed_wfe == pytest.approx(np.std(piston_c), rel=0.05)
+    assert lp.global_piston.open_wfe == pytest.approx(np.std(piston_o), rel=0.05)
+    assert compare_loop("hbdm", closed, open_, 1 / BASE, groups).global_piston is None
+
+
+def test_global_piston_direction_is_the_uniform_piston_of_the_segment_basis():
+    """Sum of the pupil-rms-normalised segment pistons / sqrt(37) is a unit piston over the EAC1 pupil."""
+    from wavedriver_sim.bag_analysis import global_piston_direction
+    from wavedriver_wfs.pupils import make_pupil, segment_basis
+    pupil = make_pupil("eac1")
+    modes = segment_basis(pupil).modes[:, pupil.inside]
+    u = global_piston_direction(modes.shape[0])
+    surface = u @ modes
+    # sampled segments differ in pixel count by a few %, so the piston is uniform to ~2 %
+    assert np.mean(surface) == pytest.approx(1.0, rel=0.02) and np.std(surface) < 0.03
+    with pytest.raises(Exception, match="per segment"):
+        global_piston_direction(40)
+
+
+def test_analyze_reports_the_global_piston_in_json_and_text(tmp_path, capsys):
+    rng = np.random.default_rng(22)
+    n = 1000
+    _, piston_c, res = _with_piston(rng, n, 8e-12, 90e-12)
+    _, _, dist = _with_piston(rng, n, 50e-12, 200e-12)
+    path = tmp_path / "piston"
+    write_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
+                     "/telescope/residual": (W + "ModalCoefficients", BASE, res)}, SCENARIO)
+    assert cli_main(["analyze", str(path), "--out", str(tmp_path / "o"), "--json", "--no-plots"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    lp = doc["loops"]["hbdm"]
+    assert "global piston" in doc["global_piston_convention"] and lp["global_piston_removed"] is True
+    assert lp["global_piston"]["closed_loop_pm"] == pytest.approx(np.std(piston_c) * 1e12, rel=0.1)
+    seg = lp["groups"]["segment"]
+    assert seg["n_modes"] == N_SEG - 1 and seg["closed_loop_wfe_pm"] == pytest.approx(8, rel=0.1)
+    assert seg["closed_loop_wfe_with_global_piston_pm"] > 3 * seg["closed_loop_wfe_pm"]
+    assert cli_main(["analyze", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "global piston (left out above" in text and "with the global piston" in text

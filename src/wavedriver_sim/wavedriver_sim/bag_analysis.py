@@ -11,6 +11,14 @@ Per loop, closed vs open loop:
 Vectors are [segment modes (n_segment_modes) | Zernike tip, tilt, focus]; each loop is
 analysed over all its modes and per group ("segment", "ttf").
 
+Global piston convention: the segment-mode figures (and ``all``, which contains them) leave out the
+global piston, the sum of every segment's piston.  No WFS senses it and it does not change the
+image, but it is in the disturbance; it is projected out of the closed- and open-loop series
+(:func:`split_global_piston`) and reported on its own (``LoopResult.global_piston``: its rms over
+the pupil, m).  The projected group has one independent mode fewer (n_segment_modes - 1), so its
+per-mode figures divide the variance sum by that count.  The figures with the piston kept are
+reported beside them (``*_with_global_piston``).
+
 WFE convention (the paper's, as for sigma_n and the 1D budget, which is per mode): one-sided
 Hann PSD of each mode over the frame-index-ordered series (wavedriver_sim.psd.one_sided_psd),
 averaged over the group's modes, integrated from f_min to the loop's Nyquist frequency,
@@ -32,6 +40,11 @@ from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_s
 
 SIGMA_10_M = 10e-12  # the paper's sigma_10 requirement, m rms
 TTF_MODES = 3  # Zernike tip, tilt, focus after the segment modes
+MODES_PER_SEGMENT = 3  # piston, tip, tilt per segment, segment by segment (wavedriver_wfs.pupils.segment_basis)
+GLOBAL_PISTON_CONVENTION = (
+    "segment-mode figures (and 'all') without the global piston (sum of the segment pistons, not sensed by any "
+    "WFS, no effect on the image): projected out of closed and open loop, per-mode figures over "
+    "n_segment_modes - 1 modes; the piston alone in 'global_piston' (rms over the pupil)")
 
 
 
@@ -95,6 +108,35 @@ def mode_groups(n_modes: int, n_segment_modes: int | None) -> dict[str, slice]:
     return groups
 
 
+def global_piston_direction(n_segment_modes: int) -> np.ndarray:
+    """Unit vector (n_segment_modes,) of the global piston in segment-mode space.
+
+    Equal weight on every segment's piston, 0 on tip/tilt: the segments have equal areas, so with
+    pupil-rms-normalised modes the sum of the pistons is a uniform piston over the pupil.
+    InputError if n_segment_modes is not 3 per segment.
+    """
+    if n_segment_modes < 2 * MODES_PER_SEGMENT or n_segment_modes % MODES_PER_SEGMENT:
+        raise InputError(f"{n_segment_modes} segment modes is not {MODES_PER_SEGMENT} (piston, tip, tilt) "
+                         "per segment for >= 2 segments: no global piston to project out")
+    u = np.zeros(n_segment_modes)
+    u[::MODES_PER_SEGMENT] = 1.0 / np.sqrt(n_segment_modes // MODES_PER_SEGMENT)
+    return u
+
+
+def split_global_piston(values: np.ndarray, n_segment_modes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(values with the global piston projected out of their first n_segment_modes columns, its coefficient).
+
+    values: (n, m >= n_segment_modes) in m; the coefficient (n,) is the global piston's rms over
+    the pupil (m), since the direction is a unit vector of unit-rms modes.
+    """
+    values = np.asarray(values, dtype=float)
+    u = global_piston_direction(n_segment_modes)
+    piston = values[:, :n_segment_modes] @ u
+    out = values.copy()
+    out[:, :n_segment_modes] -= piston[:, None] * u[None, :]
+    return out, piston
+
+
 def cumulative_wfe(f: np.ndarray, psd: np.ndarray, f_min: float) -> np.ndarray:
     """sqrt of the trapezoidal integral of psd from f_min up to each f (m rms; 0 below f_min)."""
     sel = f >= f_min * (1 - 1e-9)
@@ -124,6 +166,8 @@ class GroupResult:
     closed_wfe_total: float
     open_wfe_total: float
     sigma_n: float | None = None
+    closed_wfe_with_global_piston: float | None = None  # per-mode rms over all n_modes + 1 modes, piston kept
+    open_wfe_with_global_piston: float | None = None
 
 
 @dataclass
@@ -143,6 +187,7 @@ class LoopResult:
     sigma_n: float | None = None
     sigma_n_source: str | None = None
     notes: list[str] = field(default_factory=list)
+    global_piston: GroupResult | None = None  # the piston alone (1 mode), when it was projected out
 
     @property
     def closed_wfe(self) -> float:
@@ -181,30 +226,73 @@ class Analysis:
     notes: list[str]
 
 
-def _group_result(name: str, sl: slice, closed: np.ndarray, open_: np.ndarray, dt: float, band: Band) -> GroupResult:
-    f, pc = one_sided_psd(closed[:, sl], dt, axis=0)
-    fo, po = one_sided_psd(open_[:, sl], dt, axis=0)
-    var_c = np.atleast_1d(band_integral(f, pc, band.f_min, band.f_max))
-    var_o = np.atleast_1d(band_integral(fo, po, band.f_min, band.f_max))
-    return GroupResult(name=name, n_modes=pc.shape[1], f=f, closed_psd=pc.mean(axis=1), open_psd=po.mean(axis=1),
-                       closed_wfe=float(np.sqrt(var_c.mean())), open_wfe=float(np.sqrt(var_o.mean())),
+def _band_variances(x: np.ndarray, dt: float, band: Band) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(f, PSD (n_f, m), band-integrated variance (m,)) of the columns of x."""
+    f, p = one_sided_psd(x, dt, axis=0)
+    return f, p, np.atleast_1d(band_integral(f, p, band.f_min, band.f_max))
+
+
+def _group_result(name: str, sl: slice, closed: np.ndarray, open_: np.ndarray, dt: float, band: Band,
+                  removed: int = 0) -> GroupResult:
+    """Figures of columns ``sl``; ``removed``: directions projected out of them (fewer independent modes)."""
+    f, pc, var_c = _band_variances(closed[:, sl], dt, band)
+    _, po, var_o = _band_variances(open_[:, sl], dt, band)
+    n = pc.shape[1] - removed
+    return GroupResult(name=name, n_modes=n, f=f, closed_psd=pc.sum(axis=1) / n, open_psd=po.sum(axis=1) / n,
+                       closed_wfe=float(np.sqrt(var_c.sum() / n)), open_wfe=float(np.sqrt(var_o.sum() / n)),
                        closed_wfe_total=float(np.sqrt(var_c.sum())), open_wfe_total=float(np.sqrt(var_o.sum())))
 
 
 def compare_loop(name: str, closed: np.ndarray, open_: np.ndarray, dt: float, groups: dict[str, slice],
-                 *, closed_topic: str = "", open_topic: str = "", t0: float = 0.0) -> LoopResult:
-    """Closed (n, m) vs open (n, m) loop series in m at interval dt (s), per mode group."""
+                 *, closed_topic: str = "", open_topic: str = "", t0: float = 0.0,
+                 n_segment_modes: int | None = None) -> LoopResult:
+    """Closed (n, m) vs open (n, m) loop series in m at interval dt (s), per mode group.
+
+    n_segment_modes: the first columns are that many segment modes (3 per segment): their global
+    piston is projected out of every group that contains them and reported on its own (see the
+    module docstring).  None: no projection.
+    """
     closed, open_ = np.asarray(closed, float), np.asarray(open_, float)
     if closed.shape != open_.shape or closed.ndim != 2:
         raise InputError(f"{name}: closed {closed.shape} and open {open_.shape} loop series must be equal (n, m)")
     if closed.shape[0] < 4:
         raise InputError(f"{name}: need >= 4 frames for a PSD, got {closed.shape[0]}")
     band = analysis_band(closed.shape[0], dt)
-    res = {g: _group_result(g, sl, closed, open_, dt, band) for g, sl in groups.items()}
-    rms = lambda x: {g: np.sqrt(np.mean(x[:, sl] ** 2, axis=1)) for g, sl in groups.items()}  # noqa: E731
+    if n_segment_modes is None:
+        res = {g: _group_result(g, sl, closed, open_, dt, band) for g, sl in groups.items()}
+        piston_group, dof = None, {g: sl.stop - sl.start for g, sl in groups.items()}
+        kept_c, kept_o = closed, open_
+    else:
+        kept_c, piston_c = split_global_piston(closed, n_segment_modes)
+        kept_o, piston_o = split_global_piston(open_, n_segment_modes)
+        has_piston = {g: sl.start == 0 and sl.stop >= n_segment_modes for g, sl in groups.items()}
+        res = {}
+        for g, sl in groups.items():
+            gr = _group_result(g, sl, kept_c, kept_o, dt, band, removed=int(has_piston[g]))
+            if has_piston[g]:
+                full = _group_result(g, sl, closed, open_, dt, band)
+                gr = replace(gr, closed_wfe_with_global_piston=full.closed_wfe,
+                             open_wfe_with_global_piston=full.open_wfe)
+            res[g] = gr
+        piston_group = _group_result("global_piston", slice(0, 1), piston_c[:, None], piston_o[:, None], dt, band)
+        dof = {g: sl.stop - sl.start - int(has_piston[g]) for g, sl in groups.items()}
+    rms = lambda x: {g: np.sqrt(np.sum(x[:, sl] ** 2, axis=1) / dof[g]) for g, sl in groups.items()}  # noqa: E731
     return LoopResult(name=name, closed_topic=closed_topic, open_topic=open_topic, rate_hz=1.0 / dt, band=band,
                       n_frames=closed.shape[0], groups=res, time=t0 + dt * (np.arange(closed.shape[0]) + 1),
-                      closed_rms=rms(closed), open_rms=rms(open_), notes=[band.note] if band.note else [])
+                      closed_rms=rms(kept_c), open_rms=rms(kept_o), notes=[band.note] if band.note else [],
+                      global_piston=piston_group)
+
+
+def _piston_modes(n_seg: int | None, n_modes: int, notes: list[str], loop: str) -> int | None:
+    """n_seg when the loop's global piston can be projected out, else None (noted)."""
+    if n_seg is None or n_seg > n_modes:
+        notes.append(f"loop {loop}: segment modes unknown; the global piston is not projected out")
+        return None
+    if n_seg < 2 * MODES_PER_SEGMENT or n_seg % MODES_PER_SEGMENT:
+        notes.append(f"loop {loop}: {n_seg} segment modes is not {MODES_PER_SEGMENT} per segment; "
+                     "the global piston is not projected out")
+        return None
+    return n_seg
 
 
 def sensor_noise(stream: ModalStream, dt: float, groups: dict[str, slice]) -> SensorResult | None:
@@ -284,7 +372,8 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
         try:
             loop = compare_loop(name, res.values[ir], dist.values[idist], 1.0 / base_rate,
                                 mode_groups(res.n_modes, n_seg), closed_topic=RESIDUAL, open_topic=DISTURBANCE,
-                                t0=float(res.frame[ir][0]) / base_rate if ir.size else 0.0)
+                                t0=float(res.frame[ir][0]) / base_rate if ir.size else 0.0,
+                                n_segment_modes=_piston_modes(n_seg, res.n_modes, notes, name))
         except InputError as exc:
             notes.append(f"loop {name} not analysed: {exc}")
         else:
@@ -316,7 +405,8 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
                 loop = compare_loop("m1_metrology", err.values[sel], open_m1[k], 1.0 / m1_rate,
                                     mode_groups(n_m1, n_seg), closed_topic=M1_ERROR,
                                     open_topic=f"{DISTURBANCE} (segment modes, mean over {ratio} frames)",
-                                    t0=float(err.frame[sel][0]) / m1_rate if k.size else 0.0)
+                                    t0=float(err.frame[sel][0]) / m1_rate if k.size else 0.0,
+                                    n_segment_modes=_piston_modes(n_seg, n_m1, notes, "m1_metrology"))
             except InputError as exc:
                 notes.append(f"loop m1_metrology not analysed: {exc}")
             else:
@@ -392,8 +482,16 @@ def summary(result: Analysis, bag_path: str = "") -> dict:
             "groups": {g: {"n_modes": gr.n_modes, "closed_loop_wfe_pm": _pm(gr.closed_wfe),
                            "open_loop_wfe_pm": _pm(gr.open_wfe), "closed_loop_wfe_total_pm": _pm(gr.closed_wfe_total),
                            "open_loop_wfe_total_pm": _pm(gr.open_wfe_total), "sigma_n_pm": _pm(gr.sigma_n),
-                           "meets_sigma10": gr.closed_wfe <= SIGMA_10_M}
+                           "meets_sigma10": gr.closed_wfe <= SIGMA_10_M,
+                           "closed_loop_wfe_with_global_piston_pm": _pm(gr.closed_wfe_with_global_piston),
+                           "open_loop_wfe_with_global_piston_pm": _pm(gr.open_wfe_with_global_piston)}
                        for g, gr in lp.groups.items() if g != "all"},
+            "closed_loop_wfe_with_global_piston_pm": _pm(lp.groups["all"].closed_wfe_with_global_piston),
+            "open_loop_wfe_with_global_piston_pm": _pm(lp.groups["all"].open_wfe_with_global_piston),
+            "global_piston_removed": lp.global_piston is not None,
+            "global_piston": None if lp.global_piston is None else {
+                "closed_loop_pm": _pm(lp.global_piston.closed_wfe), "open_loop_pm": _pm(lp.global_piston.open_wfe),
+                "unit": "pm rms over the pupil"},
             "notes": lp.notes,
         }
     sensors = {name: {"topic": se.topic, "sigma_n_pm": _pm(se.sigma_n), "sigma_n_total_pm": _pm(se.sigma_n_total),
@@ -405,5 +503,6 @@ def summary(result: Analysis, bag_path: str = "") -> dict:
         "bag": bag_path, "sigma10_pm": _pm(SIGMA_10_M),
         "wfe_definition": "per-mode rms: sqrt of the band integral of the mode-averaged one-sided Hann PSD, "
                           "f_min..loop Nyquist; *_total_pm: modes' variances summed",
+        "global_piston_convention": GLOBAL_PISTON_CONVENTION,
         "loops": loops, "sensors": sensors, "scenario": result.scenario, "notes": result.notes,
     }

@@ -77,15 +77,24 @@ def text_summary(doc: dict, out: Path) -> str:
     head = f"bag {doc['bag']}"
     if sc:
         head += f" (seed {sc.get('seed', '?')}, duration {sc.get('duration_s', '?')} s)"
-    lines = [head, f"WFE per mode rms (mode-averaged PSD), sigma_10 = {doc['sigma10_pm']:g} pm:"]
+    lines = [head, f"WFE per mode rms (mode-averaged PSD), sigma_10 = {doc['sigma10_pm']:g} pm; "
+                   f"{doc['global_piston_convention']}:"]
     for name, lp in doc["loops"].items():
         verdict = "meets sigma_10" if lp["meets_sigma10"] else "does NOT meet sigma_10"
         lines.append(f"  {name:13s} {lp['rate_hz']:g} Hz, {lp['f_min_hz']:.3g}-{lp['f_max_hz']:.3g} Hz: "
                      f"closed {_fmt(lp['closed_loop_wfe_pm'])}, open {_fmt(lp['open_loop_wfe_pm'])}, "
                      f"sigma_n {_fmt(lp['sigma_n_pm'])} -> {verdict}")
         for g, gr in lp["groups"].items():
+            with_piston = ""
+            if gr.get("closed_loop_wfe_with_global_piston_pm") is not None:
+                with_piston = (f" (with the global piston: closed {_fmt(gr['closed_loop_wfe_with_global_piston_pm'])}, "
+                               f"open {_fmt(gr['open_loop_wfe_with_global_piston_pm'])})")
             lines.append(f"  {'':13s}   {g:8s} ({gr['n_modes']} modes): closed {_fmt(gr['closed_loop_wfe_pm'])}, "
-                         f"open {_fmt(gr['open_loop_wfe_pm'])}, sigma_n {_fmt(gr['sigma_n_pm'])}")
+                         f"open {_fmt(gr['open_loop_wfe_pm'])}, sigma_n {_fmt(gr['sigma_n_pm'])}{with_piston}")
+        if lp.get("global_piston"):
+            gp = lp["global_piston"]
+            lines.append(f"  {'':13s}   global piston (left out above; {gp['unit']}): "
+                         f"closed {_fmt(gp['closed_loop_pm'])}, open {_fmt(gp['open_loop_pm'])}")
         lines.extend(f"  {'':13s}   note: {n}" for n in lp["notes"])
     for name, se in doc["sensors"].items():
         lines.append(f"  sensor {name}: sigma_n {_fmt(se['sigma_n_pm'])} per mode, "
@@ -114,6 +123,11 @@ def write_plots(result: Analysis, out: Path) -> list[Path]:
             in_band.extend([gr.open_psd[sel], gr.closed_psd[sel]])
             axc.semilogx(gr.f[sel], 1e12 * cumulative_wfe(gr.f, gr.closed_psd, lp.band.f_min)[sel], color=c,
                          label=f"{g} closed")
+        if lp.global_piston is not None:
+            gp = lp.global_piston
+            sel = (gp.f >= lp.band.f_min * (1 - 1e-9)) & (gp.f > 0)
+            ax.loglog(gp.f[sel], gp.open_psd[sel], "--", color="grey", lw=0.6, label="global piston open (left out)")
+            ax.loglog(gp.f[sel], gp.closed_psd[sel], "-", color="grey", lw=0.6, label="global piston closed (left out)")
         lvl = flat_level(SIGMA_10_M, lp.band)
         ax.axhline(lvl, color="grey", ls=":", label="flat PSD integrating to 10 pm")
         for se in result.sensors.values():
