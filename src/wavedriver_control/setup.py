@@ -32,5 +32,8 @@ setup(
             "gui = wavedriver_control.gui",
             "controllers = wavedriver_control.controllers_cli",
         ],
+        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
+            "control = wavedriver_control.reproduce_studies:studies",
+        ],
     },
 )

@@ -38,6 +38,10 @@ setup(
             "analyze = wavedriver_sim.bag_analysis_cli",
             "sweep = wavedriver_sim.sweep_cli",
             "play = wavedriver_sim.play_cli",
+            "reproduce = wavedriver_sim.reproduce_cli",
+        ],
+        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
+            "graph = wavedriver_sim.reproduce_studies:studies",
         ],
     },
 )

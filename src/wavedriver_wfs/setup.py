@@ -30,5 +30,8 @@ setup(
             "wfs-noise = wavedriver_wfs.noise_cli",
             "trade = wavedriver_wfs.trade_cli",
         ],
+        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
+            "wfs = wavedriver_wfs.reproduce_studies:studies",
+        ],
     },
 )

@@ -184,7 +184,7 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the launch child: SIGTERM when the worker that started it dies (Linux prctl PR_SET_PDEATHSIG)."""
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
@@ -251,7 +251,7 @@ def run_point(job: PointJob) -> dict:
             argv += ["--set", text]
         with open(log, "wb") as fh:
             proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=launch_env(),
-                                    preexec_fn=_die_with_parent)
+                                    preexec_fn=die_with_parent)
             try:
                 exit_code = proc.wait(timeout=job.timeout_s)
             except subprocess.TimeoutExpired:

@@ -1,0 +1,124 @@
+"""This package's rows of ``wavedriver reproduce``: the 1D budget, the requirement limits, the controllers, the FPGA.
+
+Declared under the entry-point group ``wavedriver.reproduce``; see :mod:`wavedriver_sim.reproduce`.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from wavedriver_sim.conventions import SIGMA_10_PM
+from wavedriver_sim.reproduce import Row, Study, StudyRun, number, relative
+
+PAPER_DEFAULT_WFE_PM = 64.0      # GUI snapshot at the defaults, Ts = 0.1 s (paper appendix figure)
+PAPER_MIN_RATE_HZ = 137.0        # same figure: the slowest loop reaching sigma_10
+PAPER_F0_1HZ_TS_MS = 20.0        # "sigma_10 ... for Ts <~ 20 ms" at f0 = 1 Hz
+PAPER_TS_0P1_F0_HZ = 0.25        # "f0 < 0.25 Hz" reaches sigma_10 with Ts = 0.1 s
+CONTROLLER_SPREAD_MAX = 1.2      # "perform the same": worst / best residual at most this
+F0_GRID = ("--f0-min", "0.01", "--f0-max", "10", "--n-f0", "31")  # 10 per decade: f0 = 1 Hz is a grid point
+
+
+def _budget_commands(out: Path, quick: bool) -> list[list[str]]:
+    return [["budget", "--json", "--plot", str(out / "budget.png")],
+            ["budget", "--json", "--optimizer", "refine"]]
+
+
+def _budget_rows(run: StudyRun) -> list[Row]:
+    grid, refine = run.stdout_json(0), run.stdout_json(1)
+    return [Row(
+        "budget-defaults", "1D budget output WFE at the paper's defaults (Ts 0.1 s, tau 1.5 ms, f0 2 Hz, mV -3)",
+        PAPER_DEFAULT_WFE_PM, number(grid["output_wfe_pm"]), "pm",
+        f"the hwo1dGUI model and its gain x leak grid rule; with exact discrete-time stability the optimum is "
+        f"{refine['output_wfe_pm']:.1f} pm (gain {refine['gain']:.2f}, leak {refine['leak']:.2f})",
+        run.command_text(0), tolerance=relative(0.05),
+        details={"gain": grid["gain"], "leak": grid["leak"], "refine_output_wfe_pm": refine["output_wfe_pm"],
+                 "open_loop_wfe_pm": grid["open_loop_wfe_pm"]})]
+
+
+def _requirements_commands(out: Path, quick: bool) -> list[list[str]]:
+    return [["requirements", "--json", *F0_GRID, "--plot", str(out / "requirements.png")]]
+
+
+def _point_at(points: list[dict], f0: float) -> dict | None:
+    return next((p for p in points if math.isclose(p["f0_hz"], f0, rel_tol=1e-6)), None)
+
+
+def largest_f0_for_ts(points: list[dict], ts_s: float) -> float | None:
+    """f0 (Hz) where the slowest frame period reaching the target falls through ``ts_s`` (log-log interpolation)."""
+    pts = [(p["f0_hz"], p["ts_limit_s"]) for p in points if p["ts_limit_s"] is not None]
+    for (f_a, t_a), (f_b, t_b) in zip(pts, pts[1:]):
+        if t_a >= ts_s > t_b:
+            w = (math.log(ts_s) - math.log(t_a)) / (math.log(t_b) - math.log(t_a))
+            return float(np.exp(math.log(f_a) + w * (math.log(f_b) - math.log(f_a))))
+    return None
+
+
+def _requirements_rows(run: StudyRun) -> list[Row]:
+    doc = run.stdout_json()
+    at2, at1 = _point_at(doc["points"], 2.0), _point_at(doc["points"], 1.0)
+    cmd = run.command_text()
+    where = f"WFE_in {doc['wfe_in_pm']:g} pm, alpha {doc['alpha']:g}, mV {doc['mv']:g}, tau {doc['tau_search_s'] * 1e3:g} ms"
+    rate = None if at2 is None or not at2["ts_limit_s"] else 1.0 / at2["ts_limit_s"]
+    ts1 = None if at1 is None or at1["ts_limit_s"] is None else at1["ts_limit_s"] * 1e3
+    f0_lim = largest_f0_for_ts(doc["points"], 0.1)
+    return [
+        Row("budget-min-rate", f"slowest loop rate reaching sigma_10 at f0 = 2 Hz ({where})", PAPER_MIN_RATE_HZ,
+            number(rate), "Hz", "the hwo1dGUI model with the grid's stability rule, bright star", cmd,
+            tolerance=relative(0.1)),
+        Row("budget-f0-1hz-ts", f"slowest frame period reaching sigma_10 at f0 = 1 Hz ({where})",
+            PAPER_F0_1HZ_TS_MS, number(ts1), "ms", "same model; the paper states an upper bound", cmd,
+            paper_text="<~ 20 ms", tolerance=relative(0.15)),
+        Row("budget-ts-0.1-f0", f"largest f0 reaching sigma_10 with Ts = 0.1 s ({where})", PAPER_TS_0P1_F0_HZ,
+            number(f0_lim), "Hz", "same model; interpolated between the f0 grid's points (10 per decade)", cmd,
+            paper_text="< 0.25 Hz", tolerance=relative(0.15)),
+    ]
+
+
+def _controllers_commands(out: Path, quick: bool) -> list[list[str]]:
+    args = ["controllers", "--out", str(out), "--json"]
+    return [args + (["--frames", "6000"] if quick else ["--nn-training", "both"])]
+
+
+def _controllers_rows(run: StudyRun) -> list[Row]:
+    doc = run.file_json("controllers.json")
+    cmd = run.command_text()
+    residuals = {name: c["residual_pm"] for name, c in doc["controllers"].items()
+                 if not name.startswith("perfect") and not c.get("diverged")}
+    best, worst = min(residuals.values()), max(residuals.values())
+    none_reach = all(r > SIGMA_10_PM for r in residuals.values())
+    listing = ", ".join(f"{name} {value:.1f}" for name, value in residuals.items())
+    floor = next((c["residual_pm"] for name, c in doc["controllers"].items() if name.startswith("perfect")), None)
+    rows = [Row(
+        "controllers-m1", "10 Hz M1 loop, mV -3: does any controller reach sigma_10; do they perform alike",
+        "none reaches sigma_10; NN ~ integrator ~ LQG",
+        f"{'none reaches' if none_reach else 'some reach'} sigma_10; worst / best = {worst / best:.2f} ({listing} pm)",
+        "", f"agrees when every controller is above sigma_10 and worst / best <= {CONTROLLER_SPREAD_MAX:g}; "
+        + (f"a perfect predictor held one frame gives {floor:.1f} pm: bandwidth error, not the controller"
+           if floor is not None else ""),
+        cmd, agrees=none_reach and worst / best <= CONTROLLER_SPREAD_MAX, details={"residual_pm": residuals})]
+    fp = doc["fpga"]
+    paper_cycles = fp["paper_111_node"]["latency_cycles"]
+    ours = fp["ours_111_node_parallel"]
+    stream = fp["ours_111_node_stream"]
+    rows.append(Row(
+        "fpga-cycles", "latency of the 111-node network at ap_fixed<16,6>, reuse factor 1", paper_cycles,
+        number(ours["latency_cycles"]), "cycles",
+        f"our analytic pipeline-depth model (fully parallel; a streaming schedule gives {stream['latency_cycles']} "
+        f"cycles); the paper's figure is a rule4ml estimate, not a synthesis", cmd, tolerance=relative(0.25),
+        details={"stream_cycles": stream["latency_cycles"],
+                                             "dsps": ours["dsps"]}))
+    return rows
+
+
+def studies() -> list[Study]:
+    """The studies of this package, for ``wavedriver reproduce``."""
+    return [
+        Study("budget", ("budget-defaults",), _budget_commands, _budget_rows, weight=0.1, section=10),
+        Study("requirements", ("budget-min-rate", "budget-f0-1hz-ts", "budget-ts-0.1-f0"),
+              _requirements_commands, _requirements_rows, weight=0.3, section=11),
+        Study("controllers", ("controllers-m1", "fpga-cycles"), _controllers_commands, _controllers_rows,
+              quick_note="6,000 frames (full: 12,000) and the supervised NN only (full: supervised and DDPG)",
+              weight=2.0, section=40),
+    ]
