@@ -59,7 +59,8 @@ def _requirements_rows(run: StudyRun) -> list[Row]:
     doc = run.stdout_json()
     at2, at1 = _point_at(doc["points"], 2.0), _point_at(doc["points"], 1.0)
     cmd = run.command_text()
-    where = f"WFE_in {doc['wfe_in_pm']:g} pm, alpha {doc['alpha']:g}, mV {doc['mv']:g}, tau {doc['tau_search_s'] * 1e3:g} ms"
+    where = (f"WFE_in {doc['wfe_in_pm']:g} pm, alpha {doc['alpha']:g}, mV {doc['mv']:g}, "
+             f"tau {doc['tau_search_s'] * 1e3:g} ms")
     rate = None if at2 is None or not at2["ts_limit_s"] else 1.0 / at2["ts_limit_s"]
     ts1 = None if at1 is None or at1["ts_limit_s"] is None else at1["ts_limit_s"] * 1e3
     f0_lim = largest_f0_for_ts(doc["points"], 0.1)

@@ -187,8 +187,9 @@ class Study:
     weight: float = 1.0  # rough cost, to start the longest studies first
     section: int = 0     # report order: budget 10, LGS WFS 20, lantern 30, controllers 40, graph 50
 
-    def failed_rows(self, error: str, command: str = "") -> list[Row]:
-        return [Row(rid, "", "", None, "", "study failed", command, error=error) for rid in self.row_ids]
+    def failed_rows(self, error: str, command: str = "", ids: Sequence[str] | None = None) -> list[Row]:
+        """Rows ``ids`` (default: all of the study's) marked failed with ``error``."""
+        return [Row(rid, "", "", None, "", "study failed", command, error=error) for rid in ids or self.row_ids]
 
 
 def discover(group: str = GROUP) -> list[Study]:
@@ -250,23 +251,27 @@ def run_command(argv: Sequence[str], log: Path, timeout_s: float = COMMAND_TIMEO
 
 
 def run_study(job: StudyJob) -> dict[str, Any]:
-    """Run one study's commands and rows (on a worker); failures become failed rows, never exceptions."""
+    """Run one study on a worker (looked up by name there): :func:`execute`."""
     study = {s.name: s for s in discover()}[job.name]
-    out = Path(job.out)
+    return execute(study, Path(job.out), job.quick)
+
+
+def execute(study: Study, out: Path, quick: bool) -> dict[str, Any]:
+    """Run a study's commands in ``out`` and make its rows; a failure becomes failed rows, never an exception."""
     out.mkdir(parents=True, exist_ok=True)
     log = out / "log.txt"
     log.write_text("")
     t0 = time.monotonic()
-    commands = [list(c) for c in study.commands(out, job.quick)]
+    commands = [list(c) for c in study.commands(out, quick)]
     stdouts: list[str] = []
     try:
         for argv in commands:
             stdouts.append(run_command(argv, log))
-        run = StudyRun(out, job.quick, tuple(tuple(c) for c in commands), tuple(stdouts))
+        run = StudyRun(out, quick, tuple(tuple(c) for c in commands), tuple(stdouts))
         rows = study.rows(run)
-        missing = set(study.row_ids) - {r.id for r in rows}
+        missing = [rid for rid in study.row_ids if rid not in {r.id for r in rows}]
         if missing:
-            rows += study.failed_rows(f"the study returned no row {', '.join(sorted(missing))}")
+            rows += study.failed_rows(f"the study returned no row {', '.join(missing)}", ids=missing)
     except Exception as exc:  # a failed study is data in the report
         detail = str(exc) if isinstance(exc, RuntimeError) else traceback.format_exc(limit=4)
         shown = " && ".join(format_command(c, out) for c in commands)

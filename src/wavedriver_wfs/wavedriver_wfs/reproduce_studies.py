@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from wavedriver_sim.reproduce import Row, Study, StudyRun, absolute, number, relative
-from wavedriver_wfs.trade_pl import PAPER as PAPER_PL
 
 PAPER_LGS_SIGMA10_MV = -3.0   # "a LGS (mV <~ -3) is needed to reach sigma_10" (trade figure caption)
 PAPER_LOW_ORDER_PM = 25.0     # low-order ZWFS, 15 Zernikes, mV 3
@@ -70,6 +69,8 @@ def _pl_commands(out: Path, quick: bool) -> list[list[str]]:
 
 
 def _pl_rows(run: StudyRun) -> list[Row]:
+    from wavedriver_wfs.trade_pl import PAPER as PAPER_PL  # hcipy and the lantern: only where the rows are made
+
     doc = run.file_json("trade_pl.json")
     cmd = run.command_text()
     comp = doc["comparison"]
