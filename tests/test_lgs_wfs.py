@@ -188,3 +188,44 @@ def test_trade_lgs_flags_build_its_config():
                          (["--mv-step", "0"], "mv-step > 0")):
         with pytest.raises(InputError, match=words):
             config_from_args(parser.parse_args(["--out", "x", *flags]))
+
+
+def test_trade_lgs_under_paper_1d_reports_both_curves_and_the_floor(tmp_path):
+    """A tiny trade under paper-1d: physics and paper-calibration curves from the same images, crossings
+    shifted by the photometries' photon ratio (sigma ~ N^-1/2), conventions named, CRB floor drawn."""
+    import json
+
+    from wavedriver_sim import paper_photometry
+    from wavedriver_sim.photometry import photons_per_frame
+    from wavedriver_wfs.trade_lgs import LgsTradeConfig, run_study
+
+    config = LgsTradeConfig(frames=40, pixels_per_pupil=26, mv_min=-4.0, mv_max=4.0, mv_step=8.0, seeds=2,
+                            chop_amplitudes=(4.0, 8.0), photometry="paper-1d")
+    summary = run_study(config, tmp_path)
+    assert json.loads((tmp_path / "trade_lgs_wfs.json").read_text())["photometry"] == "paper-1d"
+    assert summary["conventions"]["photometry"] == "paper-1d"
+    assert set(summary["conventions"]["photometry_definitions"]) == {"first-principles", "paper-1d"}
+    shift = 2.5 * np.log10(photons_per_frame(0.0) / paper_photometry.photons_per_frame(0.0, 500e-9, 0.1))
+    for key, case in summary["magnitude_sweep"].items():
+        curves = case["curves"]
+        assert case["photometry"] == "paper-1d" and case["mv_at_sigma10"] == curves["paper-1d"]["mv_at_sigma10"]
+        fp, paper = curves["first-principles"], curves["paper-1d"]
+        assert fp["mv_at_ideal_sigma10"] - paper["mv_at_ideal_sigma10"] == pytest.approx(shift, abs=1e-6)
+        for name in ("mv_at_sigma10", "mv_at_sigma10_segment_normalised"):  # 40 frames: a few % of noise in sigma
+            assert fp[name] - paper[name] == pytest.approx(shift, abs=0.6)
+        for point in case["points"]:
+            assert point["ratio_to_ideal"] > 1.0
+            assert point["sigma_n_segment_normalised_pm"] > 5 * point["sigma_n_pm"]  # ~sqrt(37) on EAC1/EAC3
+        assert case["segment_normalisation_factor_rms"] == pytest.approx(
+            np.sqrt(np.mean([1.0 / np.mean(seg) for seg in _segment_fractions(case["pupil"])])), rel=1e-6)
+    low = summary["low_order_check"]
+    assert set(low["by_photometry"]) == {"first-principles", "paper-1d"} and "sigma_n_segment_normalised_pm" not in low
+    per_mode = np.array(low["per_mode_pm"])
+    assert low["sigma_n_total_pm"] == pytest.approx(np.sqrt(np.sum(per_mode**2)), rel=1e-9)
+    assert "sigma_n_vs_mv_by_photometry.png" in summary["pngs"]
+
+
+def _segment_fractions(pupil_name):
+    """Each segment's share of the pupil pixels, as a one-element list per segment mode (3 per segment)."""
+    p = make_pupil(pupil_name, 26)
+    return [[np.sum(p.segment_map == k) / p.inside.sum()] for k in range(p.n_segments) for _ in range(3)]

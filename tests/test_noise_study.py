@@ -94,3 +94,77 @@ def test_cli_errors(capsys, argv, match):
     assert main(["wfs-noise", *argv, "--frames", "100"]) == 2
     import re
     assert re.search(match, capsys.readouterr().err)
+
+
+@pytest.fixture(scope="module")
+def eac1_json():
+    """wfs-noise --json on a small EAC1 ZWFS under both photometries (same seed, same images)."""
+    out = {}
+    for photometry in ("first-principles", "paper-1d"):
+        import contextlib
+        import io
+
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            code = main(["wfs-noise", "--wfs", "zwfs", "--pupil", "eac1", "--pixels-per-pupil", "24", "--mv", "0",
+                         "--frames", "200", "--photometry", photometry, "--json"])
+        assert code == 0
+        out[photometry] = json.loads(buf.getvalue())
+    return out
+
+
+def test_conventions_block_is_consistent(eac1_json):
+    from wavedriver_wfs.pupils import make_pupil
+
+    out = eac1_json["first-principles"]
+    conv = out["conventions"]
+    assert conv["photometry"] == out["photometry"] == "first-principles"
+    for key in ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm", "ratio_to_ideal", "sigma_n_segment_normalised_pm",
+                "mode_normalisation", "band_hz"):
+        assert key in conv
+    per_mode = np.array(out["per_mode_pm"])
+    assert out["sigma_n_total_pm"] == pytest.approx(np.sqrt(np.sum(per_mode**2)), rel=1e-9)  # quadrature total
+    assert out["sigma_n_pm"] == pytest.approx(np.sqrt(np.mean(per_mode**2)), rel=1e-9)  # rms over modes
+    # per-segment normalisation: each mode's factor is sqrt(pupil pixels / its segment's pixels), from the pupil
+    pupil = make_pupil("eac1", 24)
+    n_inside = pupil.inside.sum()
+    expected = np.repeat([np.sqrt(n_inside / np.sum(pupil.segment_map == k)) for k in range(pupil.n_segments)], 3)
+    np.testing.assert_allclose(np.array(out["per_mode_segment_normalised_pm"]) / per_mode, expected, rtol=1e-9)
+    assert conv["segment_normalisation_factor_rms"] == pytest.approx(np.sqrt(np.mean(expected**2)), rel=1e-9)
+    assert conv["segment_normalisation_factor_rms"] == pytest.approx(np.sqrt(37), rel=0.05)  # 37 near-equal segments
+    assert out["sigma_n_segment_normalised_pm"] == pytest.approx(
+        np.sqrt(np.mean((per_mode * expected) ** 2)), rel=1e-9)
+    assert out["ratio_to_ideal"] == pytest.approx(out["sigma_n_pm"] / out["ideal_limit_pm"], rel=1e-9)
+    assert 1.0 < out["ratio_to_ideal"] < 2.0 and out["ratio_to_ideal_total"] > 1.0  # a ZWFS sits just above the CRB
+    assert out["ideal_limit_segment_normalised_pm"] > out["ideal_limit_pm"]
+
+
+def test_paper_1d_photometry_through_the_cli(eac1_json):
+    from wavedriver_sim import paper_photometry
+    from wavedriver_sim.photometry import photons_per_frame
+
+    fp, paper = eac1_json["first-principles"], eac1_json["paper-1d"]
+    assert paper["photometry"] == paper["conventions"]["photometry"] == "paper-1d"
+    assert "paper-1d" in paper["conventions"]["photometry_definitions"]
+    ratio = photons_per_frame(0.0) / paper_photometry.photons_per_frame(0.0, 500e-9, 0.1)
+    assert fp["photons_per_frame"] / paper["photons_per_frame"] == pytest.approx(ratio, rel=1e-9)
+    assert paper["photons_per_frame_by_photometry"]["first-principles"] == pytest.approx(fp["photons_per_frame"])
+    # photon noise: sigma and its floor scale as N^-1/2 (same noiseless images, other Poisson draws)
+    assert paper["sigma_n_pm"] / fp["sigma_n_pm"] == pytest.approx(np.sqrt(ratio), rel=0.05)
+    assert paper["ideal_limit_pm"] / fp["ideal_limit_pm"] == pytest.approx(np.sqrt(ratio), rel=1e-9)
+
+
+def test_zernike_modes_have_no_segment_normalisation():
+    from wavedriver_wfs.noise_study import segment_normalisation
+
+    assert segment_normalisation(make_sensor("zwfs", "circular", "ttf", pixels_per_pupil=12)) is None
+
+
+@pytest.mark.parametrize("command", [["wfs-noise"], ["trade", "lgs-wfs", "--out", "unused"]])
+def test_bad_photometry_is_refused(capsys, tmp_path, command):
+    argv = [*command, "--photometry", "paper-2d", "--frames", "100"]
+    assert main(argv) == 2
+    assert "photometry must be one of first-principles, paper-1d; got 'paper-2d'" in capsys.readouterr().err
+    assert not (tmp_path / "unused").exists()
+    with pytest.raises(InputError, match="photometry"):
+        StudyConfig(photometry="vega")

@@ -54,6 +54,7 @@ class IdealLimit:
     per_mode: float  # sqrt(mode-averaged variance): compare with sigma_n
     total: float  # sqrt(summed variance): compare with sigma_n_total
     guyon_beta1_per_mode: float  # the 1/N rad^2 ("beta = 1") level, same averaging as per_mode
+    mode_variances: np.ndarray  # (n_modes,) band-integrated floor of each mode, m^2
 
 
 def ideal_limit(mode_covariance: np.ndarray, photons: float, wavelength: float, frame_time: float,
@@ -69,4 +70,4 @@ def ideal_limit(mode_covariance: np.ndarray, photons: float, wavelength: float, 
     observable = np.diag(np.atleast_2d(mode_covariance)) > 0
     beta1 = np.where(observable, 4.0 * var, 0.0)  # 1/N instead of 1/(4N) on the same modes
     return IdealLimit(per_mode=float(np.sqrt(var.mean())), total=float(np.sqrt(var.sum())),
-                      guyon_beta1_per_mode=float(np.sqrt(beta1.mean())))
+                      guyon_beta1_per_mode=float(np.sqrt(beta1.mean())), mode_variances=var)

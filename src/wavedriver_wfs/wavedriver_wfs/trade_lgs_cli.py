@@ -7,7 +7,7 @@ from pathlib import Path
 
 from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
-from wavedriver_wfs.noise_cli import add_magnitude_sweep_arguments
+from wavedriver_wfs.noise_cli import add_magnitude_sweep_arguments, add_photometry_argument
 from wavedriver_wfs.noise_study import PM
 from wavedriver_wfs.trade_lgs import DEFAULT_AMPLITUDES, LgsTradeConfig, run_study
 
@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"PCWFS chop amplitudes to scan, rad PV (default {amplitudes})")
     parser.add_argument("--path", choices=("optical", "linear"), default=DEFAULT.path, help="sensor path")
     parser.add_argument("--seed", type=int, default=DEFAULT.seed, help=f"master seed (default {DEFAULT.seed})")
+    add_photometry_argument(parser)
     parser.add_argument("--json", action="store_true", help="also print the summary JSON to stdout")
     add_engine_arguments(parser, serial=True)
 
@@ -38,7 +39,15 @@ def config_from_args(args: argparse.Namespace) -> LgsTradeConfig:
         require(False, f"chop-amplitudes must be comma-separated numbers, got {args.chop_amplitudes!r}")
     return LgsTradeConfig(frames=args.frames, pixels_per_pupil=args.pixels_per_pupil, mv_min=args.mv_min,
                           mv_max=args.mv_max, mv_step=args.mv_step, seeds=args.seeds, chop_amplitudes=amplitudes,
-                          path=args.path, seed=args.seed)
+                          path=args.path, seed=args.seed, photometry=args.photometry)
+
+
+def _crossings(curve: dict) -> dict:
+    """The printed figures of one sigma_n vs mV curve."""
+    keys = ("mv_at_sigma10", "mv_at_sigma10_total", "mv_at_sigma10_segment_normalised", "mv_at_ideal_sigma10",
+            "mv_at_129pm", "ratio_to_ideal_median")
+    return {**{k: curve[k] for k in keys if k in curve},
+            "sigma_n_pm_at_mv0": float(10 ** (curve["fit_log10_sigma_n_m"]["intercept"]) * PM)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,11 +56,13 @@ def run(args: argparse.Namespace) -> int:
     with point_map(args, "trade lgs-wfs") as map_points:
         summary = run_study(config, out_dir, map_points)
     sweep, low, scan = summary["magnitude_sweep"], summary["low_order_check"], summary["chop_scan"]
-    brief = {k: {"mv_at_sigma10": v["mv_at_sigma10"], "mv_at_sigma10_total": v["mv_at_sigma10_total"],
-                 "mv_at_129pm": v["mv_at_129pm"],
-                 "sigma_n_pm_at_mv0": float(10 ** (v["fit_log10_sigma_n_m"]["intercept"]) * PM)}
-             for k, v in sweep.items()}
-    brief["low_order"] = {k: low[k] for k in ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm")}
+    brief: dict = {"photometry": config.photometry}
+    for key, case in sweep.items():
+        brief[key] = {photometry: _crossings(curve) for photometry, curve in
+                      case.get("curves", {config.photometry: case}).items()}
+    brief["low_order"] = {photometry: {k: res[k] for k in ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm",
+                                                           "ideal_limit_total_pm", "ratio_to_ideal")}
+                          for photometry, res in low.get("by_photometry", {config.photometry: low}).items()}
     brief["optimal_chop_rad_pv"] = {r: s["optimal_chop_amplitude_rad_pv"] for r, s in scan.items()}
     if args.json:
         print(json.dumps(brief, indent=2))
