@@ -168,3 +168,23 @@ def test_bad_photometry_is_refused(capsys, tmp_path, command):
     assert not (tmp_path / "unused").exists()
     with pytest.raises(InputError, match="photometry"):
         StudyConfig(photometry="vega")
+
+
+def test_lantern_flags_reach_the_sensor_factory():
+    import argparse
+
+    from wavedriver_wfs.noise_cli import add_arguments, sensor_kwargs
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--wfs", "pl-dispersed", "--lantern", "few-mode", "--f-number", "8", "--flux",
+                              "incident", "--svd-cutoff", "0.01"])
+    kwargs = sensor_kwargs(args)
+    assert kwargs["preset"] == "few-mode" and kwargs["f_number"] == 8.0 and kwargs["flux"] == "incident"
+    assert kwargs["svd_cutoff"] == 0.01 and 2 * kwargs["geometry"].multimode_radius == pytest.approx(5.1e-6, rel=0.01)
+    assert "preset" not in sensor_kwargs(parser.parse_args(["--wfs", "zwfs", "--lantern", "few-mode"]))
+
+
+def test_bad_lantern_flags_are_refused(capsys):
+    assert main(["wfs-noise", "--wfs", "pl-dispersed", "--f-number", "-1", "--frames", "100"]) == 2
+    assert "f-number must be > 0" in capsys.readouterr().err
