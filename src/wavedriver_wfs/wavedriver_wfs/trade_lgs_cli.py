@@ -58,16 +58,37 @@ def run(args: argparse.Namespace) -> int:
     sweep, low, scan = summary["magnitude_sweep"], summary["low_order_check"], summary["chop_scan"]
     brief: dict = {"photometry": config.photometry}
     for key, case in sweep.items():
-        brief[key] = {photometry: _crossings(curve) for photometry, curve in
-                      case.get("curves", {config.photometry: case}).items()}
-    brief["low_order"] = {photometry: {k: res[k] for k in ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm",
-                                                           "ideal_limit_total_pm", "ratio_to_ideal")}
-                          for photometry, res in low.get("by_photometry", {config.photometry: low}).items()}
+        brief[key] = {**_crossings(case), **({"curves": {p: _crossings(c) for p, c in case["curves"].items()}}
+                                             if "curves" in case else {})}
+    low_keys = ("sigma_n_pm", "sigma_n_total_pm", "ideal_limit_pm", "ideal_limit_total_pm", "ratio_to_ideal")
+    brief["low_order"] = {k: low[k] for k in low_keys}
+    if "by_photometry" in low:
+        brief["low_order"]["by_photometry"] = {p: {k: r[k] for k in low_keys} for p, r in low["by_photometry"].items()}
     brief["optimal_chop_rad_pv"] = {r: s["optimal_chop_amplitude_rad_pv"] for r, s in scan.items()}
     if args.json:
         print(json.dumps(brief, indent=2))
     else:
-        for key, value in brief.items():
-            print(f"{key}: {value}")
+        print(_text(brief, config.photometry))
         print(f"wrote {out_dir / 'trade_lgs_wfs.json'} and {', '.join(summary['pngs'])}")
     return 0
+
+
+def _text(brief: dict, photometry: str) -> str:
+    """The brief as lines: sigma_10 crossings per configuration and photometry, the low-order check, the chop."""
+    lines = [f"photometry: {photometry} (modes normalised over the full pupil unless said)"]
+    for key, case in brief.items():
+        if not isinstance(case, dict) or "mv_at_sigma10" not in case:
+            continue
+        for name, c in case.get("curves", {photometry: case}).items():
+            lines.append(f"{key:11s} {name:16s} sigma_10 at mV {c['mv_at_sigma10']:6.2f} per mode, "
+                         f"{c['mv_at_sigma10_total']:6.2f} quadrature total, "
+                         f"{c.get('mv_at_sigma10_segment_normalised', float('nan')):6.2f} segment-normalised; "
+                         f"CRB floor at {c['mv_at_ideal_sigma10']:6.2f}; sigma/CRB {c['ratio_to_ideal_median']:.2f}; "
+                         f"129 pm at mV {c['mv_at_129pm']:.2f}")
+    low = brief["low_order"]
+    for name, r in low.get("by_photometry", {photometry: low}).items():
+        lines.append(f"low-order ZWFS, 15 Zernikes, mV 3, {name}: {r['sigma_n_pm']:.2f} pm per mode, "
+                     f"{r['sigma_n_total_pm']:.2f} pm quadrature total (CRB {r['ideal_limit_pm']:.2f} / "
+                     f"{r['ideal_limit_total_pm']:.2f} pm; ratio {r['ratio_to_ideal']:.2f}); paper 25 pm")
+    lines.append(f"optimal PCWFS chop (rad PV): {brief['optimal_chop_rad_pv']}")
+    return "\n".join(lines)
