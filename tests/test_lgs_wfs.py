@@ -210,7 +210,7 @@ def test_trade_lgs_under_paper_1d_reports_both_curves_and_the_floor(tmp_path):
         curves = case["curves"]
         assert case["photometry"] == "paper-1d" and case["mv_at_sigma10"] == curves["paper-1d"]["mv_at_sigma10"]
         fp, paper = curves["first-principles"], curves["paper-1d"]
-        assert fp["mv_at_ideal_sigma10"] - paper["mv_at_ideal_sigma10"] == pytest.approx(shift, abs=1e-6)
+        assert fp["ideal_mv_at_sigma10"] - paper["ideal_mv_at_sigma10"] == pytest.approx(shift, abs=1e-6)
         for name in ("mv_at_sigma10", "mv_at_sigma10_segment_normalised"):  # 40 frames: a few % of noise in sigma
             assert fp[name] - paper[name] == pytest.approx(shift, abs=0.6)
         for point in case["points"]:

@@ -139,7 +139,7 @@ def magnitude_curve(mvs: np.ndarray, points: list[dict]) -> dict:
     """Log-log fits of one sigma_n vs mV curve and its crossings (V mag) of sigma_10 and the paper's 129 pm.
 
     mv_at_sigma10: per mode, full-pupil modes; _total: quadrature total; _segment_normalised: modes
-    normalised per segment (segment modes only); mv_at_ideal_sigma10: where the Cramer-Rao floor does.
+    normalised per segment (segment modes only); ideal_mv_at_sigma10: where the Cramer-Rao floor does.
     """
     def fit_of(key: str) -> tuple[float, float]:
         return fit_mv(mvs, np.array([p[key] for p in points]) / PM)
@@ -149,7 +149,7 @@ def magnitude_curve(mvs: np.ndarray, points: list[dict]) -> dict:
            "mv_at_sigma10": mv_at(fit, SIGMA_10_M),
            "mv_at_sigma10_total": mv_at(fit_of("sigma_n_total_pm"), SIGMA_10_M),
            "mv_at_129pm": mv_at(fit, PAPER_ONE_MODE_SIGMA),
-           "mv_at_ideal_sigma10": mv_at(fit_of("ideal_limit_pm"), SIGMA_10_M),
+           "ideal_mv_at_sigma10": mv_at(fit_of("ideal_limit_pm"), SIGMA_10_M),
            "ratio_to_ideal_median": float(np.median([p["ratio_to_ideal"] for p in points]))}
     if "sigma_n_segment_normalised_pm" in points[0]:
         out["mv_at_sigma10_segment_normalised"] = mv_at(fit_of("sigma_n_segment_normalised_pm"), SIGMA_10_M)

@@ -44,7 +44,7 @@ def config_from_args(args: argparse.Namespace) -> LgsTradeConfig:
 
 def _crossings(curve: dict) -> dict:
     """The printed figures of one sigma_n vs mV curve."""
-    keys = ("mv_at_sigma10", "mv_at_sigma10_total", "mv_at_sigma10_segment_normalised", "mv_at_ideal_sigma10",
+    keys = ("mv_at_sigma10", "mv_at_sigma10_total", "mv_at_sigma10_segment_normalised", "ideal_mv_at_sigma10",
             "mv_at_129pm", "ratio_to_ideal_median")
     return {**{k: curve[k] for k in keys if k in curve},
             "sigma_n_pm_at_mv0": float(10 ** (curve["fit_log10_sigma_n_m"]["intercept"]) * PM)}
@@ -83,7 +83,7 @@ def _text(brief: dict, photometry: str) -> str:
             lines.append(f"{key:11s} {name:16s} sigma_10 at mV {c['mv_at_sigma10']:6.2f} per mode, "
                          f"{c['mv_at_sigma10_total']:6.2f} quadrature total, "
                          f"{c.get('mv_at_sigma10_segment_normalised', float('nan')):6.2f} segment-normalised; "
-                         f"CRB floor at {c['mv_at_ideal_sigma10']:6.2f}; sigma/CRB {c['ratio_to_ideal_median']:.2f}; "
+                         f"CRB floor at {c['ideal_mv_at_sigma10']:6.2f}; sigma/CRB {c['ratio_to_ideal_median']:.2f}; "
                          f"129 pm at mV {c['mv_at_129pm']:.2f}")
     low = brief["low_order"]
     for name, r in low.get("by_photometry", {photometry: low}).items():
