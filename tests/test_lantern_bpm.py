@@ -1,6 +1,8 @@
 """Photonic-lantern physics: geometry checks, LP-mode solver, our split-step BPM, reciprocal transfer matrix."""
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import math
 
 import hcipy
@@ -17,6 +19,7 @@ from wavedriver_wfs.lantern.bpm import (
     TaperedFibreProfile,
     power,
 )
+from wavedriver_wfs.lantern.cli_args import add_lantern_arguments, lantern_options
 from wavedriver_wfs.lantern.geometry import (
     LP11_CUTOFF_V,
     PAPER_WAVELENGTHS,
@@ -26,6 +29,12 @@ from wavedriver_wfs.lantern.geometry import (
 )
 from wavedriver_wfs.lantern.injection import Injection
 from wavedriver_wfs.lantern.modes import StepIndexFibre, count_lp_families, guided_modes, sampled_modes
+from wavedriver_wfs.lantern.presets import (
+    FEW_MODE_MULTIMODE_DIAMETER,
+    PRESETS,
+    geometry_record,
+    lantern_geometry,
+)
 from wavedriver_wfs.lantern.transfer import (
     BPMNumerics,
     cache_key,
@@ -228,3 +237,83 @@ def test_transfer_cache_hit_and_key(tmp_path, monkeypatch):
             cache_key(LanternGeometry(taper_length=1.6e-3), COARSE, WL),
             cache_key(SHORT, BPMNumerics(grid_size=160, pixel=1e-6, step=5e-6, absorber_width=8e-6), WL)}
     assert len(keys) == 4
+
+
+# --- presets -------------------------------------------------------------------------------------------------
+def _mode_counts(geometry: LanternGeometry) -> list[int]:
+    return [len(guided_modes(geometry.multimode_v_number(wl))) for wl in PAPER_WAVELENGTHS]
+
+
+def test_presets_guide_the_stated_mode_counts():
+    literal, few = lantern_geometry("paper-literal"), lantern_geometry("few-mode")
+    assert literal == LanternGeometry()  # the table read literally
+    assert 2 * literal.multimode_radius == pytest.approx(125.4e-6 / 7.14)
+    counts = _mode_counts(literal)
+    assert all(36 <= n <= 51 for n in counts) and counts == sorted(counts, reverse=True)  # fewer modes to the red
+    # few-mode: 5.1 um MM end, the taper factor derived from it; SM end, indices and length unchanged
+    assert 2 * few.multimode_radius == pytest.approx(FEW_MODE_MULTIMODE_DIAMETER)
+    assert few.taper_factor == pytest.approx(few.cladding_diameter / FEW_MODE_MULTIMODE_DIAMETER)
+    assert dataclasses.replace(few, taper_factor=literal.taper_factor) == literal
+    assert 3.6 < few.multimode_v_number(WL) < 3.8
+    counts = _mode_counts(few)
+    # between the LP11 (2.405) and LP21/LP02 (3.832) cutoffs at the centre: LP01 + LP11a/b; more to the blue
+    assert counts[2] == 3 and min(counts) >= 3 and max(counts) <= 6 and 3.5 <= np.mean(counts) <= 4.5
+    assert geometry_record("few-mode", few)["overridden"] is False
+
+
+def test_geometry_overrides_apply():
+    g = lantern_geometry("few-mode", multimode_diameter=6e-6)
+    assert 2 * g.multimode_radius == pytest.approx(6e-6)
+    assert lantern_geometry("paper-literal", taper_factor=10.0).taper_factor == 10.0
+    na = lantern_geometry("paper-literal", multimode_na=0.1)
+    assert na.multimode_na == pytest.approx(0.1) and na.n_cladding == LanternGeometry().n_cladding
+    assert lantern_geometry("few-mode", n_cladding=1.459, taper_length=5e-3).taper_length == 5e-3
+    assert geometry_record("few-mode", g)["overridden"] is True
+
+
+@pytest.mark.parametrize("preset, overrides, flag", [
+    ("bogus", {}, "--lantern"),
+    ("few-mode", {"multimode_diameter": -5e-6}, "--mm-diameter-um"),
+    ("few-mode", {"multimode_diameter": 200e-6}, "--mm-diameter-um"),
+    ("few-mode", {"multimode_diameter": 5e-6, "taper_factor": 20.0}, "--taper-factor"),
+    ("paper-literal", {"taper_factor": 0.5}, "--taper-factor"),
+    ("paper-literal", {"n_core": 1.45}, "--n-core"),
+    ("paper-literal", {"multimode_na": 2.0}, "--mm-na"),
+    ("paper-literal", {"n_jacket": float("nan")}, "--n-jacket"),
+    ("paper-literal", {"bogus": 1.0}, "bogus"),
+])
+def test_bad_preset_or_override_names_the_flag(preset, overrides, flag):
+    with pytest.raises(InputError, match=flag):
+        lantern_geometry(preset, **overrides)
+
+
+def test_lantern_flags_parse_and_check():
+    parser = argparse.ArgumentParser()
+    add_lantern_arguments(parser)
+    options = lantern_options(parser.parse_args(["--lantern", "few-mode", "--mm-diameter-um", "6", "--f-number",
+                                                 "7", "--flux", "incident"]))
+    assert options.preset == "few-mode" and options.overrides == {"multimode_diameter": pytest.approx(6e-6)}
+    kwargs = options.sensor_kwargs()
+    assert kwargs["geometry"] == lantern_geometry("few-mode", multimode_diameter=6e-6)
+    assert (kwargs["f_number"], kwargs["flux"], kwargs["preset"]) == (7.0, "incident", "few-mode")
+    assert options.record()["lantern"]["preset"] == "few-mode" and options.record()["flux"] == "incident"
+    with pytest.raises(InputError, match="--f-number"):
+        lantern_options(parser.parse_args(["--f-number", "0"]))
+    with pytest.raises(InputError, match="--n-core"):
+        lantern_options(parser.parse_args(["--n-core", "1.40"]))
+    many = argparse.ArgumentParser()
+    add_lantern_arguments(many, multiple=True)
+    assert lantern_options(many.parse_args([])).presets == PRESETS
+    assert lantern_options(many.parse_args(["--lantern", "few-mode"])).presets == ("few-mode",)
+    assert lantern_options(many.parse_args(["--lantern", "few-mode,paper-literal"])).presets == (
+        "few-mode", "paper-literal")
+    with pytest.raises(InputError, match="--lantern"):
+        lantern_options(many.parse_args(["--lantern", "few-mode,bogus"]))
+    with pytest.raises(InputError, match="--lantern takes one preset"):
+        lantern_options(many.parse_args([])).preset
+
+
+def test_cache_keys_differ_between_presets():
+    keys = {cache_key(lantern_geometry(p), BPMNumerics(), WL) for p in PRESETS}
+    assert len(keys) == len(PRESETS)
+    assert transfer_mod.MODEL_VERSION >= 2

@@ -7,7 +7,7 @@ import pytest
 
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs import sensor as registry
-from wavedriver_wfs.lantern import LanternGeometry, make_sensor
+from wavedriver_wfs.lantern import LanternGeometry, lantern_geometry, make_sensor
 from wavedriver_wfs.lantern.injection import Injection, flat_pupil_field, focal_grid, focal_modes, mode_projector
 from wavedriver_wfs.lantern.transfer import BPMNumerics
 from wavedriver_wfs.sensor_base import WavefrontSensor
@@ -133,3 +133,35 @@ def test_trade_pl_flags_build_its_config():
                          (["--zwfs-pixels-per-pupil", "0"], "zwfs-pixels-per-pupil")):
         with pytest.raises(InputError, match=words):
             config_from_args(parser.parse_args(["--out", "x", *flags]))
+
+
+def test_incident_flux_differs_from_detected_by_the_port_throughput(cache):
+    """incident = each wavelength's detected ports rescaled to its 1/n share; for one wavelength the photon
+    noise then falls by sqrt(port throughput) (same normalised signal, 1/T more detected photons)."""
+    short = LanternGeometry(taper_length=1.5e-3)
+    kw = dict(geometry=short, numerics=COARSE, cache_dir=cache, pixels_per_pupil=32)
+    det, inc = (make_sensor("pl-dispersed", flux=f, **kw) for f in ("detected", "incident"))
+    throughput = det.port_throughput_per_wavelength
+    assert np.all((throughput > 0) & (throughput < 1)) and inc.port_throughput == pytest.approx(det.port_throughput)
+    assert det.throughput == pytest.approx(det.port_throughput) and inc.throughput == pytest.approx(1.0)
+    coeffs = np.array([[0.0, 0.0, 0.0], [40e-12, -30e-12, 60e-12]])
+    d_img, i_img = det.images(coeffs).reshape(2, 5, 4), inc.images(coeffs).reshape(2, 5, 4)
+    assert np.allclose(i_img.sum(axis=2), 1 / 5)
+    assert np.allclose(d_img[0], i_img[0] * throughput[:, None], rtol=1e-9)  # flat: block j scaled by T_j
+    assert np.allclose(d_img / d_img.sum(axis=2, keepdims=True), i_img * 5, rtol=1e-9)
+    a_det, a_inc = (make_sensor("pl-achromatic", flux=f, **kw) for f in ("detected", "incident"))
+    ratio = a_det.photon_noise_per_frame(1e6) / a_inc.photon_noise_per_frame(1e6)
+    assert ratio == pytest.approx(np.full(3, 1 / np.sqrt(a_det.port_throughput)), rel=1e-6)
+    record = inc.lantern_record()
+    assert record["flux"] == "incident" and record["f_number"] == pytest.approx(5.656)
+    assert record["lantern"]["preset"] == "custom" and record["lantern"]["geometry"]["taper_length"] == 1.5e-3
+    with pytest.raises(InputError, match="flux"):
+        make_sensor("pl-achromatic", flux="paper", **kw)
+
+
+def test_factory_takes_a_preset_name(cache):
+    s = make_sensor("pl-achromatic", geometry="few-mode", numerics=COARSE, cache_dir=cache, pixels_per_pupil=32)
+    assert s.preset == "few-mode" and s.geometry == lantern_geometry("few-mode")
+    assert s.lantern_record()["lantern"]["multimode_diameter_um"] == pytest.approx(5.1)
+    with pytest.raises(InputError, match="--lantern"):
+        make_sensor("pl-achromatic", geometry="bogus", numerics=COARSE, cache_dir=cache)

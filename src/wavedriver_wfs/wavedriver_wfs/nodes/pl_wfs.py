@@ -3,6 +3,7 @@
 Each PL frame the telescope publishes the residual's Zernike tip/tilt/focus averaged over that
 exposure (telescope/ngs_residual); the node reconstructs the frame through the sensor model's
 linear path with photon noise at the NGS magnitude.  ``wfs: zwfs`` swaps in the achromatic ZWFS comparison sensor.
+The lantern's preset, injection f-number and flux convention are start-up (read-only) parameters.
 """
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_wfs.frame_sensor import FrameSensor
+from wavedriver_wfs.lantern import FLUX_MODES, PRESETS
+from wavedriver_wfs.lantern.injection import PAPER_F_NUMBER
+from wavedriver_wfs.lantern.presets import PAPER_LITERAL
 from wavedriver_wfs.sensor import make_sensor
 
 TABLE = (
@@ -22,6 +26,10 @@ TABLE = (
     Param("ngs_mv", 5.0, "NGS (science star) V magnitude", -30.0, 30.0),
     Param("throughput", 0.1, "system throughput to the sensor", 1e-6, 1.0),
     Param("zwfs_pixels_per_pupil", 3, "pixels across the pupil when wfs is zwfs", 3, 256),
+    Param("lantern", PAPER_LITERAL, "lantern geometry preset (wfs pl-*)", choices=PRESETS),
+    Param("f_number", PAPER_F_NUMBER, "injection f-number onto the lantern's multimode end (wfs pl-*)", 1.0, 100.0),
+    Param("flux", "detected", "lantern flux convention: detected (after port loss) or incident (paper)",
+          choices=FLUX_MODES),
     Param("photon_noise", True, "apply Poisson noise"),
 )
 SEED_OFFSET = 301
@@ -39,8 +47,10 @@ class PlWfsNode(GraphNode):
         pupil = "circular" if p["wfs"] == "zwfs" else p["pupil"]
         lantern = p["wfs"].startswith("pl-")
         self.get_logger().info(f"preparing {p['wfs']} NGS sensor" + (
+            f" ({p['lantern']} lantern, f/{p['f_number']:g}, {p['flux']} flux)" if lantern else "") + (
             " (first use: beam propagation per wavelength, then cached)" if lantern else ""))
-        extra = {"progress": True} if lantern else {}
+        extra = ({"progress": True, "geometry": p["lantern"], "f_number": p["f_number"], "flux": p["flux"]}
+                 if lantern else {})
         self.sensor = FrameSensor(make_sensor(p["wfs"], pupil, "ttf", pixels, **extra))
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
