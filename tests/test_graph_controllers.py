@@ -8,6 +8,7 @@ pytest.importorskip("rclpy")
 
 from graph_runs import band_rms, launch, read_bag  # noqa: E402
 from wavedriver_control.controllers.integrator import LeakyIntegrator  # noqa: E402
+from wavedriver_control.loop_defaults import NODE_DEFAULTS  # noqa: E402
 from wavedriver_control.loop_sim import LoopTiming, simulate  # noqa: E402
 from wavedriver_control.nodes.loop_common import LoopController, load_nn, loop_timing  # noqa: E402
 from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
@@ -85,7 +86,8 @@ def test_m1_loop_switches_to_lqg_and_performs_like_the_integrator(lqg_and_integr
     assert len(tel) == 900
     kalman = np.array(tel[-1].gain)
     assert kalman.shape == (111,) and np.all((kalman > 0) & (kalman <= 1.0)) and len(tel[-1].leak) == 0
-    assert np.array(tel[0].gain) == pytest.approx(1.1) and np.array(tel[0].leak) == pytest.approx(0.5)
+    gain, leak = NODE_DEFAULTS["m1_metrology"]  # the identification phase runs the default integrator
+    assert np.array(tel[0].gain) == pytest.approx(gain) and np.array(tel[0].leak) == pytest.approx(leak)
 
     lqg, integ = read_bag(lqg_path).streams, read_bag(int_path).streams
     e_lqg, e_int = lqg["/telescope/m1_error"].values, integ["/telescope/m1_error"].values

@@ -28,19 +28,18 @@ pl_wfs:
     ngs_mv: 5.0
 m1_metrology_loop:
   ros__parameters:
-    # Detuned from its standalone optimum (g 1.1, l 0.5, see m1_only.yaml): M1 and the HBDM correct
-    # the same segment modes in series, and the M1 loop's overshoot between 2 and 5 Hz is input the
-    # HBDM must then remove (HBDM segment residual 27 pm with g 1.1 / l 0.5, 17 pm with g 0.3 / l 0.99).
+    # Detuned from its standalone 1D optimum (the node default g 0.651, l 0.579, see m1_only.yaml): M1
+    # and the HBDM correct the same segment modes in series, and the M1 loop's overshoot between 2 and
+    # 5 Hz is input the HBDM must then remove (60 s runs, HBDM segment residual without the global
+    # piston: 17.3 pm with the node default, 13.6 pm with g 0.3 / l 0.99).  M1 alone still rejects
+    # (87 pm closed, 97 pm open).
     controller: integrator
     gain: 0.3
     leak: 0.99
     metrology_noise_pm: 1.0
 hbdm_loop:
   ros__parameters:
-    # Near the 1D budget's optimum at 100 Hz, mV -5 (./wavedriver budget --ts 0.01 --mv -5: g 1.06, l 0.974)
+    # gain/leak (segments, 100 Hz) and ttf_gain/ttf_leak (1 Hz): the node defaults, each sub-loop's 1D
+    # optimum for this scenario's rate, input and WFS noise (python -m wavedriver_control.loop_defaults)
     controller: integrator
-    gain: 1.0
-    leak: 0.97
-    ttf_gain: 0.3
-    ttf_leak: 0.999
     ttf_from_pl: true

@@ -22,7 +22,7 @@ import numpy as np
 from wavedriver_msgs.msg import ActuatorCommand, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (
-    CONTROLLER_PARAMS,
+    IDENTIFY_FRAMES,
     LoopController,
     TelemetryWindow,
     command_msg,
@@ -39,8 +39,8 @@ from wavedriver_sim.telescope_model import N_TTF, basis_names
 class HbdmLoop(GraphNode):
     NAME = "hbdm_loop"
     SUMMARY = "high-bandwidth DM loop driven by the LGS WFS (segments) and the PL NGS WFS (tip/tilt/focus)"
-    TABLE = (*CONTROLLER_PARAMS,
-             *controller_params("ttf_", "tip/tilt/focus (per PL frame when ttf_from_pl) "),
+    TABLE = (*controller_params("hbdm_segments", what="segment-mode "), IDENTIFY_FRAMES,
+             *controller_params("hbdm_ttf", "ttf_", "tip/tilt/focus (per PL frame when ttf_from_pl) "),
              Param("ttf_from_pl", True, "take tip/tilt/focus from the PL NGS sensor (true) or the LGS WFS (false)"))
     RUNTIME = ("gain", "leak", "ttf_gain", "ttf_leak")
 

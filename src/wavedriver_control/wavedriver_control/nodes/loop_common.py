@@ -16,11 +16,12 @@ from wavedriver_msgs.msg import ActuatorCommand, LoopTelemetry
 
 from wavedriver_control.controllers import KINDS
 from wavedriver_control.loop_controller import LoopController, load_nn, loop_timing
+from wavedriver_control.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.nodes.ros_common import float64_field
 from wavedriver_sim.params import Param
 
-__all__ = ["CONTROLLER_PARAMS", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
+__all__ = ["IDENTIFY_FRAMES", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
            "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_of"]
 
 
@@ -37,26 +38,33 @@ class FileParam(Param):
         return str(path.resolve())
 
 
-def controller_params(prefix: str = "", what: str = "") -> tuple[Param, ...]:
-    """The controller parameters of one (sub-)loop; ``prefix`` names them (e.g. 'ttf_')."""
+def controller_params(loop: str, prefix: str = "", what: str = "") -> tuple[Param, ...]:
+    """The controller parameters of one (sub-)loop; ``prefix`` names them (e.g. 'ttf_').
+
+    ``loop``: its key in :data:`wavedriver_control.loop_defaults.NODE_DEFAULTS`, whose (gain, leak)
+    are the defaults: the 1D optimum for that loop in the default scenario.
+    """
+    gain, leak = NODE_DEFAULTS[loop]
+    design = DESIGN_INPUTS[loop]
+    origin = (f"default: the 1D optimum at {design.rate_hz:g} Hz for {design.noise_pm:g} pm noise per frame and "
+              f"{design.wfe_in_pm:g} pm input (f0 {design.f0_hz:g} Hz, alpha {design.alpha:g}), see "
+              "python -m wavedriver_control.loop_defaults")
     return (
         Param(prefix + "controller", "integrator",
               f"{what}controller type: integrator (gain, leak); lqg (integrator for identify_frames frames, "
               f"then LQG-AR(2) identified on the pseudo-open-loop data); nn (MLP weights from {prefix}nn_weights)",
               choices=KINDS),
-        Param(prefix + "gain", 0.5, f"{what}integrator gain (per frame); also the LQG's identification phase",
-              0.0, 2.0),
-        Param(prefix + "leak", 0.999, f"{what}integrator leak (1 = pure integrator)", 0.0, 1.0),
+        Param(prefix + "gain", gain, f"{what}integrator gain (per frame); also the LQG's identification phase; "
+              f"{origin}", 0.0, 2.0),
+        Param(prefix + "leak", leak, f"{what}integrator leak (1 = pure integrator); {origin}", 0.0, 1.0),
         FileParam(prefix + "nn_weights", "", f"{what}NN controller weights (file written by NNController.save, "
                   f"e.g. by 'wavedriver controllers --out DIR'); needed when {prefix}controller is nn"),
     )
 
 
-CONTROLLER_PARAMS = (
-    *controller_params(),
-    Param("identify_frames", 300, "LQG: frames of integrator telemetry (pseudo-open-loop data) used to identify "
-          "the AR(2) models before switching (each sub-loop counts its own frames)", 20, 1_000_000),
-)
+IDENTIFY_FRAMES = Param("identify_frames", 300, "LQG: frames of integrator telemetry (pseudo-open-loop data) used "
+                        "to identify the AR(2) models before switching (each sub-loop counts its own frames)",
+                        20, 1_000_000)
 
 
 def stamp_of(msg) -> tuple[int, int]:

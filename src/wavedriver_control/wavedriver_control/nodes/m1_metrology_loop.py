@@ -16,10 +16,11 @@ import numpy as np
 from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (
-    CONTROLLER_PARAMS,
+    IDENTIFY_FRAMES,
     LoopController,
     TelemetryWindow,
     command_msg,
+    controller_params,
     loop_timing,
     runtime_gains,
     stamp_of,
@@ -34,7 +35,7 @@ SEED_OFFSET = 101  # this node's random stream: seed + SEED_OFFSET
 class M1MetrologyLoop(GraphNode):
     NAME = "m1_metrology_loop"
     SUMMARY = "internal laser-metrology loop on M1 segment modes (default 10 Hz)"
-    TABLE = (*CONTROLLER_PARAMS,
+    TABLE = (*controller_params("m1_metrology"), IDENTIFY_FRAMES,
              Param("metrology_noise_pm", 0.0, "metrology sensing noise per segment mode per frame, pm rms",
                    0.0, 1e6))
     RUNTIME = ("gain", "leak")
