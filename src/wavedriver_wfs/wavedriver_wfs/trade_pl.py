@@ -212,7 +212,7 @@ def linearised_sigma(sensor, mv: float, frames: int) -> dict:
     sigma = float(np.sqrt(np.mean(per_mode**2)) * PM) if kept == sensor.n_modes else None
     sv = np.asarray(sensor.reconstructor.linear.singular_values, dtype=float)
     return {"sigma_n_pm": sigma, "per_mode_pm": (per_mode * PM).tolist(), "modes_sensed": kept,
-            "condition_number": float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")}
+            "condition_number": float(sv[0] / sv[-1]) if sv[-1] > 0 else None}  # None: a singular value is 0
 
 
 def sensitivity_scan(config: PlTradeConfig, preset: str, cache: Path, mv: float = 3.0,
@@ -346,7 +346,8 @@ def loop_rate(mv: float, seed: int, sensor, run) -> dict:
     flat_f10 = (SIGMA_10_M / pt.sigma_n) ** 2 * nyquist  # paper's flat-PSD scaling
     frame_rate = 2 * f10
     floor = detected_ideal_limit(sensor, photons, config)
-    return {"sensor": sensor.name, "mv": mv, "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
+    return {"sensor": sensor.name, "mv": mv, "modes_sensed": int(sensor.reconstructor.linear.n_kept),
+            "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
             "sigma_n_total_pm": pt.sigma_n_total * PM, "per_mode_pm": (pt.per_mode * PM).tolist(),
             "ideal_limit_pm": floor["ideal_limit_pm"], "ratio_to_ideal": pt.sigma_n * PM / floor["ideal_limit_pm"],
             "nyquist_hz": nyquist,
@@ -400,7 +401,7 @@ def exclude_unconverged(sweep: dict, preset: str, convergence: dict) -> list[str
         else:
             why = (f"linearised sigma_n at mV {check['mv']:g} differs by {100 * check['rel_diff']:.0f} % between "
                    f"the default and the fine BPM grid (tolerance {100 * check['tolerance']:.0f} %)")
-        blank_crossing(res, f"ill-conditioned: {why}; condition number {check['condition_number']:.3g}")
+        blank_crossing(res, f"ill-conditioned: {why}; condition number {_condition(check['condition_number'])}")
         excluded.append(name)
     return excluded
 
@@ -487,8 +488,7 @@ def sweep_figure(sweep: dict, presets: dict, path: Path) -> None:
         for name in LANTERN_NAMES:
             ax[2].semilogy(sens["f_numbers"],
                            [np.nan if r["sigma_n_pm"] is None else r["sigma_n_pm"] for r in sens[name]], "o-", ms=3,
-                           label=f"{name}: best f/{sens[f'{name}_most_sensitive_f_number']} "
-                                 "(gaps: a mode below the SVD cutoff)")
+                           label=f"{name}: {_best_label(sens[f'{name}_most_sensitive_f_number'])}")
         ax[2].axhline(SIGMA_10_PM, color="k", ls=":", label="sigma_10")
         ax[2].axvline(PAPER["f_number"], color="gray", ls=":")
         ax[2].set_xlabel("injection f-number")
@@ -497,6 +497,15 @@ def sweep_figure(sweep: dict, presets: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _best_label(f: float | None) -> str:
+    gaps = " (gaps: a mode below the SVD cutoff)"
+    return (f"best f/{f:g}" if f is not None else "no f-number senses all modes") + gaps
+
+
+def _condition(value: float | None) -> str:
+    return "infinite" if value is None else f"{value:.3g}"
 
 
 def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None) -> dict:
@@ -520,6 +529,8 @@ def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: di
         out[f"{short(opt)}_sigma_n_mv9_pm"] = loop_opt["sigma_n_to_nyquist_pm"]
     out["nonlinearity_rmse_pm"] = {short(n): mine[n]["nonlinearity_rmse_pm"] for n in mine} | {
         "zwfs": sweep["zwfs"]["nonlinearity_rmse_pm"]}
+    out["excluded_from_crossing"] = {short(n): c["excluded_from_crossing"] for n, c in mine.items()
+                                     if c.get("excluded_from_crossing")}
     return out
 
 
@@ -584,7 +595,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
                                                           "sigma_n_pm": sens[f"{name}_most_sensitive_sigma_n_pm"],
                                                           "mv": sens["mv"]} for name in LANTERN_NAMES}}
     t_lantern = time.monotonic() - t0
-    sensors["zwfs"] = _zwfs(config)
+    zwfs = _zwfs(config)
+    sensors["zwfs"] = zwfs
     t0 = time.monotonic()
     checked = [(p, tuple(dict.fromkeys(
         [config.f_number] + ([] if presets[p]["sensitivity_optimum"]["pl-achromatic"]["f_number"] is None
@@ -595,7 +607,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     for preset, check in convergence.items():
         _log(f"  {preset}: achromatic sigma_n at mV {config.loop_mv:g}, f/{config.f_number:g}: default grid "
              f"{check['default_pm']} pm, fine grid {check['fine_pm']} pm, condition number "
-             f"{check['condition_number']:.3g}: {'converged' if check['converged'] else 'ILL-CONDITIONED'}")
+             f"{_condition(check['condition_number'])}: {'converged' if check['converged'] else 'ILL-CONDITIONED'}")
     sweep, runs = magnitude_sweep(config, sensors, map_points)
     for preset in config.lanterns:
         presets[preset]["excluded_from_crossing"] = exclude_unconverged(sweep, preset, convergence[preset])
@@ -619,7 +631,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "pl_pixels_per_pupil": config.pl_pixels_per_pupil,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
                  "sim_pixels_per_pupil": config.zwfs_sim_pixels,
-                 "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(sensors["zwfs"].shape)},
+                 "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape)},
         "most_sensitive_f_numbers": {n: v["f_number"] for n, v in head["sensitivity_optimum"].items()},
         "lantern": {**head["checks"], "preset": first, "geometry": head["geometry"]},
         "presets": presets,

@@ -98,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{name + ' sensitivity optimum':34s} f/{opt['f_number']}: {opt['sigma_n_pm']} pm at "
                       f"mV {opt['mv']:g}")
             conv = result["convergence"][preset]
+            cond = conv["condition_number"]
             print(f"{'convergence (achromatic, mV ' + format(conv['mv'], 'g') + ')':34s} default {conv['default_pm']} "
-                  f"pm, fine {conv['fine_pm']} pm, condition number {conv['condition_number']:.3g}, "
+                  f"pm, fine {conv['fine_pm']} pm, condition number {'inf' if cond is None else f'{cond:.3g}'}, "
                   f"{'converged' if conv['converged'] else 'ILL-CONDITIONED (left out of the crossing)'}")
             for k, v in info["comparison"].items():
                 print(f"{k:34s} {v if isinstance(v, dict) or v is None else f'{v:.3f}'}")

@@ -59,12 +59,12 @@ class PhotonicLanternSensor(PupilModes):
         require(poke_amplitude > 0, f"poke_amplitude must be > 0 m rms, got {poke_amplitude}")
         require(flux in FLUX_MODES, f"flux must be one of {', '.join(FLUX_MODES)}; got {flux!r}")
         if isinstance(geometry, str):  # a preset name
-            geometry, preset = lantern_geometry(geometry), geometry
+            preset, geometry = geometry, lantern_geometry(geometry)
         elif preset is None:
             preset = PAPER_LITERAL if geometry == preset_geometry(PAPER_LITERAL) else "custom"
         self.name = name
         self.flux = flux
-        self.preset = preset
+        self.preset: str = preset
         self.wavelengths = tuple(check_wavelength(float(w)) for w in np.atleast_1d(wavelengths))
         require(len(self.wavelengths) >= 1, "at least one wavelength is needed")
         self.geometry = geometry
