@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -334,3 +335,22 @@ def test_analyze_reports_the_global_piston_in_json_and_text(tmp_path, capsys):
     assert cli_main(["analyze", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "global piston (left out above" in text and "with the global piston" in text
+
+
+def test_tip_tilt_focus_loop_on_its_own_frames(tmp_path):
+    """pl_ttf: /telescope/ngs_residual vs the disturbance's tip/tilt/focus averaged over each PL frame."""
+    rng = np.random.default_rng(23)
+    n, ratio = 2000, int(BASE / PL)
+    dist = rng.standard_normal((n, N_SEG + 3)) * 50e-12
+    ngs = 0.5 * dist[:, N_SEG:].reshape(-1, ratio, 3).mean(axis=1)
+    path = tmp_path / "ttf"
+    write_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
+                     "/telescope/residual": (W + "ModalCoefficients", BASE, dist * 0.1),
+                     "/telescope/ngs_residual": (W + "ModalCoefficients", PL, ngs)}, SCENARIO)
+    a = analyse(bag_io.read_bag(path))
+    lp = a.loops["pl_ttf"]
+    assert lp.rate_hz == PL and lp.n_frames == n // ratio and lp.global_piston is None
+    assert lp.closed_wfe / lp.open_wfe == pytest.approx(0.5, rel=1e-9)
+    assert lp.open_wfe == pytest.approx(rms_per_mode(dist[:, N_SEG:].reshape(-1, ratio, 3).mean(axis=1)), rel=0.05)
+    no_hbdm = replace(bag_io.read_bag(path), scenario={**SCENARIO, "hbdm": False})
+    assert "pl_ttf" not in analyse(no_hbdm).loops

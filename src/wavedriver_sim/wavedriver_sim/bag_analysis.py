@@ -7,7 +7,10 @@ Per loop, closed vs open loop:
 - ``hbdm`` (``science`` when the scenario has no HBDM loop): /telescope/residual vs
   /telescope/disturbance, at the base frame rate;
 - ``m1_metrology``: /telescope/m1_error vs the segment-mode part of /telescope/disturbance
-  averaged over each M1 frame, at the M1 rate.
+  averaged over each M1 frame, at the M1 rate;
+- ``pl_ttf`` (with an HBDM loop): the HBDM's tip/tilt/focus loop on its own frames,
+  /telescope/ngs_residual (the residual averaged over each PL exposure) vs the tip/tilt/focus part
+  of /telescope/disturbance averaged alike, at the PL rate.
 Vectors are [segment modes (n_segment_modes) | Zernike tip, tilt, focus]; each loop is
 analysed over all its modes and per group ("segment", "ttf").
 
@@ -60,7 +63,8 @@ LGS_WFS = _topic("lgs_wfs/measurement")
 PL_WFS = _topic("pl_wfs/measurement")
 M1_METROLOGY = _topic("m1/measurement")
 HBDM_COMMAND = _topic("hbdm/command")
-TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY)  # what analyse() reads
+NGS_RESIDUAL = _topic("telescope/ngs_residual")
+TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY, NGS_RESIDUAL)  # what analyse() reads
 
 
 def bag_namespace(topics) -> str:
@@ -383,34 +387,22 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
 
     m1_rate = _rate(sc, "m1_rate_hz", s.get(M1_ERROR), notes)
     if M1_ERROR in s and DISTURBANCE in s and m1_rate and base_rate:
-        ratio = base_rate / m1_rate
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            notes.append(f"loop m1_metrology not analysed: base rate {base_rate:g} Hz is not a multiple of "
-                         f"the M1 rate {m1_rate:g} Hz")
-        else:
-            ratio = int(round(ratio))
-            err, dist = s[M1_ERROR], s[DISTURBANCE]
-            n_m1 = err.n_modes
-            # M1 frame k averages base frames k*ratio .. (k+1)*ratio - 1 (only complete ones are used)
-            # align on whole M1 frames: base frame f belongs to M1 frame f // ratio
-            first = -(-int(dist.frame[0]) // ratio) * ratio if dist.n_frames else 0
-            rows = dist.frame >= first
-            if not np.array_equal(dist.frame[rows], np.arange(first, first + rows.sum())):
-                notes.append(f"{DISTURBANCE} frames are not consecutive; the M1 open loop is approximate")
-            open_m1 = block_average(dist.values[rows, :n_m1], ratio)
-            m1_index = err.frame - first // ratio
-            sel = (m1_index >= 0) & (m1_index < open_m1.shape[0])
-            k = m1_index[sel]
-            try:
-                loop = compare_loop("m1_metrology", err.values[sel], open_m1[k], 1.0 / m1_rate,
-                                    mode_groups(n_m1, n_seg), closed_topic=M1_ERROR,
-                                    open_topic=f"{DISTURBANCE} (segment modes, mean over {ratio} frames)",
-                                    t0=float(err.frame[sel][0]) / m1_rate if k.size else 0.0,
-                                    n_segment_modes=_piston_modes(n_seg, n_m1, notes, "m1_metrology"))
-            except InputError as exc:
-                notes.append(f"loop m1_metrology not analysed: {exc}")
-            else:
-                loops["m1_metrology"] = loop
+        n_m1 = s[M1_ERROR].n_modes
+        slow = _slow_loop("m1_metrology", s[M1_ERROR], s[DISTURBANCE], slice(0, n_m1), base_rate, m1_rate,
+                          "segment modes", mode_groups(n_m1, n_seg), _piston_modes(n_seg, n_m1, notes, "m1_metrology"),
+                          notes)
+        if slow is not None:
+            loops["m1_metrology"] = slow
+
+    pl_rate = _rate(sc, "pl_rate_hz", s.get(NGS_RESIDUAL), notes)
+    if hbdm_on and NGS_RESIDUAL in s and DISTURBANCE in s and pl_rate and base_rate and n_seg:
+        n_ttf = s[NGS_RESIDUAL].n_modes
+        slow = _slow_loop("pl_ttf", s[NGS_RESIDUAL], s[DISTURBANCE], slice(n_seg, n_seg + n_ttf), base_rate, pl_rate,
+                          "tip/tilt/focus", {"all": slice(0, n_ttf), "ttf": slice(0, n_ttf)}, None, notes)
+        if slow is not None:
+            slow.notes.append("the HBDM's tip/tilt/focus loop on its own frames: the residual averaged over each "
+                              "PL exposure vs the disturbance averaged alike")
+            loops["pl_ttf"] = slow
 
     for topic, key in ((LGS_WFS, "base_rate_hz"), (PL_WFS, "pl_rate_hz"), (M1_METROLOGY, "m1_rate_hz")):
         if topic not in s:
@@ -429,6 +421,8 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
             continue
         sensors["m1_metrology" if topic == M1_METROLOGY else topic.split("/")[1]] = result
 
+    if "pl_ttf" in loops and "pl_wfs" in sensors:
+        _take_sigma(loops["pl_ttf"], sensors["pl_wfs"], PL_WFS, ("ttf",))
     m1, metrology = loops.get("m1_metrology"), sensors.get("m1_metrology")
     if m1 is not None:
         if metrology is not None:
@@ -446,6 +440,37 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
     return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes)
+
+
+def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice, base_rate: float, rate: float,
+               what: str, groups: dict[str, slice], n_segment_modes: int | None,
+               notes: list[str]) -> LoopResult | None:
+    """A loop slower than the base rate: its error stream vs the disturbance's ``columns`` averaged over its frames.
+
+    Frame k of the loop averages base frames k*ratio .. (k+1)*ratio - 1 (only complete ones are used).
+    None (noted) when the rates do not divide or the series is too short.
+    """
+    ratio_f = base_rate / rate
+    if abs(ratio_f - round(ratio_f)) > 1e-9 or round(ratio_f) < 1:
+        notes.append(f"loop {name} not analysed: base rate {base_rate:g} Hz is not a multiple of its rate {rate:g} Hz")
+        return None
+    ratio = int(round(ratio_f))
+    # align on whole loop frames: base frame f belongs to loop frame f // ratio
+    first = -(-int(dist.frame[0]) // ratio) * ratio if dist.n_frames else 0
+    rows = dist.frame >= first
+    if not np.array_equal(dist.frame[rows], np.arange(first, first + rows.sum())):
+        notes.append(f"{DISTURBANCE} frames are not consecutive; the {name} open loop is approximate")
+    open_blocks = block_average(dist.values[rows, columns], ratio)
+    index = closed.frame - first // ratio
+    sel = (index >= 0) & (index < open_blocks.shape[0])
+    k = index[sel]
+    try:
+        return compare_loop(name, closed.values[sel], open_blocks[k], 1.0 / rate, groups, closed_topic=closed.topic,
+                            open_topic=f"{DISTURBANCE} ({what}, mean over {ratio} frames)",
+                            t0=float(closed.frame[sel][0]) / rate if k.size else 0.0, n_segment_modes=n_segment_modes)
+    except InputError as exc:
+        notes.append(f"loop {name} not analysed: {exc}")
+        return None
 
 
 def _take_sigma(loop: LoopResult, sensor: SensorResult, topic: str, groups, whole_loop: bool = True) -> None:
