@@ -16,7 +16,8 @@ PL_QUICK = ["--frames", "1000", "--coarse"]
 
 
 def _lgs_commands(out: Path, quick: bool) -> list[list[str]]:
-    return [["trade", "lgs-wfs", "--out", str(out), "--serial", *(LGS_QUICK if quick else [])]]
+    return [["trade", "lgs-wfs", "--out", str(out), "--serial", "--photometry", "paper-1d",
+             *(LGS_QUICK if quick else [])]]
 
 
 def _crossing(case: dict[str, Any]) -> float | None:
@@ -26,14 +27,15 @@ def _crossing(case: dict[str, Any]) -> float | None:
 def _lgs_rows(run: StudyRun) -> list[Row]:
     doc = run.file_json("trade_lgs_wfs.json")
     cmd = run.command_text()
-    sweep = doc["magnitude_sweep"]
+    sweep = {key: case["curves"]["first-principles"] for key, case in doc["magnitude_sweep"].items()}
+    paper_1d = {key: case["curves"]["paper-1d"] for key, case in doc["magnitude_sweep"].items()}
     eac1 = {key.split("/")[0]: _crossing(case) for key, case in sweep.items() if key.endswith("/eac1")}
     ranked = sorted((k for k in eac1 if eac1[k] is not None), key=lambda k: -eac1[k])  # type: ignore[operator]
     ranking = " > ".join(f"{k.upper()} ({eac1[k]:+.1f})" for k in ranked)
     zwfs = sweep["zwfs/eac1"]
     zwfs_mv = _crossing(zwfs)
     eac3_mv = _crossing(sweep["zwfs/eac3"])
-    low = doc["low_order_check"]
+    low = doc["low_order_check"]["by_photometry"]["first-principles"]
     return [
         Row("lgs-wfs-ranking", "most sensitive LGS WFS on the 111 EAC1 segment modes (mV reaching sigma_10)",
             "ZWFS most sensitive", f"{ranking}", "",
@@ -45,7 +47,11 @@ def _lgs_rows(run: StudyRun) -> list[Row]:
             f"already reaches sigma_10 at mV {_ideal_crossing(zwfs):+.1f}" if _ideal_crossing(zwfs) is not None
             else "first-principles photon count and full-pupil-normalised modes",
             cmd, paper_text="<~ -3", tolerance=absolute(1.0),
-            details={"mv_at_sigma10_total": zwfs.get("mv_at_sigma10_total")}),
+            ours_paper_convention=_crossing(paper_1d["zwfs/eac1"]),
+            convention="paper-1d photometry: photons per frame from the 1D model's 8 pm^2/Hz at mV -3",
+            details={"mv_at_sigma10_total": zwfs.get("mv_at_sigma10_total"),
+                     "mv_at_sigma10_segment_normalised": zwfs.get("mv_at_sigma10_segment_normalised"),
+                     "ratio_to_ideal_median": zwfs.get("ratio_to_ideal_median")}),
         Row("eac1-vs-eac3", "EAC1 minus EAC3 (ZWFS): mV reaching sigma_10", 0.0,
             None if zwfs_mv is None or eac3_mv is None else zwfs_mv - eac3_mv, "mag",
             "hexagonal (111 modes) against keystone (102 modes) segments; the paper calls the difference negligible",
