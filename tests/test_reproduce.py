@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from wavedriver_control.reproduce_studies import largest_f0_for_ts
+from wavedriver_control.reproduce_studies import studies as control_studies
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.reproduce import (
     Row,
@@ -23,7 +24,6 @@ from wavedriver_sim.reproduce import (
     select,
 )
 from wavedriver_sim.reproduce_cli import plot_ratios, report_markdown
-from wavedriver_sim.reproduce_studies import studies as graph_studies
 
 # The row ids issue 15 asks for, in its table's order.
 ISSUE_ROWS = (
@@ -151,14 +151,15 @@ def test_cli_bad_input(tmp_path):
 
 def test_graph_m1_only_row_from_a_real_run(tmp_path, ros_env, monkeypatch):
     """The graph study's commands (shortened to 20 s) against the rows code: the analysis JSON contract."""
-    study = next(s for s in graph_studies() if s.name == "graph-m1-only")
+    study = next(s for s in control_studies() if s.name == "graph-m1-only")
     commands = study.commands(tmp_path, True)
-    launch = commands[0]
-    launch[launch.index("--duration") + 1] = "20"
+    for launch in (commands[0], commands[2]):
+        launch[launch.index("--duration") + 1] = "20"
     for key, value in ros_env.items():
         monkeypatch.setenv(key, value)
     stdouts = tuple(run_command(c, tmp_path / "log.txt") for c in commands)
     (row,) = study.rows(StudyRun(tmp_path, True, tuple(tuple(c) for c in commands), stdouts))
     assert row.id == "graph-m1-only" and row.verdict in ("agrees", "differs")
     assert 20.0 < row.ours < row.details["open_loop_wfe_pm"]  # the loop corrects, bandwidth error remains
-    assert Path(tmp_path / "bag" / "metadata.yaml").exists()
+    assert row.ours_paper_convention is not None and row.ours_paper_convention != row.ours  # another gain pair
+    assert "m1_metrology_loop.gain=" in row.command and Path(tmp_path / "bag" / "metadata.yaml").exists()

@@ -40,8 +40,5 @@ setup(
             "play = wavedriver_sim.play_cli",
             "reproduce = wavedriver_sim.reproduce_cli",
         ],
-        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
-            "graph = wavedriver_sim.reproduce_studies:studies",
-        ],
     },
 )

@@ -1,4 +1,5 @@
-"""This package's rows of ``wavedriver reproduce``: the 1D budget, the requirement limits, the controllers, the FPGA.
+"""This package's rows of ``wavedriver reproduce``: the 1D budget, the requirement limits, the controllers, the FPGA,
+and the node graph's loops against the 1D model.
 
 Declared under the entry-point group ``wavedriver.reproduce``; see :mod:`wavedriver_sim.reproduce`.
 """
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wavedriver_control.budget import BudgetParams, discrete_stability, optimize
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.reproduce import Row, Study, StudyRun, number, relative
 
@@ -17,6 +19,8 @@ PAPER_MIN_RATE_HZ = 137.0        # same figure: the slowest loop reaching sigma_
 PAPER_F0_1HZ_TS_MS = 20.0        # "sigma_10 ... for Ts <~ 20 ms" at f0 = 1 Hz
 PAPER_TS_0P1_F0_HZ = 0.25        # "f0 < 0.25 Hz" reaches sigma_10 with Ts = 0.1 s
 CONTROLLER_SPREAD_MAX = 1.2      # "perform the same": worst / best residual at most this
+GRAPH_QUICK_DURATION_S = 120.0
+HBDM_RATE_HZ = 100.0             # the default scenario's HBDM rate, where the 1D reference is computed
 F0_GRID = ("--f0-min", "0.01", "--f0-max", "10", "--n-f0", "31")  # 10 per decade: f0 = 1 Hz is a grid point
 
 
@@ -113,6 +117,70 @@ def _controllers_rows(run: StudyRun) -> list[Row]:
     return rows
 
 
+def _m1_commands(out: Path, quick: bool) -> list[list[str]]:
+    """The M1 loop alone with its node default, then with the paper's grid-rule pair at the budget's defaults."""
+    gain, leak = _paper_m1_pair()
+    duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
+    paper_pair = ["--set", f"m1_metrology_loop.gain={gain:.4f}", "--set", f"m1_metrology_loop.leak={leak:.4f}"]
+    return [["launch", "m1_only", "--composed", "--bag", str(out / "bag"), *duration],
+            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["launch", "m1_only", "--composed", "--bag", str(out / "bag_paper_pair"), *duration, *paper_pair],
+            ["analyze", str(out / "bag_paper_pair"), "--json", "--no-plots"]]
+
+
+def _paper_m1_pair() -> tuple[float, float]:
+    """(gain, leak) of the paper's GUI at its defaults (the budget's grid rule, Ts = 0.1 s)."""
+    grid = optimize(BudgetParams(), "grid")
+    return float(grid.gain), float(grid.leak)
+
+
+def _m1_rows(run: StudyRun) -> list[Row]:
+    ours, paper_pair = (_segment(run.stdout_json(i), "m1_metrology") for i in (1, 3))
+    gain, leak = _paper_m1_pair()
+    margin = discrete_stability(BudgetParams().ts, BudgetParams().tau, gain, leak).gain_margin
+    return [Row(
+        "graph-m1-only", "M1 laser-metrology loop alone at 10 Hz in the node graph: segment-mode residual",
+        PAPER_DEFAULT_WFE_PM, number(ours["closed_loop_wfe_pm"]), "pm",
+        f"the node's default gain/leak is the 1D optimum exact on the loop's frames with the budget's stability "
+        f"margins; the paper's grid-rule pair (gain {gain:.3f}, leak {leak:.3f}) has an exact gain margin of "
+        f"{margin:.2f}; open loop "
+        f"{ours['open_loop_wfe_pm']:.1f} pm",
+        run.command_text(None), paper_text="64 pm (1D model)", tolerance=relative(0.1),
+        ours_paper_convention=number(paper_pair["closed_loop_wfe_pm"]),
+        convention="the graph with the paper's grid-rule gain and leak",
+        details={"open_loop_wfe_pm": ours["open_loop_wfe_pm"]})]
+
+
+def _hbdm_commands(out: Path, quick: bool) -> list[list[str]]:
+    duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
+    return [["launch", "default", "--composed", "--bag", str(out / "bag"), *duration],
+            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["budget", "--json", "--ts", f"{1.0 / HBDM_RATE_HZ:g}", "--mv", "-15", "--optimizer", "refine"]]
+
+
+def _segment(analysis: dict, loop: str) -> dict:
+    return analysis["loops"][loop]["groups"]["segment"]
+
+
+def _hbdm_rows(run: StudyRun) -> list[Row]:
+    doc, budget = run.stdout_json(1), run.stdout_json(2)
+    rate = doc["scenario"]["hbdm_rate_hz"]
+    if rate != HBDM_RATE_HZ:
+        raise RuntimeError(f"the default scenario's HBDM runs at {rate:g} Hz, the 1D reference at {HBDM_RATE_HZ:g} Hz")
+    seg = _segment(doc, "hbdm")
+    ours = number(seg["closed_loop_wfe_pm"])
+    verdict = "misses" if ours is not None and ours > SIGMA_10_PM else "meets"
+    return [Row(
+        "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz after the 10 Hz M1 loop: segment-mode residual "
+        f"without the global piston", number(budget["output_wfe_pm"]), ours, "pm",
+        f"reference: the paper's 1D model at {rate:g} Hz (exact discrete optimum, bright LGS); the graph {verdict} "
+        f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the M1 loop in "
+        f"series and the LGS WFS noise; with the global piston {seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
+        run.command_text(None), paper_text=f"{budget['output_wfe_pm']:.1f} pm (1D model at {rate:g} Hz)",
+        tolerance=relative(0.15),
+        details={"open_loop_wfe_pm": seg["open_loop_wfe_pm"], "duration_s": doc["scenario"]["duration_s"]})]
+
+
 def studies() -> list[Study]:
     """The studies of this package, for ``wavedriver reproduce``."""
     return [
@@ -122,4 +190,8 @@ def studies() -> list[Study]:
         Study("controllers", ("controllers-m1", "fpga-cycles"), _controllers_commands, _controllers_rows,
               quick_note="6,000 frames (full: 12,000) and the supervised NN only (full: supervised and DDPG)",
               weight=2.0, section=40),
+        Study("graph-m1-only", ("graph-m1-only",), _m1_commands, _m1_rows, weight=1.0, section=50,
+              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated per run (full: the scenario's 600 s)"),
+        Study("graph-hbdm", ("graph-hbdm",), _hbdm_commands, _hbdm_rows, weight=3.0, section=51,
+              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated (full: the scenario's 600 s)"),
     ]
