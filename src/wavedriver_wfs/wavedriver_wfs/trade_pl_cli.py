@@ -95,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
             thr = info["throughput_optimum"]
             print(f"{'throughput optimum':34s} f/{thr['f_number']:g}: {thr['port_throughput_mean']:.3f}")
             for name, opt in info["sensitivity_optimum"].items():
-                print(f"{name + ' sensitivity optimum':34s} f/{opt['f_number']}: {opt['sigma_n_pm']} pm at "
-                      f"mV {opt['mv']:g}")
+                best = ("no scanned f-number senses all modes" if opt["f_number"] is None else
+                        f"f/{opt['f_number']:g}: {opt['sigma_n_pm']:.3f} pm at mV {opt['mv']:g}")
+                print(f"{name + ' sensitivity optimum':34s} {best}")
             conv = result["convergence"][preset]
             cond = conv["condition_number"]
             print(f"{'convergence (achromatic, mV ' + format(conv['mv'], 'g') + ')':34s} default {conv['default_pm']} "
