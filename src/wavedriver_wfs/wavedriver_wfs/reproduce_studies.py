@@ -13,6 +13,7 @@ PAPER_LGS_SIGMA10_MV = -3.0   # "a LGS (mV <~ -3) is needed to reach sigma_10" (
 PAPER_LOW_ORDER_PM = 25.0     # low-order ZWFS, 15 Zernikes, mV 3
 LGS_QUICK = ["--frames", "1000", "--seeds", "5"]
 PL_QUICK = ["--frames", "1000", "--coarse"]
+PL_PRESET = "paper-literal"  # the rows' first-principles geometry; the few-mode preset is in the details
 
 
 def _lgs_commands(out: Path, quick: bool) -> list[list[str]]:
@@ -71,44 +72,72 @@ def _ideal_crossing(case: dict[str, Any]) -> float | None:
 
 
 def _pl_commands(out: Path, quick: bool) -> list[list[str]]:
-    return [["trade", "pl", "--out", str(out), "--serial", *(PL_QUICK if quick else [])]]
+    """Both lantern presets with the port loss kept, then the literal geometry with the paper's incident flux."""
+    extra = PL_QUICK if quick else []
+    return [["trade", "pl", "--out", str(out / "detected"), "--serial", *extra],
+            ["trade", "pl", "--out", str(out / "incident"), "--serial", "--flux", "incident",
+             "--lantern", PL_PRESET, *extra]]
 
 
 def _pl_rows(run: StudyRun) -> list[Row]:
     from wavedriver_wfs.trade_pl import PAPER as PAPER_PL  # hcipy and the lantern: only where the rows are made
 
-    doc = run.file_json("trade_pl.json")
+    doc, incident_doc = run.file_json("detected/trade_pl.json"), run.file_json("incident/trade_pl.json")
     cmd = run.command_text()
-    comp = doc["comparison"]
-    loop = doc["loop_rate"]
+    literal = doc["presets"][PL_PRESET]
+    comp, inc = literal["comparison"], incident_doc["presets"][PL_PRESET]["comparison"]
+    few = doc["presets"].get("few-mode", {}).get("comparison", {})
+    loop, inc_loop = literal["loop_rate"], incident_doc["presets"][PL_PRESET]["loop_rate"]
+    conv = doc["convergence"][PL_PRESET]
     f = doc["f_number"]
+    where = f"the table's geometry read literally ({literal['multimode_diameter_um']:.2f} um multimode end), f/{f:g}"
+    flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
+    conditioned = ("converged" if conv["converged"] else
+                   f"ill-conditioned: {_fmt(conv['default_pm'])} pm on the default BPM grid, "
+                   f"{_fmt(conv['fine_pm'])} pm on the fine one, condition number {_fmt(conv['condition_number'])}")
+    few_text = (f"; few-mode lantern (5.1 um end): {_fmt(few.get('pl-dispersed_mv_at_sigma10'))}" if few else "")
     return [
-        Row("pl-dispersed-sigma10-mv", f"mV where the dispersed PL reaches sigma_10 on tip/tilt/focus (f/{f:g})",
+        Row("pl-dispersed-sigma10-mv", "mV where the dispersed PL reaches sigma_10 on tip/tilt/focus",
             PAPER_PL["dispersed_mv_at_sigma10"], number(comp["pl-dispersed_mv_at_sigma10"]), "mag",
-            "literal lantern geometry, port loss kept", cmd, tolerance=absolute(0.5)),
+            f"{where}, port loss kept{few_text}", cmd, tolerance=absolute(0.5),
+            ours_paper_convention=number(inc["pl-dispersed_mv_at_sigma10"]), convention=flux,
+            details={"few-mode": few.get("pl-dispersed_mv_at_sigma10"),
+                     "at_sensitivity_optimum": {k: v for k, v in comp.items() if k.startswith("pl-dispersed@")}}),
         Row("zwfs-3px-sigma10-mv", "mV where the 3 px achromatic ZWFS reaches sigma_10 on tip/tilt/focus",
             PAPER_PL["zwfs_mv_at_sigma10"], number(comp["zwfs_mv_at_sigma10"]), "mag",
-            "3 detector pixels across the pupil, 545 nm", cmd, tolerance=absolute(0.5)),
-        Row("pl-zwfs-mv3", "sigma_n at mV 3: dispersed PL (3 px ZWFS in the reason)",
+            "3 detector pixels across the pupil (a 48 px simulation binned), 545 nm", cmd, tolerance=absolute(0.5)),
+        Row("pl-zwfs-mv3", "sigma_n per mode at mV 3: dispersed PL (the 3 px ZWFS in the reason)",
             PAPER_PL["pl_sigma_n_mv3_pm"], number(comp["pl-dispersed_sigma_n_mv3_pm"]), "pm",
-            f"ZWFS: ours {comp['zwfs_sigma_n_mv3_pm']:.1f} pm, paper ~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g} pm", cmd,
+            f"{where}, port loss kept; ZWFS ours {_fmt(comp['zwfs_sigma_n_mv3_pm'])} pm, paper "
+            f"~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g} pm", cmd,
             paper_text=f"<~ {PAPER_PL['pl_sigma_n_mv3_pm']:g} pm (ZWFS ~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g})",
-            tolerance=relative(0.25), details={"zwfs_pm": comp["zwfs_sigma_n_mv3_pm"]}),
-        Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n on tip/tilt/focus integrated to 5 Hz",
+            tolerance=relative(0.25), ours_paper_convention=number(inc["pl-dispersed_sigma_n_mv3_pm"]),
+            convention=flux, details={"zwfs_pm": comp["zwfs_sigma_n_mv3_pm"]}),
+        Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n per mode on tip/tilt/focus integrated to 5 Hz",
             PAPER_PL["achromatic_sigma_n_mv9_pm"], number(comp["pl-achromatic_sigma_n_mv9_pm"]), "pm",
-            "literal lantern geometry, port loss kept", cmd, tolerance=relative(0.25)),
-        Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: band where noise reaches sigma_10",
+            f"{where}; {conditioned}", cmd, tolerance=relative(0.25),
+            ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
+            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm")}),
+        Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: the band where the noise reaches sigma_10",
             PAPER_PL["loop_f10_hz"], number(loop["f_integrated_noise_reaches_sigma10_hz"]), "Hz",
-            f"frame rate {loop['max_frame_rate_hz']:.3g} Hz, 0 dB bandwidth {loop['max_0dB_bandwidth_hz']:.3g} Hz "
-            f"(paper {PAPER_PL['loop_frame_rate_hz']:g} / {PAPER_PL['loop_bandwidth_hz']:g} Hz); they follow from "
-            f"the mV 9 sigma_n", cmd,
+            f"frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth {_fmt(loop['max_0dB_bandwidth_hz'])} Hz "
+            f"(paper {PAPER_PL['loop_frame_rate_hz']:g} / {PAPER_PL['loop_bandwidth_hz']:g} Hz): they follow from the "
+            f"mV 9 sigma_n above ({'converged' if conv['converged'] else 'ill-conditioned'})", cmd,
             paper_text=f"{PAPER_PL['loop_f10_hz']:g} / {PAPER_PL['loop_frame_rate_hz']:g} / "
                        f"{PAPER_PL['loop_bandwidth_hz']:g} Hz",
-            tolerance=relative(0.25)),
-        Row("pl-nonlinearity", "noiseless reconstruction error of the achromatic PL over the open-loop series",
-            PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-achromatic"]), "pm",
-            "set by the simulation's resolution, as the paper says", cmd, tolerance=relative(0.5)),
+            tolerance=relative(0.25),
+            ours_paper_convention=number(inc_loop["f_integrated_noise_reaches_sigma10_hz"]), convention=flux),
+        Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
+            PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
+            f"set by the simulation's resolution, as the paper says; the achromatic PL gives "
+            f"{_fmt(comp['nonlinearity_rmse_pm'].get('pl-achromatic'))} pm ({conditioned.split(':')[0]})", cmd,
+            tolerance=relative(0.5), details={"by_sensor": comp["nonlinearity_rmse_pm"]}),
     ]
+
+
+def _fmt(value: Any) -> str:
+    x = number(value)
+    return "n/a" if x is None else f"{x:.3g}"
 
 
 def studies() -> list[Study]:
@@ -119,6 +148,6 @@ def studies() -> list[Study]:
               weight=5.0, section=20),
         Study("trade-pl", ("pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9",
                            "pl-loop-rate-limits", "pl-nonlinearity"),
-              _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse BPM grid (1 um pixels)",
+              _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse BPM grids (1 um pixels)",
               weight=4.0, section=30),
     ]
