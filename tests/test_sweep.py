@@ -196,7 +196,7 @@ def _without_timings(obj):
 
 
 TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "8", "--mv-step", "8",
-                 "--f-numbers", "5,6"]
+                 "--f-numbers", "5,6", "--coarse", "--lantern", "few-mode"]
 
 
 @pytest.mark.parametrize("study", [TRADE_TINY, TRADE_PL_TINY], ids=["lgs-wfs", "pl"])
