@@ -78,7 +78,7 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
     for r in rows:
         paper = r.paper_text or _fmt(r.paper, r.unit)
         tol = r.tolerance.describe(r.unit) if r.tolerance else "–"
-        reason = r.reason + (f" ({r.convention})" if r.convention else "")
+        reason = r.reason + (f". Paper's convention: {r.convention}" if r.convention else "")
         if r.error:
             reason = f"failed: {r.error.splitlines()[0]}"
         lines.append("| " + " | ".join(_cell(c) for c in (
@@ -124,7 +124,7 @@ def plot_ratios(rows: Sequence[Row], path: Path) -> None:
                 conv = (r.ours_paper_convention / r.paper if r.ratio is not None
                         else r.ours_paper_convention - r.paper)
                 if conv > 0 or r.ratio is None:
-                    ax.plot(conv, i, "D", mfc="none", color=colours[r.verdict])
+                    ax.plot(conv, i, "D", mfc="none", color=colours[r.verdict_paper_convention or "failed"])
         ax.axvline(ref, color="k", lw=0.8)
         ax.set_yticks(range(len(picked)), [r.id for r in picked])
         ax.invert_yaxis()
