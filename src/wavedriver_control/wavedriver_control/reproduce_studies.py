@@ -131,6 +131,8 @@ def _m1_commands(out: Path, quick: bool) -> list[list[str]]:
 def _paper_m1_pair() -> tuple[float, float]:
     """(gain, leak) of the paper's GUI at its defaults (the budget's grid rule, Ts = 0.1 s)."""
     grid = optimize(BudgetParams(), "grid")
+    if grid.gain is None or grid.leak is None:
+        raise RuntimeError(f"the 1D budget finds no stable pair at its defaults: {grid.message}")
     return float(grid.gain), float(grid.leak)
 
 
@@ -172,7 +174,7 @@ def _hbdm_rows(run: StudyRun) -> list[Row]:
     verdict = "misses" if ours is not None and ours > SIGMA_10_PM else "meets"
     return [Row(
         "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz after the 10 Hz M1 loop: segment-mode residual "
-        f"without the global piston", number(budget["output_wfe_pm"]), ours, "pm",
+        f"without the global piston", float(budget["output_wfe_pm"]), ours, "pm",
         f"reference: the paper's 1D model at {rate:g} Hz (exact discrete optimum, bright LGS); the graph {verdict} "
         f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the M1 loop in "
         f"series and the LGS WFS noise; with the global piston {seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
