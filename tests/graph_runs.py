@@ -21,9 +21,9 @@ def launch(env, bag: Path, *args: str, timeout: float = 300) -> subprocess.Compl
                           timeout=timeout, cwd=REPO)
 
 
-def start(env, bag: Path, *args: str) -> subprocess.Popen:
+def start(env, bag: Path, *args: str, preexec_fn=None) -> subprocess.Popen:
     return subprocess.Popen([*LAUNCH, *args, "--bag", str(bag)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+                            stderr=subprocess.PIPE, text=True, cwd=REPO, preexec_fn=preexec_fn)
 
 
 def band_rms(values: np.ndarray, rate_hz: float) -> float:

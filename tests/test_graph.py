@@ -146,7 +146,10 @@ def test_killed_node_stops_the_run_naming_it_and_keeps_a_readable_bag(tmp_path, 
 
 
 def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
-    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000")
+    # started ignoring SIGINT, as a background job of a non-interactive shell (CI) is: the launcher
+    # still stops on an explicit SIGINT, and so do its nodes
+    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000",
+                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -232,6 +233,15 @@ def _die_with_launcher() -> None:
     ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
+_STOP_REQUESTED = threading.Event()
+
+
+def _stop_requested(signum: int, frame: object) -> None:
+    """SIGINT / SIGTERM: KeyboardInterrupt now, and again at the next poll if something swallowed it."""
+    _STOP_REQUESTED.set()
+    raise KeyboardInterrupt
+
+
 class Supervisor:
     """Start node processes, watch them, stop them in order."""
 
@@ -250,7 +260,10 @@ class Supervisor:
                                                 start_new_session=True, preexec_fn=_die_with_launcher)
 
     def poll(self) -> None:
-        """NodeDied naming the first process that exited while the graph still needs it."""
+        """NodeDied naming the first process that exited while the graph still needs it; KeyboardInterrupt
+        if a stop was requested (an interrupt raised inside an rclpy callback can be lost)."""
+        if _STOP_REQUESTED.is_set():
+            raise KeyboardInterrupt
         if self.expect_exit:
             return
         for name, proc in self.procs.items():
@@ -372,7 +385,10 @@ def run(args: argparse.Namespace) -> int:
           f"{', '.join(plan.ros_names[n] for n in plan.nodes)}{' (composed)' if plan.composed else ''}; "
           f"logs in {run_dir}", file=sys.stderr)
     sup = Supervisor(run_dir, domain_id)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    # SIGINT even when started ignoring it (a background job of a non-interactive shell): the node
+    # processes then start with the default disposition, so they too stop on the launcher's SIGINT
+    signal.signal(signal.SIGTERM, _stop_requested)
+    signal.signal(signal.SIGINT, _stop_requested)
     ros_args = ["--ros-args", "--params-file", str(params_file), *plan.ros_args()]
     t0 = time.monotonic()
     if plan.composed:
