@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
     context = rclpy.Context()
     rclpy.init(context=context)
-    server = None
+    server = node = None
     try:
         node = rclpy.create_node("wavedriver_play", context=context)
         clock_pub = node.create_publisher(
@@ -136,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if server is not None:
             server.stop()
+        if node is not None:
+            node.destroy_node()  # before shutdown, not left to interpreter exit
         rclpy.shutdown(context=context)
     summary = {"bag": str(bag.file.parent), "messages": played, "topics": len(tracks),
                "bag_span_s": (bag.end_ns - bag.start_ns) * 1e-9, "wall_s": wall, "notes": notes}
