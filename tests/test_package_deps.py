@@ -190,9 +190,6 @@ def test_installed_rclpy_has_the_events_executor():
 
 
 # Files still holding their own copy of a shared constant (their owners move them to conventions).
-KNOWN_COPIES = {"wavedriver_sim/bag_analysis.py"}
-
-
 def _value(node: ast.expr) -> float | None:
     """Numeric value of a constant expression of numbers, + - * /; None otherwise."""
     if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
@@ -213,7 +210,7 @@ def test_shared_constants_are_defined_once():
     for package in PYTHON_PACKAGES:
         for path in modules(package):
             rel = str(path.relative_to(SRC / package))
-            if rel in ("wavedriver_sim/conventions.py", *KNOWN_COPIES):
+            if rel == "wavedriver_sim/conventions.py":
                 continue
             for node in ast.parse(path.read_text()).body:
                 if isinstance(node, (ast.Assign, ast.AnnAssign)) and node.value is not None:

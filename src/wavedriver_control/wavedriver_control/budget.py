@@ -75,9 +75,10 @@ from typing import TypedDict
 
 import numpy as np
 
-from wavedriver_sim.conventions import BAND_MIN_HZ, PAPER_1D_NOISE_BETA, PAPER_1D_NOISE_MV, PAPER_1D_NOISE_PSD_PM2_HZ
+from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.disturbances import psd_shape
 from wavedriver_sim.errors import require
+from wavedriver_sim.paper_photometry import PM2_TO_M2, noise_psd_m2_hz
 
 N_FREQ = 1000
 NORM_F_MAX_HZ = 5.0             # input PSD normalised over f <= 5 Hz (Nyquist of the 10 Hz M1 loop)
@@ -142,9 +143,7 @@ def input_psd(f: np.ndarray, wfe_in_pm: float, f0: float, alpha: float) -> np.nd
 
 def noise_psd(f: np.ndarray, mv: float, beta: float) -> np.ndarray:
     """Flat measurement-noise PSD (pm^2/Hz): 0.5^2/beta^2 * 8 * 10^((mv + 3)/2.5) (Douglas et al. 2019)."""
-    level = (PAPER_1D_NOISE_BETA**2 / beta**2 * PAPER_1D_NOISE_PSD_PM2_HZ
-             * 10.0 ** ((mv - PAPER_1D_NOISE_MV) / 2.5))
-    return np.full(np.shape(f), level)
+    return np.full(np.shape(f), noise_psd_m2_hz(mv, beta) / PM2_TO_M2)
 
 
 # --------------------------------------------------------------------------- transfer functions

@@ -64,10 +64,11 @@ from wavedriver_control.budget import (
     frequencies,
     optimize,
 )
+from wavedriver_sim.conventions import PAPER_1D_NOISE_BETA, PAPER_1D_NOISE_MV, PAPER_1D_NOISE_PSD_PM2_HZ
 from wavedriver_sim.disturbances import target_psd
 from wavedriver_sim.errors import InputError, require
 
-MODEL_BETA = 0.5
+MODEL_BETA = PAPER_1D_NOISE_BETA
 OPTIMIZER = "refine"
 N_ALIASES = 100  # folded PSD: input frequencies nu + m / Ts for |m| <= N_ALIASES
 SEARCH_GAINS = np.linspace(0.005, 2.0, 400)  # the sampled optimum's search grid
@@ -114,12 +115,13 @@ def model_wfe_in_pm(design: LoopDesign) -> float:
 def model_mv(noise_pm: float, ts: float, beta: float = MODEL_BETA) -> float:
     """The magnitude at which budget.noise_psd is 2 noise_pm^2 ts pm^2/Hz (white noise of noise_pm per frame).
 
-    noise_psd = 0.5^2 / beta^2 * 8 * 10^((mv + 3) / 2.5), solved for mv.  noise_pm = 0 gives the
-    model a 1e-12 pm per frame noise (its formula has no zero).
+    noise_psd = (0.5 / beta)^2 * 8 * 10^((mv + 3) / 2.5) (paper_photometry.noise_psd_m2_hz), solved for mv.
+    noise_pm = 0 gives the model a 1e-12 pm per frame noise (its formula has no zero).
     """
     require(noise_pm >= 0 and math.isfinite(noise_pm), f"noise must be >= 0 pm per frame, got {noise_pm}")
     level = 2.0 * max(noise_pm, 1e-12) ** 2 * ts
-    return 2.5 * math.log10(level / (0.5**2 / beta**2 * 8.0)) - 3.0
+    reference = (PAPER_1D_NOISE_BETA / beta) ** 2 * PAPER_1D_NOISE_PSD_PM2_HZ
+    return 2.5 * math.log10(level / reference) + PAPER_1D_NOISE_MV
 
 
 def budget_params(design: LoopDesign) -> BudgetParams:

@@ -38,10 +38,10 @@ import numpy as np
 
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.bag_io import Bag, ModalStream
+from wavedriver_sim.conventions import SIGMA_10_M
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_sided_psd
 
-SIGMA_10_M = 10e-12  # the paper's sigma_10 requirement, m rms
 TTF_MODES = 3  # Zernike tip, tilt, focus after the segment modes
 MODES_PER_SEGMENT = 3  # piston, tip, tilt per segment, segment by segment (wavedriver_wfs.pupils.segment_basis)
 GLOBAL_PISTON_CONVENTION = (
@@ -270,15 +270,17 @@ def compare_loop(name: str, closed: np.ndarray, open_: np.ndarray, dt: float, gr
         kept_c, piston_c = split_global_piston(closed, n_segment_modes)
         kept_o, piston_o = split_global_piston(open_, n_segment_modes)
         has_piston = {g: sl.start == 0 and sl.stop >= n_segment_modes for g, sl in groups.items()}
+        piston_group = _group_result("global_piston", slice(0, 1), piston_c[:, None], piston_o[:, None], dt, band)
         res = {}
         for g, sl in groups.items():
             gr = _group_result(g, sl, kept_c, kept_o, dt, band, removed=int(has_piston[g]))
-            if has_piston[g]:
-                full = _group_result(g, sl, closed, open_, dt, band)
-                gr = replace(gr, closed_wfe_with_global_piston=full.closed_wfe,
-                             open_wfe_with_global_piston=full.open_wfe)
+            if has_piston[g]:  # an orthogonal projection: the piston's variance adds back to the group's sum
+                n = gr.n_modes + 1
+                gr = replace(gr, closed_wfe_with_global_piston=float(np.hypot(gr.closed_wfe_total,
+                                                                              piston_group.closed_wfe) / np.sqrt(n)),
+                             open_wfe_with_global_piston=float(np.hypot(gr.open_wfe_total,
+                                                                        piston_group.open_wfe) / np.sqrt(n)))
             res[g] = gr
-        piston_group = _group_result("global_piston", slice(0, 1), piston_c[:, None], piston_o[:, None], dt, band)
         dof = {g: sl.stop - sl.start - int(has_piston[g]) for g, sl in groups.items()}
     rms = lambda x: {g: np.sqrt(np.sum(x[:, sl] ** 2, axis=1) / dof[g]) for g, sl in groups.items()}  # noqa: E731
     return LoopResult(name=name, closed_topic=closed_topic, open_topic=open_topic, rate_hz=1.0 / dt, band=band,
@@ -292,9 +294,10 @@ def _piston_modes(n_seg: int | None, n_modes: int, notes: list[str], loop: str) 
     if n_seg is None or n_seg > n_modes:
         notes.append(f"loop {loop}: segment modes unknown; the global piston is not projected out")
         return None
-    if n_seg < 2 * MODES_PER_SEGMENT or n_seg % MODES_PER_SEGMENT:
-        notes.append(f"loop {loop}: {n_seg} segment modes is not {MODES_PER_SEGMENT} per segment; "
-                     "the global piston is not projected out")
+    try:
+        global_piston_direction(n_seg)
+    except InputError as exc:
+        notes.append(f"loop {loop}: {exc}")
         return None
     return n_seg
 

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim.bag_analysis import (
-    SIGMA_10_M,
     TOPICS,
     Analysis,
     analyse,
@@ -25,6 +24,7 @@ from wavedriver_sim.bag_analysis import (
     summary,
 )
 from wavedriver_sim.bag_io import open_reader, read_bag
+from wavedriver_sim.conventions import SIGMA_10_M
 
 GROUP_COLOURS = {"all": "black", "segment": "tab:blue", "ttf": "tab:orange"}
 

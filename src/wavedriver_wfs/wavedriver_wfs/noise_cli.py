@@ -15,7 +15,6 @@ from wavedriver_wfs.noise_study import (
     conventions,
     pupil_photons,
     run_noise_study,
-    segment_normalisation,
 )
 from wavedriver_wfs.pupils import DEFAULT_PIXELS_PER_PUPIL, MODE_SPECS, PUPIL_NAMES
 from wavedriver_wfs.sensor import LANTERN_NAMES, SENSOR_NAMES, make_sensor
@@ -124,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     point = run_noise_study(sensor, args.mv, config, progress=ProgressBar(f"wfs-noise {args.wfs}"))
     photons = pupil_photons(sensor, args.mv, config)
-    factors = segment_normalisation(sensor)
+    factors = point.segment_factors
     result = {"wfs": args.wfs, "pupil": args.pupil, "modes": args.modes, "n_modes": sensor.n_modes,
               "pixels_per_pupil": getattr(getattr(sensor, "pupil", None), "pixels_per_pupil", args.pixels_per_pupil),
               "mv": args.mv, "frames": args.frames, "subframes": args.subframes, "path": args.path,

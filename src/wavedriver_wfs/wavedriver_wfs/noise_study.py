@@ -80,6 +80,12 @@ class StudyConfig:
         require(self.frame_time > 0, f"frame time must be > 0 s, got {self.frame_time}")
         require(0 <= self.wfe_rms <= 1e-8, f"input WFE must be in [0, 10 nm] rms per mode, got {self.wfe_rms} m")
 
+    @property
+    def white_noise_band(self) -> float:
+        """Band factor of white frame-to-frame noise: a per-frame variance times this is its integral over
+        [f_min, Nyquist] (one-sided PSD 2 var Ts), s * Hz = 1."""
+        return 2.0 * self.frame_time * (0.5 / self.frame_time - self.f_min)
+
 
 @dataclass
 class NoiselessRun:
@@ -88,6 +94,7 @@ class NoiselessRun:
     config: StudyConfig
     truth: np.ndarray  # (n_frames, n_modes) subframe-averaged input coefficients, m
     images: np.ndarray  # (n_frames, n_pixels) float32, fraction of pupil photons per pixel
+    segment_factors: np.ndarray | None = None  # the sensor's segment_normalisation
 
 
 @dataclass
@@ -211,6 +218,7 @@ def simulate_noiseless(sensor: WavefrontSensor, config: StudyConfig = StudyConfi
                        progress: Progress | None = None) -> NoiselessRun:
     """Disturbance series and noiseless frame images for ``config`` (optical or linear path)."""
     rng = np.random.default_rng([config.seed, 0])
+    factors = segment_normalisation(sensor)
     dt = config.frame_time / config.subframes
     series = generate_modal_series(sensor.n_modes, config.frames * config.subframes, dt, config.wfe_rms,
                                    config.f0, config.alpha, rng=rng)
@@ -221,7 +229,7 @@ def simulate_noiseless(sensor: WavefrontSensor, config: StudyConfig = StudyConfi
         response = image_response(sensor)
         for i in range(0, config.frames, FRAMES_PER_CHUNK):
             images[i:i + FRAMES_PER_CHUNK] = ref + truth[i:i + FRAMES_PER_CHUNK] @ response.T
-        return NoiselessRun(config, truth, images)
+        return NoiselessRun(config, truth, images, factors)
     n_sub = config.subframes
     for i in range(0, config.frames, FRAMES_PER_CHUNK):
         j = min(i + FRAMES_PER_CHUNK, config.frames)
@@ -229,7 +237,7 @@ def simulate_noiseless(sensor: WavefrontSensor, config: StudyConfig = StudyConfi
         images[i:j] = sub.reshape(j - i, n_sub, -1).mean(axis=1)
         if progress is not None:
             progress(j, config.frames)
-    return NoiselessRun(config, truth, images)
+    return NoiselessRun(config, truth, images, factors)
 
 
 def linear_theory_sigma(reconstructor: SensorReconstructor, mean_image: np.ndarray, photons: float,
@@ -260,15 +268,14 @@ def noise_point(sensor: WavefrontSensor, run: NoiselessRun, photons: float,
     cov = getattr(sensor, "mode_covariance", None)
     cov = np.eye(sensor.n_modes) if cov is None else cov
     ideal = ideal_limit(cov, photons, sensor.wavelength, cfg.frame_time, cfg.f_min)
-    band = 2.0 * cfg.frame_time * (0.5 / cfg.frame_time - cfg.f_min)
-    theory = (linear_theory_sigma(rec, run.images.mean(axis=0), photons, band)
+    theory = (linear_theory_sigma(rec, run.images.mean(axis=0), photons, cfg.white_noise_band)
               if type(rec) is SensorReconstructor else float("nan"))
     # non-linearity: noiseless reconstruction vs the truth projected on the reconstructable modes
     resolution = rec.linear.command_matrix @ rec.linear.interaction_matrix
     lin_err = float(np.sqrt(np.mean((noiseless - run.truth @ resolution.T) ** 2)))
     return NoisePoint(photons, ns.sigma_n, ns.sigma_n_total, sigma_s, ideal.per_mode, ideal.total,
                       ideal.guyon_beta1_per_mode, theory, lin_err, ns.per_mode, ns.f, ns.mean_psd, signal_psd,
-                      ideal_mode_variances=ideal.mode_variances, segment_factors=segment_normalisation(sensor))
+                      ideal_mode_variances=ideal.mode_variances, segment_factors=run.segment_factors)
 
 
 def run_noise_study(sensor: WavefrontSensor, mv: float, config: StudyConfig = StudyConfig(),

@@ -35,6 +35,9 @@ def _lgs_rows(run: StudyRun) -> list[Row]:
     ranking = " > ".join(f"{k.upper()} ({eac1[k]:+.1f})" for k in ranked)
     zwfs = sweep["zwfs/eac1"]
     zwfs_mv = _crossing(zwfs)
+    ideal_mv = _ideal_crossing(zwfs)
+    floor = "" if ideal_mv is None else (
+        f"; the ideal sensor's Cramer-Rao floor already reaches sigma_10 at mV {ideal_mv:+.1f}")
     eac3_mv = _crossing(sweep["zwfs/eac3"])
     low = doc["low_order_check"]["by_photometry"]["first-principles"]
     return [
@@ -44,9 +47,7 @@ def _lgs_rows(run: StudyRun) -> list[Row]:
             agrees=bool(ranked) and ranked[0] == "zwfs", details={"mv_at_sigma10": eac1}),
         Row("lgs-wfs-sigma10-mv", "mV where the ZWFS reaches sigma_10 per segment mode (EAC1)",
             PAPER_LGS_SIGMA10_MV, zwfs_mv, "mag",
-            "first-principles photon count and full-pupil-normalised modes; the ideal sensor's Cramer-Rao floor "
-            f"already reaches sigma_10 at mV {_ideal_crossing(zwfs):+.1f}" if _ideal_crossing(zwfs) is not None
-            else "first-principles photon count and full-pupil-normalised modes",
+            f"first-principles photon count and full-pupil-normalised modes{floor}",
             cmd, paper_text="<~ -3", tolerance=absolute(1.0),
             ours_paper_convention=_crossing(paper_1d["zwfs/eac1"]),
             convention="paper-1d photometry: photons per frame from the 1D model's 8 pm^2/Hz at mV -3",

@@ -45,7 +45,6 @@ from wavedriver_wfs.noise_study import (
     mv_at,
     noise_point,
     pupil_photons,
-    segment_normalisation,
     simulate_noiseless,
 )
 from wavedriver_wfs.pupils import DEFAULT_PIXELS_PER_PUPIL
@@ -125,7 +124,7 @@ def magnitude_case(config: LgsTradeConfig, case: tuple[str, str]) -> dict:
                        "signal_psd_pm2_hz": (pt.signal_psd[1:] * PM**2).tolist(), "mv": float(mv)}
             bar(i + 1, len(mvs))
         curves[photometry] = {"photometry": photometry, **magnitude_curve(mvs, points), "psd": psd}
-    factors = segment_normalisation(sensor)
+    factors = run.segment_factors
     return {
         "wfs": wfs, "pupil": pupil, "n_modes": sensor.n_modes, "pixels_per_pupil": pix,
         "n_pixels": int(sensor.reference_image.size), **curves[config.photometry],

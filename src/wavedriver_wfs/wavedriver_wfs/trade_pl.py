@@ -196,8 +196,7 @@ def detected_ideal_limit(sensor: WavefrontSensor, photons: float, study: StudyCo
     cov = getattr(sensor, "mode_covariance", None)
     cov = np.eye(sensor.n_modes) if cov is None else cov
     floor = ideal_limit(cov, n_eff, lam, study.frame_time, study.f_min)
-    band = 2.0 * study.frame_time * (0.5 / study.frame_time - study.f_min)
-    per_mode = np.sqrt(crb_mode_variance_rad2(cov, n_eff) * band) * lam / (2 * np.pi)
+    per_mode = np.sqrt(crb_mode_variance_rad2(cov, n_eff) * study.white_noise_band) * lam / (2 * np.pi)
     return {"detected_photons_per_frame": float(photons * fractions.sum()), "ideal_limit_pm": floor.per_mode * PM,
             "ideal_limit_total_pm": floor.total * PM, "ideal_limit_per_mode_pm": (per_mode * PM).tolist()}
 
@@ -205,8 +204,7 @@ def detected_ideal_limit(sensor: WavefrontSensor, photons: float, study: StudyCo
 def linearised_sigma(sensor, mv: float, frames: int) -> dict:
     """Linearised photon-noise sigma_n (pm, mode mean and per mode, to Nyquist) of ``sensor`` at V = ``mv``."""
     config = StudyConfig(frames=frames)
-    band = 2.0 * config.frame_time * (0.5 / config.frame_time - config.f_min)
-    per_mode = sensor.photon_noise_per_frame(pupil_photons(sensor, mv, config)) * np.sqrt(band)
+    per_mode = sensor.photon_noise_per_frame(pupil_photons(sensor, mv, config)) * np.sqrt(config.white_noise_band)
     kept = sensor.reconstructor.linear.n_kept
     # a mode dropped by the SVD cutoff is not sensed at all: no valid sigma_n then
     sigma = float(np.sqrt(np.mean(per_mode**2)) * PM) if kept == sensor.n_modes else None
