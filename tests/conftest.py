@@ -18,7 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from wavedriver_sim import dds_env
+
 REPO = Path(__file__).resolve().parents[1]
+dds_env.apply_defaults(os.environ)  # this process's own rclpy (probes, subscribers) as the graph's processes
 _domain_ids = itertools.count((os.getpid() % 50) * 2 + 100)
 
 
@@ -27,6 +30,7 @@ def fresh_ros_env() -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(next(_domain_ids) % 102 + 100)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    dds_env.apply_defaults(env)
     env.setdefault("MPLBACKEND", "Agg")
     return env
 

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -87,3 +89,12 @@ def test_a_broken_manifest_is_refused_naming_the_entry(tmp_path, edit, message):
     path.write_text(yaml.safe_dump(graph))
     with pytest.raises(InputError, match=re.escape(message)):
         manifest.load(path)
+
+
+def test_reading_every_node_table_imports_no_hcipy():
+    """The launcher checks a scenario against every node's TABLE before any node starts; hcipy
+    (about 2 s to import) belongs to the sensors' configure, not to that check."""
+    code = ("import sys; from wavedriver_sim import manifest; tables = manifest.load().tables(); "
+            "print(len(tables), 'hcipy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == [str(len(manifest.load().nodes)), "False"]

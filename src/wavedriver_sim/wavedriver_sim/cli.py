@@ -32,6 +32,7 @@ import re
 import sys
 from dataclasses import dataclass
 
+from wavedriver_sim import dds_env
 from wavedriver_sim.errors import InputError
 
 GROUP = "wavedriver.subcommands"
@@ -86,7 +87,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]
 
 
 def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dds_env.apply_defaults(os.environ)
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, sub = build_parser()
     chosen = next((a for a in argv if not a.startswith("-")), None)

@@ -14,6 +14,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 
+from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.nodes.ros_common import shutdown, spin_until, wait_all
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0 if own[:1] in (["-h"], ["--help"]) else 2
     names = own[0].split(",")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dds_env.apply_defaults(os.environ)
     rclpy.init(args=["composed", *ros_args])
     executor = EventsExecutor()
     nodes = []

@@ -24,9 +24,11 @@ from pathlib import Path
 
 import yaml
 
+from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.scenario import Scenario, load_scenario
+from wavedriver_sim.share import share_path
 
 STOP_GRACE_S = 10.0
 PROGRESS_EVERY_S = 5.0
@@ -37,11 +39,7 @@ DOMAIN_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if a
 
 def scenario_dir() -> Path:
     """Installed scenarios (share/wavedriver_sim/scenarios), else the source tree's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("wavedriver_sim")) / "scenarios"
-    except Exception:  # not built: running from a source checkout
-        return Path(__file__).resolve().parents[1] / "scenarios"
+    return share_path("scenarios")
 
 
 def resolve_scenario(name: str | None) -> Path:
@@ -202,9 +200,8 @@ def claim_domain_id(namespace: str = "/"):
 
 
 def child_env(domain_id: int) -> dict[str, str]:
-    env = dict(os.environ)
+    env = dds_env.apply_defaults(dict(os.environ))
     env["ROS_DOMAIN_ID"] = str(domain_id)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
     # Many small node processes on few cores: threaded BLAS only adds contention.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -378,7 +375,7 @@ def run(args: argparse.Namespace) -> int:
         plan.bag.parent.mkdir(parents=True, exist_ok=True)
     domain_id, _domain_lock = claim_domain_id(plan.namespace)  # held until this process exits
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)  # the lifecycle manager's own node
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dds_env.apply_defaults(os.environ)
     sc = plan.scenario
     print(f"[launch] ROS_DOMAIN_ID {domain_id}, namespace {plan.namespace}; scenario {sc.name}: "
           f"{sc.shared['duration_s']:g} s simulated, base rate {sc.rates.base_rate_hz:g} Hz, nodes "

@@ -18,6 +18,7 @@ import yaml
 
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.scenario import Rates, telemetry_every
+from wavedriver_sim.share import share_path
 
 QOS_CLASSES = ("lockstep", "latched", "telemetry", "clock")
 EXTERNAL = "external"  # producer of a topic published by a node outside the graph (a user's)
@@ -188,14 +189,7 @@ def default_path() -> Path:
     """$WAVEDRIVER_MANIFEST, else the installed share/wavedriver_sim/config/graph.yaml, else the source tree's."""
     if os.environ.get(MANIFEST_ENV):
         return Path(os.environ[MANIFEST_ENV])
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        installed = Path(get_package_share_directory("wavedriver_sim")) / "config" / "graph.yaml"
-        if installed.is_file():
-            return installed
-    except Exception:  # not built: running from a source checkout
-        pass
-    return Path(__file__).resolve().parents[1] / "config" / "graph.yaml"
+    return share_path("config", "graph.yaml")
 
 
 @lru_cache(maxsize=8)

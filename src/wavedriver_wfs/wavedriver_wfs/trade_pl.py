@@ -62,8 +62,8 @@ from wavedriver_wfs.lantern.geometry import (
 )
 from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
-from wavedriver_wfs.lantern.presets import PRESETS, geometry_record
-from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL, FLUX_MODES
+from wavedriver_wfs.lantern.presets import FLUX_MODES, PRESETS, geometry_record
+from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL
 from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir
 from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import (

@@ -36,6 +36,7 @@ from rclpy.qos import (
 )
 from rclpy.task import Future
 
+from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.params import Param, help_text, validate
@@ -304,7 +305,7 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
         print("\nA lifecycle node: it starts unconfigured; a lifecycle manager (wavedriver launch, or\n"
               "'ros2 lifecycle set <node> configure' then 'activate') drives it.")
         return 0
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dds_env.apply_defaults(os.environ)
     rclpy.init(args=argv)
     try:
         node = node_cls()

@@ -16,7 +16,6 @@ import sys
 import time
 
 import numpy as np
-from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock as ClockMsg
 from wavedriver_msgs.msg import ModalCoefficients, RunStatus, Scenario
 
@@ -160,12 +159,10 @@ class TelescopeNode(GraphNode):
                 self._advance()
 
     def _complete_run(self) -> None:
+        # No wait for acknowledgements here: Fast DDS acknowledges at its heartbeat period (3 s), and
+        # the node stays up until the launcher shuts it down, which it does once the recorder has
+        # counted every expected message.
         n = self.model.n_frames
-        # Stay until every subscriber (the recorder above all) has every sample.
-        for pub in (self.pub_clock, self.pub_dist, self.pub_res, self.pub_m1e, self.pub_ngs, self.pub_scenario):
-            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=self.p["wall_timeout_s"])):
-                self.get_logger().warning(f"{pub.topic_name}: not acknowledged by every subscriber "
-                                          f"within {self.p['wall_timeout_s']:g} s")
         wall = time.monotonic() - self.t_start
         sim = n / self.rates.base_rate_hz
         self.get_logger().info(f"run complete: {n} frames, {sim:g} s simulated in {wall:.2f} s wall after start-up "

@@ -12,10 +12,9 @@ from typing import Any
 
 from wavedriver_sim.errors import require
 
-from .geometry import LanternGeometry
-from .injection import PAPER_F_NUMBER, Injection
-from .presets import PAPER_LITERAL, PRESETS, geometry_record, lantern_geometry
-from .sensor import FLUX_MODES
+from .geometry import PAPER_F_NUMBER, LanternGeometry
+from .injection import Injection
+from .presets import FLUX_MODES, PAPER_LITERAL, PRESETS, geometry_record, lantern_geometry
 
 ALL = "all"
 

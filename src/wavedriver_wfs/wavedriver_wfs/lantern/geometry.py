@@ -41,6 +41,8 @@ VALID_WAVELENGTHS = (470e-9, 700e-9)
 PAPER_WAVELENGTHS = tuple(float(w) for w in np.linspace(502.5e-9, 587.5e-9, 5))
 #: Central wavelength of the band, used for the "achromatic" lantern (m).
 CENTRAL_WAVELENGTH = 545e-9
+#: Paper's injection f-number onto the multimode end.
+PAPER_F_NUMBER = 5.656
 
 
 def check_wavelength(wavelength: float, name: str = "wavelength") -> float:

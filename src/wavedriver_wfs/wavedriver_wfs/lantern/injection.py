@@ -19,9 +19,8 @@ import numpy as np
 
 from wavedriver_sim.errors import require
 
+from .geometry import PAPER_F_NUMBER
 from .transfer import TransferMatrix
-
-PAPER_F_NUMBER = 5.656
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,9 @@ from .geometry import CENTRAL_WAVELENGTH, LanternGeometry
 PAPER_LITERAL = "paper-literal"
 FEW_MODE = "few-mode"
 PRESETS = (PAPER_LITERAL, FEW_MODE)
+#: Flux conventions of the sensor: port flux after the lantern's loss, or each wavelength rescaled to its
+#: incident share.
+FLUX_MODES = ("detected", "incident")
 #: MM-end diameter (m) of the few-mode preset.
 FEW_MODE_MULTIMODE_DIAMETER = 5.1e-6
 

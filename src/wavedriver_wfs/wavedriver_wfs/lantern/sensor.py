@@ -22,14 +22,12 @@ from wavedriver_wfs.pupils import make_basis, make_pupil
 from wavedriver_wfs.reconstructor import push_pull_interaction_matrix
 from wavedriver_wfs.sensor_base import DEFAULT_POKE, PupilModes, SensorReconstructor
 
-from .geometry import LanternGeometry, check_wavelength
-from .injection import PAPER_F_NUMBER, Injection, flat_pupil_field, port_projector
-from .presets import PAPER_LITERAL, geometry_record, lantern_geometry, preset_geometry
+from .geometry import PAPER_F_NUMBER, LanternGeometry, check_wavelength
+from .injection import Injection, flat_pupil_field, port_projector
+from .presets import FLUX_MODES, PAPER_LITERAL, geometry_record, lantern_geometry, preset_geometry
 from .transfer import BPMNumerics, transfer_matrix
 
 PL_SVD_CUTOFF = 1.0 / 30.0
-#: Flux conventions: port flux after the lantern's loss, or each wavelength rescaled to its incident share.
-FLUX_MODES = ("detected", "incident")
 DEFAULT_PIXELS_PER_PUPIL = 48
 
 

@@ -20,8 +20,6 @@ from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_segment_modes
-from wavedriver_wfs.frame_sensor import FrameSensor
-from wavedriver_wfs.sensor import make_sensor
 
 TABLE = (
     Param("wfs", "zwfs", "sensor model", choices=("zwfs", "pcwfs", "mzwfs")),
@@ -41,6 +39,9 @@ class LgsWfsNode(GraphNode):
     TABLE = TABLE
 
     def configure(self) -> None:
+        from wavedriver_wfs.frame_sensor import FrameSensor  # hcipy: not needed to read the TABLE
+        from wavedriver_wfs.sensor import make_sensor
+
         p = self.p
         self.n_seg = n_segment_modes(p)
         self.exposure_s = 1.0 / self.rates.base_rate_hz

@@ -15,11 +15,8 @@ from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
-from wavedriver_wfs.frame_sensor import FrameSensor
-from wavedriver_wfs.lantern import FLUX_MODES, PRESETS
-from wavedriver_wfs.lantern.injection import PAPER_F_NUMBER
+from wavedriver_wfs.lantern import FLUX_MODES, PAPER_F_NUMBER, PRESETS
 from wavedriver_wfs.lantern.presets import PAPER_LITERAL
-from wavedriver_wfs.sensor import make_sensor
 
 TABLE = (
     Param("wfs", "pl-dispersed", "NGS sensor model", choices=("pl-dispersed", "pl-achromatic", "zwfs")),
@@ -41,6 +38,9 @@ class PlWfsNode(GraphNode):
     TABLE = TABLE
 
     def configure(self) -> None:
+        from wavedriver_wfs.frame_sensor import FrameSensor  # hcipy: not needed to read the TABLE
+        from wavedriver_wfs.sensor import make_sensor
+
         p = self.p
         self.exposure_s = 1.0 / p["pl_rate_hz"]
         pixels = p["zwfs_pixels_per_pupil"] if p["wfs"] == "zwfs" else None
