@@ -9,6 +9,10 @@ ENV := set +u; source tools/env.sh; set -u
 # Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers.
 NN ?= 1
 PYTEST_ARGS ?=
+# pytest-xdist processes (auto: one per core; 0: all tests in one process).  Each test module runs whole in one
+# worker, so its module-scoped runs happen once; conftest gives each worker its own block of ROS domains.
+PYTEST_WORKERS ?= auto
+XDIST := -n $(PYTEST_WORKERS) --dist loadfile
 
 .PHONY: env demo lint test test-fast lock clean system-deps torch
 
@@ -42,13 +46,13 @@ test: env torch system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
-	python -m pytest tests $(PYTEST_ARGS)
+	python -m pytest tests $(XDIST) $(PYTEST_ARGS)
 
 # The unit tier only (markers assigned in tests/conftest.py): no ROS processes, no browser.
 test-fast: env torch
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
-	python -m pytest tests -m unit $(PYTEST_ARGS)
+	python -m pytest tests -m unit $(XDIST) $(PYTEST_ARGS)
 
 # Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.
 lock:

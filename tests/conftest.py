@@ -22,13 +22,17 @@ from wavedriver_sim import dds_env
 
 REPO = Path(__file__).resolve().parents[1]
 dds_env.apply_defaults(os.environ)  # this process's own rclpy (probes, subscribers) as the graph's processes
-_domain_ids = itertools.count((os.getpid() % 50) * 2 + 100)
+# Test domains 100-201: one block per pytest-xdist worker (the whole range without xdist), so
+# parallel workers never share a domain; the start inside the block varies with the process.
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+_DOMAIN_BLOCK = 102 // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_domain_ids = itertools.count(os.getpid() % _DOMAIN_BLOCK)
 
 
 def fresh_ros_env() -> dict[str, str]:
     """A copy of the environment with a new ROS_DOMAIN_ID (100-201) and loopback-only discovery."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(next(_domain_ids) % 102 + 100)
+    env["ROS_DOMAIN_ID"] = str(100 + _WORKER * _DOMAIN_BLOCK + next(_domain_ids) % _DOMAIN_BLOCK)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     dds_env.apply_defaults(env)
     env.setdefault("MPLBACKEND", "Agg")

@@ -149,6 +149,15 @@ def sampled_input_psd(design: LoopDesign, nu: np.ndarray) -> np.ndarray:
     return np.sum(np.sinc(f * ts) ** 2 * p, axis=0)  # the two-sided halves of +nu and -nu summed
 
 
+@functools.lru_cache(maxsize=64)
+def _sampled_input(design: LoopDesign) -> tuple[np.ndarray, np.ndarray]:
+    """(nu, sampled_input_psd) on the design's frequency grid, computed once per design (read-only arrays)."""
+    nu = frequencies(design.ts)
+    s_in = sampled_input_psd(design, nu)
+    nu.flags.writeable = s_in.flags.writeable = False
+    return nu, s_in
+
+
 def _loop_response(ts: float, tau: float, gain, leak, nu: np.ndarray) -> np.ndarray:
     """budget.discrete_loop's L(z) at z = exp(2 pi i nu ts); gain/leak broadcast against nu[None]."""
     n = int(math.floor(tau / ts))
@@ -163,8 +172,7 @@ def sampled_loop_wfe_pm(design: LoopDesign, gain, leak) -> tuple[np.ndarray, flo
 
     Only meaningful for a stable loop (see :func:`sampled_optimum`).
     """
-    nu = frequencies(design.ts)
-    s_in = sampled_input_psd(design, nu)
+    nu, s_in = _sampled_input(design)
     s_noise = 2.0 * design.noise_pm**2 * design.ts
     loop = _loop_response(design.ts, design.tau_s, gain, leak, nu)
     closed = (s_in + np.abs(loop) ** 2 * s_noise) / np.abs(1.0 + loop) ** 2

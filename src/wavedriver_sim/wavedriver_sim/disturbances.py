@@ -47,7 +47,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import fft, integrate
 
 from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError, require
@@ -122,6 +121,8 @@ def target_psd(f, wfe_rms, f0, alpha, *, form: str = "gui", f_min: float = BAND_
         fu = np.exp(u)
         return float(psd_shape(fu, f0, alpha, form)) * fu
 
+    from scipy import integrate  # here, not at module level: every node imports psd_shape, few integrate
+
     breaks = [np.log(f0)] if f_min < f0 < f_max else None
     area, _ = integrate.quad(integrand, np.log(f_min), np.log(f_max), points=breaks, limit=200,
                              epsrel=1e-10)
@@ -191,6 +192,8 @@ def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, 
         power = np.broadcast_to((shape[band] * df).sum(axis=0), (n_modes,))
     scale = np.divide(wfe, np.sqrt(power), out=np.zeros(n_modes), where=power > 0.0)
     spec *= scale[None, :]
+    from scipy import fft  # here, not at module level (see target_psd)
+
     return fft.irfft(spec, n=n_samples, axis=0, workers=-1)  # one transform per mode, on every core
 
 

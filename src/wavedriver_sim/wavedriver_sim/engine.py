@@ -22,6 +22,7 @@ from typing import Any
 from wavedriver_sim.errors import InputError, require
 
 LOCALHOST = "127.0.0.1"
+WORKER_WAIT_S = 60.0  # an existing cluster must have a worker within this (steady) time
 
 
 def add_engine_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, serial: bool = False) -> None:
@@ -61,7 +62,8 @@ class EngineInfo:
 def open_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
     """A dask ``Client``: to ``scheduler`` if given, else to a fresh loopback LocalCluster of ``workers``.
 
-    The cluster (when local) and the client are closed on exit, including on Ctrl-C.
+    The cluster (when local) and the client are closed on exit, including on Ctrl-C.  An existing
+    cluster must have a worker within WORKER_WAIT_S (a worker started just before may still be joining).
     """
     from dask.distributed import Client, LocalCluster
 
@@ -71,6 +73,11 @@ def open_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: cannot connect: {exc}") from exc
         with client:
+            try:
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError:
+                raise InputError(f"--scheduler {scheduler}: no worker joined within {WORKER_WAIT_S:g} s "
+                                 f"(start one with 'dask worker {scheduler}')") from None
             yield client
         return
     n = workers or os.cpu_count() or 1

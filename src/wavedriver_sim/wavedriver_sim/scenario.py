@@ -16,7 +16,6 @@ import yaml
 
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.params import Param, validate
-from wavedriver_sim.telescope_model import run_frames
 
 SEGMENT_MODES = {"eac1": 111, "eac3": 102}  # piston/tip/tilt per segment: 37 hexagons, 34 keystones
 # The LGS spacecraft publishes up to an M1 frame (+ lookahead_frames <= 400) of states ahead of the
@@ -76,8 +75,13 @@ def rates(shared: Mapping[str, Any]) -> Rates:
     return Rates(base, m1_ratio, pl_ratio, hbdm)
 
 
+def run_frames(duration_s: float, base_rate_hz: float, m1_ratio: int) -> int:
+    """Base frames in a run: whole M1 frames' worth of ``duration_s``."""
+    return int(round(duration_s * base_rate_hz)) // m1_ratio * m1_ratio
+
+
 def n_frames(shared: Mapping[str, Any]) -> int:
-    """Base frames in the run (see telescope_model.run_frames)."""
+    """Base frames in the run (see run_frames)."""
     r = rates(shared)
     return run_frames(shared["duration_s"], r.base_rate_hz, r.m1_ratio)
 
