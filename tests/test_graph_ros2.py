@@ -105,7 +105,8 @@ def test_probe_beside_a_running_graph(tmp_path, ros_env):
         n_before = len(telemetry)
         probe.spin_until(lambda: len(telemetry) >= n_before + 2)
         assert telemetry[-1].gain[0] == pytest.approx(0.6) and telemetry[-1].gain[-1] == pytest.approx(0.3)
-        probe.spin_until(lambda: probe.status[-1].frame > telemetry[-1].frame + 20)
+        switched_by = telemetry[-1].frame  # the bag then holds 20 more frames at the new gain
+        probe.spin_until(lambda: telemetry[-1].frame > switched_by + 20)
     finally:
         probe.close()
         proc.send_signal(signal.SIGINT)
