@@ -55,6 +55,39 @@ def local_sweep(tmp_path_factory):
     return root, doc
 
 
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """``dask scheduler`` and ``dask worker --nworkers 2`` processes on loopback, shared by this module's
+    engine runs (``--scheduler``); yields (address, the workers' TMPDIR).  Single-threaded BLAS, as a
+    LocalCluster's workers have it."""
+    root = tmp_path_factory.mktemp("cluster")
+    env = {**sweep_env(root / "tmp"), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    bindir = Path(sys.executable).parent
+    sched_file = root / "scheduler.json"
+    scheduler = _start([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                        "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file)],
+                       env, root / "scheduler.log")
+    worker = None
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline and scheduler.poll() is None:
+            time.sleep(0.2)
+        assert sched_file.exists(), (root / "scheduler.log").read_text()
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = _start([str(bindir / "dask"), "worker", address, "--host", "127.0.0.1", "--nworkers", "2",
+                         "--nthreads", "1", "--dashboard-address", "127.0.0.1:0"], env, root / "worker.log")
+        from dask.distributed import Client
+        with Client(address, timeout="20s") as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address, root / "tmp"
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                _stop(p)
+    assert scheduler.poll() is not None and (worker is None or worker.poll() is not None)
+
+
 def test_two_point_sweep_on_a_local_cluster(local_sweep):
     root, doc = local_sweep
     assert doc["engine"]["workers"] == 2 and doc["engine"]["scheduler"].startswith("tcp://127.0.0.1:")
@@ -110,47 +143,29 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
-def test_same_sweep_on_dask_scheduler_and_worker_processes(local_sweep, tmp_path):
+def test_same_sweep_on_dask_scheduler_and_worker_processes(local_sweep, dask_cluster, tmp_path):
     _, first = local_sweep
-    tmp = tmp_path / "tmp"
-    env = sweep_env(tmp)
-    bindir = Path(sys.executable).parent
-    sched_file = tmp_path / "scheduler.json"
-    scheduler = _start([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                        "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file)],
-                       env, tmp_path / "scheduler.log")
-    worker = None
-    try:
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline and scheduler.poll() is None:
-            time.sleep(0.2)
-        assert sched_file.exists(), (tmp_path / "scheduler.log").read_text()
-        address = json.loads(sched_file.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
-        worker = _start([str(bindir / "dask"), "worker", address, "--host", "127.0.0.1", "--nworkers", "1",
-                         "--nthreads", "1", "--dashboard-address", "127.0.0.1:0"], env, tmp_path / "worker.log")
-        proc, doc = run_sweep(tmp_path / "out", tmp, *GRID, "--scheduler", address)
-        assert proc.returncode == 0, proc.stderr + (tmp_path / "worker.log").read_text()
-        assert doc["engine"] == {"scheduler": address, "workers": 1}
-        assert launches(tmp) == 2
-        assert figures(doc) == figures(first)
-    finally:
-        for p in (worker, scheduler):
-            if p is not None:
-                _stop(p)
-    assert scheduler.poll() is not None and (worker is None or worker.poll() is not None)
+    address, worker_tmp = dask_cluster
+    before = launches(worker_tmp)
+    proc, doc = run_sweep(tmp_path / "out", tmp_path / "tmp", *GRID, "--scheduler", address)
+    assert proc.returncode == 0, proc.stderr
+    assert doc["engine"] == {"scheduler": address, "workers": 2}
+    assert launches(worker_tmp) == before + 2 and launches(tmp_path / "tmp") == 0  # the workers launched them
+    assert figures(doc) == figures(first)
 
 
-def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path):
+def test_a_failing_point_is_recorded_and_the_others_complete(dask_cluster, tmp_path):
     # controller nn without nn_weights passes the parameter tables (an empty path is allowed) and is
     # refused by the loop node when the graph starts: a run-time failure of one point
+    address, worker_tmp = dask_cluster
+    before = launches(worker_tmp)
     proc, doc = run_sweep(tmp_path / "out", tmp_path / "tmp", "m1_only", "--grid",
-                          "m1_metrology_loop.controller=nn,integrator", "--duration", "5", "--workers", "2")
+                          "m1_metrology_loop.controller=nn,integrator", "--duration", "5", "--scheduler", address)
     assert proc.returncode == 1, proc.stderr
     bad, good = doc["points"]
     assert bad["status"] == "failed" and bad["analysis"] is None and "needs nn_weights" in bad["error"]
     assert good["status"] == "ok" and good["error"] is None and good["analysis"]["loops"]["science"]
-    assert launches(tmp_path / "tmp") == 2
+    assert launches(worker_tmp) == before + 2
     assert len(list((tmp_path / "out" / "cache").iterdir())) == 1  # only the finished point is cached
 
 
@@ -200,15 +215,14 @@ TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "
 
 
 @pytest.mark.parametrize("study", [TRADE_TINY, TRADE_PL_TINY], ids=["lgs-wfs", "pl"])
-def test_trade_on_the_engine_equals_the_serial_run(tmp_path, study):
-    # dask's worker processes run single-threaded BLAS (its pre-spawn environment), so the serial run
-    # (and the parts the engine run keeps in this process) use one BLAS thread too: a sum split over
-    # two threads differs in its last bits
+def test_trade_on_the_engine_equals_the_serial_run(dask_cluster, tmp_path, study):
+    # the cluster's workers run single-threaded BLAS, so the serial run (and the parts the engine run
+    # keeps in this process) use one BLAS thread too: a sum split over two threads differs in its last bits
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
            "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
     name = "trade_lgs_wfs.json" if study[1] == "lgs-wfs" else "trade_pl.json"
     docs = []
-    for run, engine in (("serial", ["--serial"]), ("engine", ["--workers", "2"])):
+    for run, engine in (("serial", ["--serial"]), ("engine", ["--scheduler", dask_cluster[0]])):
         proc = subprocess.run([sys.executable, "-m", "wavedriver_sim.cli", *study, "--out", str(tmp_path / run),
                                *engine], env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
         assert proc.returncode == 0, proc.stderr
