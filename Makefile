@@ -13,6 +13,9 @@ PYTEST_ARGS ?=
 # worker, so its module-scoped runs happen once; conftest gives each worker its own block of ROS domains.
 PYTEST_WORKERS ?= auto
 XDIST := -n $(PYTEST_WORKERS) --dist loadfile
+# One BLAS/OpenMP thread per test process unless set: the xdist workers already fill the cores, and
+# OpenBLAS threads spinning against each other cost more than they gain (unit tier 32 s -> 26 s here).
+ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1}
 
 .PHONY: env demo lint test test-fast lock clean system-deps torch
 
@@ -45,6 +48,7 @@ lint: env
 test: env torch system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
+	$(ONE_THREAD)
 	echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
 	python -m pytest tests $(XDIST) $(PYTEST_ARGS)
 
@@ -52,6 +56,7 @@ test: env torch system-deps lint
 test-fast: env torch
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
+	$(ONE_THREAD)
 	python -m pytest tests -m unit $(XDIST) $(PYTEST_ARGS)
 
 # Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.

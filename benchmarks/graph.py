@@ -4,6 +4,8 @@ Usage: ./wavedriver is not needed; run inside the environment:
     set +u; source tools/env.sh; python benchmarks/graph.py [--duration 60] [--scenario default]
 Prints, per mode, the steady-state lockstep time per frame and the real-time factor (from the
 telescope's own log: time from frame 0 to the last frame), and the whole wall time incl. start-up.
+``--recording-cost`` also runs each mode without the recorder (``launch --no-record``), the runs
+alternating, and prints the real-time factor recorded / not recorded.
 """
 from __future__ import annotations
 
@@ -19,11 +21,11 @@ from pathlib import Path
 PATTERN = re.compile(r"(\d+) frames, ([\d.]+) s simulated in ([\d.]+) s wall after start-up")
 
 
-def run_once(scenario: str, duration: float, composed: bool, extra: list[str]) -> dict:
+def run_once(scenario: str, duration: float, composed: bool, extra: list[str], record: bool = True) -> dict:
     bag = Path(tempfile.mkdtemp(prefix="wd-bench-")) / "bag"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # the launcher claims a free domain
     cmd = [sys.executable, "-m", "wavedriver_sim.cli", "launch", scenario, "--duration", str(duration),
-           "--bag", str(bag), *extra] + (["--composed"] if composed else [])
+           *(["--bag", str(bag)] if record else ["--no-record"]), *extra] + (["--composed"] if composed else [])
     t0 = time.monotonic()
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     wall = time.monotonic() - t0
@@ -43,16 +45,28 @@ def main() -> None:
                         help="NODE.PARAM=VALUE passed to every launch; repeatable")
     parser.add_argument("--mode", choices=("both", "separate", "composed"), default="both")
     parser.add_argument("--repeat", type=int, default=1, help="runs per mode (the VM's timings scatter)")
+    parser.add_argument("--recording-cost", action="store_true",
+                        help="also run each mode without the recorder and print recorded / not recorded")
     args = parser.parse_args()
     extra = [a for s in args.overrides for a in ("--set", s)]
     print(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
     modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
+    records = (True, False) if args.recording_cost else (True,)
+    factors: dict[tuple[bool, bool], list[float]] = {}
     for composed in [m for m in modes for _ in range(args.repeat)]:
-        r = run_once(args.scenario, args.duration, composed, extra)
-        label = "composed (one process)" if composed else "separate processes    "
-        print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
-              f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
-              f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s start-up/shutdown)")
+        for record in records:
+            r = run_once(args.scenario, args.duration, composed, extra, record)
+            factors.setdefault((composed, record), []).append(r["sim_s"] / r["steady_s"])
+            label = ("composed (one process)" if composed else "separate processes    ") + ("" if record else
+                                                                                          ", no recorder")
+            print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
+                  f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
+                  f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s start-up/shutdown)")
+    if args.recording_cost:
+        for composed in modes:
+            with_rec, without = (sum(factors[(composed, r)]) / len(factors[(composed, r)]) for r in (True, False))
+            print(f"recording cost, {'composed' if composed else 'separate'}: real-time factor {with_rec:.1f}x "
+                  f"recorded / {without:.1f}x not = {with_rec / without:.3f} (mean of {args.repeat})")
 
 
 if __name__ == "__main__":
