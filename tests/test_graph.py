@@ -221,3 +221,10 @@ def test_hbdm_loop_equals_the_single_process_reference_loop(tmp_path, ros_env):
     # single-precision matrices (5e-14 when they were double); a frame's slip would be ~1e-1.
     np.testing.assert_allclose(graph @ seen.T, reference @ seen.T, rtol=0, atol=3e-5 * np.std(reference))
     assert np.std(graph @ seen.T) < 0.3 * np.std(disturbance)
+
+
+def test_a_run_without_the_recorder_completes(tmp_path, ros_env):
+    """--no-record: every node's parameter section carries the same default recorded_topics list."""
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "2", "--no-record")
+    assert run.returncode == 0, run.stderr
+    assert "nodes m1_metrology_loop, telescope;" in run.stderr.splitlines()[0] and not (tmp_path / "bag").exists()

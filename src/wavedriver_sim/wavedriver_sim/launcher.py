@@ -37,6 +37,14 @@ DOMAIN_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if a
                "Discovery stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).")
 
 
+class ParamFileDumper(yaml.SafeDumper):
+    """YAML without anchors and aliases (rcl's parameter-file parser refuses them): a value object
+    shared by several nodes' sections, such as a default list, is written out in each."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
+
+
 def scenario_dir() -> Path:
     """Installed scenarios (share/wavedriver_sim/scenarios), else the source tree's."""
     return share_path("scenarios")
@@ -370,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
     plan = Plan(args)
     run_dir = Path(tempfile.mkdtemp(prefix="wavedriver-run-"))
     params_file = run_dir / "params.yaml"
-    params_file.write_text(yaml.safe_dump(plan.param_file(), sort_keys=False))
+    params_file.write_text(yaml.dump(plan.param_file(), Dumper=ParamFileDumper, sort_keys=False))
     if plan.bag is not None:
         plan.bag.parent.mkdir(parents=True, exist_ok=True)
     domain_id, _domain_lock = claim_domain_id(plan.namespace)  # held until this process exits
