@@ -10,6 +10,7 @@ void) and starts the node; deactivate, cleanup and shutdown close everything.  A
 from __future__ import annotations
 
 import array
+import gc
 import importlib
 import os
 import sys
@@ -231,6 +232,10 @@ class GraphNode(LifecycleNode):
             return FAILURE
         ret = super().on_activate(state)  # enables the lifecycle publishers
         if ret == SUCCESS:
+            # What configure built (calibrations, matrices, imported modules) leaves the cyclic
+            # collector's scans: the lockstep's per-frame garbage has no cycles, and full collections
+            # re-traversing the start-up heap cost about 3 % of a composed frame.
+            gc.freeze()
             self.activate()
         return ret
 
