@@ -80,7 +80,7 @@ PUBLISHER = textwrap.dedent("""
         end = time.monotonic() + 20
         while not done and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
-        print("recorder status:", done[-1].message if done else "none", flush=True)
+        print("recorder status:", f"{done[-1].message} (state {done[-1].state})" if done else "none", flush=True)
     else:
         k = 0
         def tick():
@@ -167,7 +167,7 @@ def test_complete_run_closes_bag_with_every_message_on_one_timeline(tmp_path, ro
 def test_short_run_names_the_short_topic(tmp_path, ros_env):
     bag, n = tmp_path / "short", 15
     pub_out, rec_out = _record_until_done(_recorder_cmd(bag, n + 2, "-p", "done_timeout_s:=0.3"), ros_env, n)
-    assert f"still short: /telescope/residual {n}/{n + 2}" in pub_out, pub_out + rec_out
+    assert f"still short: /telescope/residual {n}/{n + 2} (state 3)" in pub_out, pub_out + rec_out  # FAILED
     assert _check_frames(bag).n_frames == n
 
 

@@ -10,9 +10,10 @@
 # (telemetry_rate_hz).  `consumers`: the nodes the topic feeds (its publisher waits for them before
 # the run starts).  `when: node[param]` = only while the producer's boolean parameter is true.
 # QoS classes:
-#   lockstep   RELIABLE, VOLATILE, KEEP_ALL: nothing is dropped, a late subscriber gets no backlog
+#   lockstep   RELIABLE, VOLATILE, KEEP_LAST 1000: nothing is dropped, a late subscriber gets no backlog
 #   latched    RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1: a late subscriber gets the newest fact
-#   telemetry  the ROS 2 default (RELIABLE, VOLATILE, KEEP_LAST 10)
+#   telemetry  the ROS 2 default (RELIABLE, VOLATILE, KEEP_LAST 10) for readers; its publishers, as every
+#              VOLATILE publisher of the graph, keep the last 1000 samples for a reliable reader that lags
 #   clock      RELIABLE, VOLATILE, KEEP_LAST 1 (rclpy's time source subscribes best-effort)
 # `producer`: the publishing node (or a list of them; `external` = a node outside the graph, e.g. a user's).  `record`: written to the bag by default.
 

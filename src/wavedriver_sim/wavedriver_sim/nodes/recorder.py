@@ -6,8 +6,9 @@ simulated time: the header stamp (every graph type opens with one; rosgraph_msgs
 time), else the node's simulated ROS time, so the bag has one simulated timeline.  The scenario
 also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
 COMPLETE on ``run_status`` and every recorded topic holds the count the manifest gives for the run
-(or ``done_timeout_s`` of steady time later, with a warning naming the short topics), the bag is
-closed and the recorder reports COMPLETE.  SIGINT/SIGTERM close the bag cleanly too; a signal that
+(or ``done_timeout_s`` of steady time later, with an error naming the short topics), the bag is
+closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
+launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too; a signal that
 lands during a write takes effect once the write is whole.
 """
 from __future__ import annotations
@@ -160,14 +161,15 @@ class RecorderNode(GraphNode):
         short = self._short()
         if short and time.monotonic() < self.telescope_done_at + self.p["done_timeout_s"]:
             return
-        message = "every expected message recorded"
-        if short:
+        state, message = RunStatus.COMPLETE, "every expected message recorded"
+        if short:  # the bag is closed and readable, but the run failed: messages were lost
+            state = RunStatus.FAILED
             message = (f"run done but after {self.p['done_timeout_s']:g} s still short: "
                        + ", ".join(f"{t} {got}/{n}" for t, (got, n) in sorted(short.items())))
-            self.get_logger().warning(message)
+            self.get_logger().error(message)
         self.close()
         self.completed = True
-        status = RunStatus(node=self.get_fully_qualified_name(), state=RunStatus.COMPLETE, message=message)
+        status = RunStatus(node=self.get_fully_qualified_name(), state=state, message=message)
         set_stamp(status, self.get_clock().now().nanoseconds)
         self.pub_status.publish(status)
 

@@ -43,6 +43,7 @@ from wavedriver_sim.errors import InputError
 from wavedriver_sim.params import Param, help_text, validate
 from wavedriver_sim.scenario import SHARED, rates
 
+PUBLISHER_DEPTH = 1000  # samples a VOLATILE publisher keeps for a reliable reader that lags (10 s of 100 Hz frames)
 QOS = {
     "lockstep": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE),
@@ -182,7 +183,14 @@ class GraphNode(LifecycleNode):
     def publisher(self, name: str):
         """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
         topic = self.manifest.topic(name)
-        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, QOS[topic.qos])
+        qos = QOS[topic.qos]
+        if qos.durability == DurabilityPolicy.VOLATILE and qos.depth < PUBLISHER_DEPTH:
+            # a recorder running behind on a busy machine must not find samples overwritten: the ROS
+            # default depth 10 lost telemetry so (KEEP_ALL, which would block instead, made every frame
+            # 15 % slower in Fast DDS)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=qos.reliability,
+                             durability=qos.durability)
+        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, qos)
         readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
         self._endpoints.append((pub, readers))
         return pub
