@@ -186,8 +186,7 @@ class GraphNode(LifecycleNode):
         qos = QOS[topic.qos]
         if qos.durability == DurabilityPolicy.VOLATILE and qos.depth < PUBLISHER_DEPTH:
             # a recorder running behind on a busy machine must not find samples overwritten: the ROS
-            # default depth 10 lost telemetry so (KEEP_ALL, which would block instead, made every frame
-            # 15 % slower in Fast DDS)
+            # default depth 10 lost telemetry so
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=qos.reliability,
                              durability=qos.durability)
         pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, qos)
@@ -242,7 +241,7 @@ class GraphNode(LifecycleNode):
         if ret == SUCCESS:
             # What configure built (calibrations, matrices, imported modules) leaves the cyclic
             # collector's scans: the lockstep's per-frame garbage has no cycles, and full collections
-            # re-traversing the start-up heap cost about 3 % of a composed frame.
+            # re-traversing the start-up heap slowed every frame (README, Speed).
             gc.freeze()
             self.activate()
         return ret

@@ -159,7 +159,7 @@ class TelescopeNode(GraphNode):
                 self._advance()
 
     def _complete_run(self) -> None:
-        # No wait for acknowledgements here: Fast DDS acknowledges at its heartbeat period (3 s), and
+        # No wait for acknowledgements here: Fast DDS acknowledges at its heartbeat period (3 s by default), and
         # the node stays up until the launcher shuts it down, which it does once the recorder has
         # counted every expected message.
         n = self.model.n_frames
