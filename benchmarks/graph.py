@@ -22,17 +22,19 @@ PATTERN = re.compile(r"(\d+) frames, ([\d.]+) s simulated in ([\d.]+) s wall aft
 
 
 def run_once(scenario: str, duration: float, composed: bool, extra: list[str], record: bool = True) -> dict:
-    bag = Path(tempfile.mkdtemp(prefix="wd-bench-")) / "bag"
+    """One launch; its bag and logs are deleted afterwards (a 600 s bag is about 240 MB)."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # the launcher claims a free domain
-    cmd = [sys.executable, "-m", "wavedriver_sim.cli", "launch", scenario, "--duration", str(duration),
-           *(["--bag", str(bag)] if record else ["--no-record"]), *extra] + (["--composed"] if composed else [])
-    t0 = time.monotonic()
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    wall = time.monotonic() - t0
-    if out.returncode != 0:
-        raise SystemExit(out.stderr)
-    run_dir = Path(re.search(r"logs in (\S+)", out.stderr).group(1))
-    log = (run_dir / ("composed.log" if composed else "telescope.log")).read_text()
+    with tempfile.TemporaryDirectory(prefix="wd-bench-") as tmp:
+        env["TMPDIR"] = tmp  # the launcher's log directory goes there too
+        cmd = [sys.executable, "-m", "wavedriver_sim.cli", "launch", scenario, "--duration", str(duration),
+               *(["--bag", str(Path(tmp) / "bag")] if record else ["--no-record"]), *extra]
+        t0 = time.monotonic()
+        out = subprocess.run(cmd + (["--composed"] if composed else []), env=env, capture_output=True, text=True)
+        wall = time.monotonic() - t0
+        if out.returncode != 0:
+            raise SystemExit(out.stderr)
+        run_dir = Path(re.search(r"logs in (\S+)", out.stderr).group(1))
+        log = (run_dir / ("composed.log" if composed else "telescope.log")).read_text()
     frames, sim, steady = PATTERN.search(log).groups()
     return {"frames": int(frames), "sim_s": float(sim), "steady_s": float(steady), "total_s": wall}
 
