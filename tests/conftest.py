@@ -34,7 +34,6 @@ def fresh_ros_env() -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(100 + _WORKER * _DOMAIN_BLOCK + next(_domain_ids) % _DOMAIN_BLOCK)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    dds_env.apply_defaults(env)
     env.setdefault("MPLBACKEND", "Agg")
     return env
 

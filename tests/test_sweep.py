@@ -17,9 +17,11 @@ import pytest
 
 from conftest import REPO, fresh_ros_env
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.launcher import BLAS_THREAD_VARS
 from wavedriver_sim.sweep import grid_points, parse_grid, parse_seeds
 
 SWEEP = [sys.executable, "-m", "wavedriver_sim.sweep_cli"]
+ONE_BLAS_THREAD = dict.fromkeys(BLAS_THREAD_VARS, "1")
 GRID = ["m1_only", "--grid", "m1_metrology_loop.gain=0.5,1.1", "--duration", "5"]
 
 
@@ -61,7 +63,7 @@ def dask_cluster(tmp_path_factory):
     engine runs (``--scheduler``); yields (address, the workers' TMPDIR).  Single-threaded BLAS, as a
     LocalCluster's workers have it."""
     root = tmp_path_factory.mktemp("cluster")
-    env = {**sweep_env(root / "tmp"), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**sweep_env(root / "tmp"), **ONE_BLAS_THREAD}
     bindir = Path(sys.executable).parent
     sched_file = root / "scheduler.json"
     scheduler = _start([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
@@ -218,8 +220,7 @@ TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "
 def test_trade_on_the_engine_equals_the_serial_run(dask_cluster, tmp_path, study):
     # the cluster's workers run single-threaded BLAS, so the serial run (and the parts the engine run
     # keeps in this process) use one BLAS thread too: a sum split over two threads differs in its last bits
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-           "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
+    env = {**os.environ, **ONE_BLAS_THREAD, "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
     name = "trade_lgs_wfs.json" if study[1] == "lgs-wfs" else "trade_pl.json"
     docs = []
     for run, engine in (("serial", ["--serial"]), ("engine", ["--scheduler", dask_cluster[0]])):

@@ -17,5 +17,6 @@ FASTDDS_PROFILE_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"  # the name Fast DDS 2.x 
 def apply_defaults(env: MutableMapping[str, str]) -> MutableMapping[str, str]:
     """Set the DDS defaults in ``env`` (os.environ or a child's copy) where unset; returns ``env``."""
     env.setdefault(*DISCOVERY_RANGE)
-    env.setdefault(FASTDDS_PROFILE_VAR, str(share_path("config", "fastdds_profile.xml")))
+    if FASTDDS_PROFILE_VAR not in env:  # the ament index lookup only when needed
+        env[FASTDDS_PROFILE_VAR] = str(share_path("config", "fastdds_profile.xml"))
     return env

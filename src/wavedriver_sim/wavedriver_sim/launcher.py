@@ -30,6 +30,7 @@ from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.scenario import Scenario, load_scenario
 from wavedriver_sim.share import share_path
 
+BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 STOP_GRACE_S = 10.0
 PROGRESS_EVERY_S = 5.0
 DOMAIN_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if another wavedriver launch of the "
@@ -212,7 +213,7 @@ def child_env(domain_id: int) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("PYTHONUNBUFFERED", "1")
     # Many small node processes on few cores: threaded BLAS only adds contention.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    for var in BLAS_THREAD_VARS:
         env.setdefault(var, "1")
     return env
 

@@ -57,6 +57,16 @@ QOS = {
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
+def offered(qos: QoSProfile) -> QoSProfile:
+    """What a graph publisher of class ``qos`` offers: a VOLATILE class keeps at least PUBLISHER_DEPTH samples,
+    so a recorder running behind on a busy machine finds none overwritten (the ROS default depth 10 lost
+    telemetry so); readers keep the class's own profile."""
+    if qos.durability != DurabilityPolicy.VOLATILE or qos.depth >= PUBLISHER_DEPTH:
+        return qos
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=qos.reliability,
+                      durability=qos.durability)
+
+
 def keep_all(qos: QoSProfile) -> QoSProfile:
     """``qos`` with KEEP_ALL history: a reader (the recorder, a manager) that must lose nothing queued."""
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability, durability=qos.durability)
@@ -183,13 +193,7 @@ class GraphNode(LifecycleNode):
     def publisher(self, name: str):
         """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
         topic = self.manifest.topic(name)
-        qos = QOS[topic.qos]
-        if qos.durability == DurabilityPolicy.VOLATILE and qos.depth < PUBLISHER_DEPTH:
-            # a recorder running behind on a busy machine must not find samples overwritten: the ROS
-            # default depth 10 lost telemetry so
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=qos.reliability,
-                             durability=qos.durability)
-        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, qos)
+        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, offered(QOS[topic.qos]))
         readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
         self._endpoints.append((pub, readers))
         return pub
