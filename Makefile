@@ -9,10 +9,14 @@ ENV := set +u; source tools/env.sh; set -u
 # Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers.
 NN ?= 1
 PYTEST_ARGS ?=
-# pytest-xdist processes (auto: one per core; 0: all tests in one process).  Each test module runs whole in one
-# worker, so its module-scoped runs happen once; conftest gives each worker its own block of ROS domains.
-PYTEST_WORKERS ?= auto
-XDIST := -n $(PYTEST_WORKERS) --dist loadfile
+# pytest-xdist processes (0: all tests in one process).  Unset, `make test` runs one more than the cores: its
+# graph tests spend part of their time waiting for discovery and child processes (2-core VM: 148.6 s with 2
+# workers, 133 s with 3, the same CPU time); the unit tier computes, so `make test-fast` runs one per core.
+# Each test module runs whole in one worker, so its module-scoped runs happen once; conftest gives each
+# worker its own block of ROS domains.
+PYTEST_WORKERS ?=
+CORES := $(shell nproc 2>/dev/null || echo 1)
+XDIST = -n $(or $(PYTEST_WORKERS),$(1)) --dist loadfile
 # One BLAS/OpenMP thread per test process unless set: the xdist workers already fill the cores, and
 # OpenBLAS threads spinning against each other cost more than they gain (unit tier 32 s -> 26 s here).
 ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1}
@@ -50,14 +54,14 @@ test: env torch system-deps lint
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
 	echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
-	python -m pytest tests $(XDIST) $(PYTEST_ARGS)
+	python -m pytest tests $(call XDIST,$(shell echo $$(($(CORES) + 1)))) $(PYTEST_ARGS)
 
 # The unit tier only (markers assigned in tests/conftest.py): no ROS processes, no browser.
 test-fast: env torch
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
-	python -m pytest tests -m unit $(XDIST) $(PYTEST_ARGS)
+	python -m pytest tests -m unit $(call XDIST,$(CORES)) $(PYTEST_ARGS)
 
 # Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.
 lock:

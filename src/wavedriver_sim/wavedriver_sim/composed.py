@@ -17,20 +17,8 @@ from rclpy.experimental import EventsExecutor
 from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.nodes import time_source
 from wavedriver_sim.nodes.ros_common import shutdown, spin_until, wait_all
-
-
-def share_time_source(nodes) -> None:
-    """One /clock subscription for the process: every node's clock follows the first node's time source.
-
-    Each rclpy node subscribes to /clock on its own; in one process that is one Python callback
-    per node and frame for the same tick.  The nodes keep use_sim_time true; their clocks are
-    attached to the first node's TimeSource instead of their own (rclpy's attach_clock).
-    """
-    shared = nodes[0]._time_source  # rclpy keeps a node's TimeSource there; no public accessor
-    for node in nodes[1:]:
-        node._time_source.detach_node()
-        shared.attach_clock(node.get_clock())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             nodes.append(graph.node(name).node_class()())
             executor.add_node(nodes[-1])
-        share_time_source(nodes)
+        time_source.share(nodes)
         spin_until(executor, wait_all([n.done for n in nodes]))
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)

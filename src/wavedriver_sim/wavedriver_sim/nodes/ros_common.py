@@ -40,6 +40,7 @@ from rclpy.task import Future
 from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.nodes import time_source
 from wavedriver_sim.params import Param, help_text, validate
 from wavedriver_sim.scenario import SHARED, rates
 
@@ -175,6 +176,7 @@ class GraphNode(LifecycleNode):
     def __init__(self, **kwargs):
         kwargs.setdefault("parameter_overrides", [])
         super().__init__(self.NAME, **kwargs)
+        time_source.install(self)
         self.p = declare(self, self.TABLE, self.RUNTIME)
         self.rates = rates(self.p)
         self.manifest = graph_manifest.load(self.p["graph_manifest"] or None)
