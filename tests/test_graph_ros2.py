@@ -1,6 +1,7 @@
 """The graph as a ROS 2 user meets it: a plain rclpy probe beside a running graph, namespaces, the manifest."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
@@ -202,6 +203,13 @@ def test_a_killed_launcher_takes_its_graph_down_and_leaves_a_readable_bag(tmp_pa
     finally:
         probe.close()
     run_dir = proc.stderr.readline().rsplit("logs in ", 1)[1].strip()
+    graph = manifest.load()
+    policies = {}
+    for pid in subprocess.run(["pgrep", "-f", run_dir], capture_output=True, text=True).stdout.split():
+        executable = Path(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode()).name
+        policies[executable] = os.sched_getscheduler(int(pid))
+    assert policies == {n.executable: os.SCHED_BATCH if n.scheduling == "batch" else os.SCHED_OTHER
+                        for n in graph.nodes if n.name in ("recorder", "m1_metrology_loop", "telescope")}
     proc.kill()
     proc.wait()
     deadline = time.monotonic() + 20

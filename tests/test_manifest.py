@@ -81,6 +81,7 @@ def test_a_topic_condition_on_the_producers_parameter():
     (lambda g: g["topics"]["m1/command"].update(qos="fast"), "qos must be one of"),
     (lambda g: g["topics"]["m1/command"].update(per="hourly"), "per must be one of"),
     (lambda g: g["nodes"]["telescope"].pop("module"), "missing module"),
+    (lambda g: g["nodes"]["recorder"].update(scheduling="fifo"), "node recorder: scheduling 'fifo' is not one of"),
 ])
 def test_a_broken_manifest_is_refused_naming_the_entry(tmp_path, edit, message):
     graph = yaml.safe_load(manifest.default_path().read_text())

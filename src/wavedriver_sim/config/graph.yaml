@@ -2,6 +2,11 @@
 #
 # Nodes are started and activated in the order listed (the recorder first, the telescope, which
 # owns the clock and starts frame 0, last).  `when: wavedriver` = only when hbdm_rate_hz > 0.
+# `scheduling: batch` = the launcher starts the node's process under Linux's SCHED_BATCH policy (separate
+# processes only): the same share of the CPU, but its wake-ups (a /clock tick every frame, every recorded
+# message) do not preempt the node that is running.  Given to the nodes off the every-frame lockstep path
+# telescope -> lgs_wfs -> hbdm_loop: the recorder, lgs_spacecraft (publishes its states ahead) and the M1 and
+# PL loops (every 10th / 100th frame).  `normal` (the default) is SCHED_OTHER.
 #
 # Topics: names are relative to the graph's namespace (`./wavedriver launch --namespace NS` puts
 # them under /NS).  `per` = the loop frame the topic comes with: base (every telescope frame: the
@@ -23,11 +28,13 @@ nodes:
     executable: recorder
     module: wavedriver_sim.nodes.recorder
     class: RecorderNode
+    scheduling: batch
   lgs_spacecraft:
     package: wavedriver_sim
     executable: lgs_spacecraft
     module: wavedriver_sim.nodes.lgs_spacecraft
     class: LgsSpacecraftNode
+    scheduling: batch
     when: wavedriver
   lgs_wfs:
     package: wavedriver_wfs
@@ -40,12 +47,14 @@ nodes:
     executable: pl_wfs
     module: wavedriver_wfs.nodes.pl_wfs
     class: PlWfsNode
+    scheduling: batch
     when: wavedriver
   m1_metrology_loop:
     package: wavedriver_control
     executable: m1_metrology_loop
     module: wavedriver_control.nodes.m1_metrology_loop
     class: M1MetrologyLoop
+    scheduling: batch
   hbdm_loop:
     package: wavedriver_control
     executable: hbdm_loop

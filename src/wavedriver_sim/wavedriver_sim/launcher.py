@@ -239,6 +239,19 @@ def _die_with_launcher() -> None:
     ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
+SCHED_BATCH: int | None = getattr(os, "SCHED_BATCH", None)  # Linux only
+
+
+def _batch_child() -> None:
+    """In a node process before exec: SCHED_BATCH for it and every thread it starts (the launcher checks)."""
+    _die_with_launcher()
+    if SCHED_BATCH is not None:
+        try:
+            os.sched_setscheduler(0, SCHED_BATCH, os.sched_param(0))
+        except OSError:
+            pass
+
+
 _STOP_REQUESTED = threading.Event()
 
 
@@ -258,12 +271,22 @@ class Supervisor:
         self.logs: dict[str, Path] = {}
         self.expect_exit = False
 
-    def start(self, name: str, argv: list[str]) -> None:
+    def start(self, name: str, argv: list[str], scheduling: str = "normal") -> None:
+        """Start a node process; ``scheduling`` 'batch': under Linux's SCHED_BATCH (manifest ``scheduling``)."""
         log = self.run_dir / f"{name}.log"
         self.logs[name] = log
+        batch = scheduling == "batch" and SCHED_BATCH is not None
         with open(log, "wb") as fh:
-            self.procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
-                                                start_new_session=True, preexec_fn=_die_with_launcher)
+            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env, start_new_session=True,
+                                    preexec_fn=_batch_child if batch else _die_with_launcher)
+        self.procs[name] = proc
+        try:
+            applied = not batch or os.sched_getscheduler(proc.pid) == SCHED_BATCH
+        except OSError:  # exited already: poll() reports it
+            applied = True
+        if not applied:
+            print(f"[launch] warning: {name} runs under the default scheduling policy, not SCHED_BATCH "
+                  "(the kernel refused it)", file=sys.stderr)
 
     def poll(self) -> None:
         """NodeDied naming the first process that exited while the graph still needs it; KeyboardInterrupt
@@ -405,7 +428,7 @@ def run(args: argparse.Namespace) -> int:
         process_of = {n: n for n in plan.nodes}
         for name in plan.nodes:
             entry = plan.manifest.node(name)
-            sup.start(name, [executable(entry.package, entry.executable), *ros_args])
+            sup.start(name, [executable(entry.package, entry.executable), *ros_args], entry.scheduling)
     if plan.foxglove is not None:
         sup.start("foxglove_bridge", plan.foxglove_argv())
         print(f"[launch] Foxglove: ws://{plan.foxglove[0]}:{plan.foxglove[1]} (open connection -> Foxglove WebSocket)",

@@ -23,6 +23,7 @@ from wavedriver_sim.share import share_path
 QOS_CLASSES = ("lockstep", "latched", "telemetry", "clock")
 EXTERNAL = "external"  # producer of a topic published by a node outside the graph (a user's)
 PER = ("base", "m1", "pl", "run", "none")
+SCHEDULING = ("normal", "batch")  # Linux SCHED_OTHER, SCHED_BATCH (separate processes only)
 MANIFEST_ENV = "WAVEDRIVER_MANIFEST"  # path of a manifest to use instead of the installed one
 
 
@@ -54,6 +55,7 @@ class NodeEntry:
     module: str
     cls: str
     when: Condition
+    scheduling: str = "normal"  # one of SCHEDULING: the Linux policy the launcher starts its process with
 
     def node_class(self):
         """The node's class (imports its module, and so rclpy)."""
@@ -160,8 +162,10 @@ def _load(path: Path) -> Manifest:
         require(isinstance(body, dict), f"{where}: expected a mapping")
         missing = sorted({"package", "executable", "module", "class"} - set(body))
         require(not missing, f"{where}: missing {', '.join(missing)}")
+        scheduling = str(body.get("scheduling", "normal"))
+        require(scheduling in SCHEDULING, f"{where}: scheduling {scheduling!r} is not one of {', '.join(SCHEDULING)}")
         nodes.append(NodeEntry(name, body["package"], body["executable"], body["module"], body["class"],
-                               _condition(body.get("when"), where)))
+                               _condition(body.get("when"), where), scheduling))
     names = {n.name for n in nodes}
     topics = []
     for name, body in raw["topics"].items():
