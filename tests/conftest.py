@@ -43,6 +43,13 @@ def ros_env() -> dict[str, str]:
     return fresh_ros_env()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _children_tmpdir(tmp_path_factory) -> None:
+    """TMPDIR of every process a test starts (the launcher's run logs among them): inside pytest's
+    base temp directory, which pytest prunes, not /tmp."""
+    os.environ["TMPDIR"] = str(tmp_path_factory.mktemp("children"))
+
+
 # ---- test tiers: `unit` (no ROS), `graph` (rclpy / ROS processes), `browser` (a real Chromium) ----
 TIERS = ("unit", "graph", "browser")
 ROS_NAMES = frozenset({"rclpy", "graph_runs", "fresh_ros_env", "ros_env"})
