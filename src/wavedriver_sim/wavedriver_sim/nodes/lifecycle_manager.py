@@ -48,7 +48,13 @@ class LifecycleManager(Node):
     def spin_until(self, done: Callable[[], bool], timeout_s: float | None, what: str) -> None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not done():
-            self.executor_.spin_once(timeout_sec=SPIN_S)
+            try:
+                self.executor_.spin_once(timeout_sec=SPIN_S)
+            except RuntimeError:
+                # A stop signal's KeyboardInterrupt raised inside rclpy's C++ (pybind11 argument conversion)
+                # comes out as a RuntimeError; poll() raises the KeyboardInterrupt the launcher expects.
+                self.poll()
+                raise
             self.poll()
             if deadline is not None and time.monotonic() > deadline:
                 raise GraphFailure(f"{what}: not done within {timeout_s:g} s")
