@@ -6,7 +6,6 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from conftest import fresh_ros_env  # noqa: E402
-
 from wavedriver_sim.nodes.lifecycle_manager import LifecycleManager  # noqa: E402
 
 
