@@ -77,18 +77,24 @@ def test_probe_beside_a_running_graph(tmp_path, ros_env):
             assert probe.call(GetState, f"/{name}/get_state", GetState.Request()).current_state.label == "active"
             got = probe.call(GetParameters, f"/{name}/get_parameters", GetParameters.Request(names=["use_sim_time"]))
             assert got.values[0].bool_value is True, name
-        # The probe's own sim-time clock follows the telescope's /clock: now() is a frame end near the last stamp.
         residuals: list[ModalCoefficients] = []
         probe.node.create_subscription(ModalCoefficients, "/telescope/residual", residuals.append,
                                        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        # The probe's own sim-time clock follows the telescope's /clock: in a callback of the newest residual
+        # (best effort, depth 1, as the clock: a probe that lags skips frames on both), now() is a frame end,
+        # and within one frame of the message's stamp.
+        stamps: list[tuple[int, int]] = []  # (stamp, probe's now()) ns
+        probe.node.create_subscription(
+            ModalCoefficients, "/telescope/residual",
+            lambda m: stamps.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                     probe.node.get_clock().now().nanoseconds)),
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         subscribed_at = probe.status[-1].frame
-        probe.spin_until(lambda: len(residuals) >= 5)
+        probe.spin_until(lambda: len(residuals) >= 5 and len(stamps) >= 5)
         # Late joiner: no backlog, the first frame it gets is the current one or later.
         assert residuals[0].frame >= subscribed_at - 1, (residuals[0].frame, subscribed_at)
-        now_ns = probe.node.get_clock().now().nanoseconds
-        last = residuals[-1].header.stamp
-        last_ns = last.sec * 10**9 + last.nanosec
-        assert now_ns % 10_000_000 == 0 and abs(now_ns - last_ns) <= 50_000_000, (now_ns, last_ns)
+        assert all(now % 10_000_000 == 0 for _, now in stamps), stamps
+        assert min(abs(now - stamp) for stamp, now in stamps) <= 10_000_000, stamps
         # A start-up parameter is read-only; a loop gain takes effect at run time; out of range is refused.
         refused = probe.call(SetParameters, "/telescope/set_parameters",
                              SetParameters.Request(parameters=[_double("duration_s", 5.0)])).results[0]
