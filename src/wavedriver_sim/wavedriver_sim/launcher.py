@@ -33,9 +33,11 @@ from wavedriver_sim.share import share_path
 BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 STOP_GRACE_S = 10.0
 PROGRESS_EVERY_S = 5.0
-DOMAIN_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if another wavedriver launch of the "
+LAUNCH_HELP = ("ROS domain: the launcher uses ROS_DOMAIN_ID if set (refused if another wavedriver launch of the "
                "same namespace holds it), else claims the first free id in 1..99; the first output line names it. "
-               "Discovery stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).")
+               "Discovery stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set). "
+               "Separate processes: the nodes the manifest marks 'scheduling: batch' (those off the every-frame "
+               "path) start under Linux's SCHED_BATCH policy.")
 
 
 class ParamFileDumper(yaml.SafeDumper):
@@ -64,7 +66,7 @@ def resolve_scenario(name: str | None) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.epilog = DOMAIN_HELP
+    parser.epilog = LAUNCH_HELP
     parser.add_argument("scenario", nargs="?", help="scenario YAML file or installed name (default: default)")
     parser.add_argument("--duration", type=float, help="simulated seconds (overrides the scenario's duration_s)")
     parser.add_argument("--bag", type=Path, help="bag directory to write (default: bags/<scenario>-<time>)")
