@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=["composed", *ros_args])
     executor = EventsExecutor()
     nodes = []
+    code = 0
     try:
         graph = graph_manifest.load(own[2] if len(own) == 3 else None)
         for name in names:
@@ -42,12 +43,12 @@ def main(argv: list[str] | None = None) -> int:
         spin_until(executor, wait_all([n.done for n in nodes]))
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        shutdown(nodes)
-    return 0
+        shutdown(nodes, code)
+    return code
 
 
 if __name__ == "__main__":

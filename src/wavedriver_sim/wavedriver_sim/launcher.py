@@ -27,6 +27,7 @@ import yaml
 from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.scenario import Scenario, load_scenario
 from wavedriver_sim.share import share_path
 
@@ -355,19 +356,36 @@ def progress_line(status, t0: float) -> str:
     return f"[launch] running: {done}, {time.monotonic() - t0:.0f} s wall"
 
 
-def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
-    """Run the lifecycle of the graph; the exit code (0 done, 1 failed)."""
+def start_manager(plan: Plan, sup: Supervisor):
+    """rclpy and the launcher's lifecycle manager node."""
     import rclpy
-    from lifecycle_msgs.msg import Transition
-
-    from wavedriver_sim.nodes.lifecycle_manager import GraphFailure, LifecycleManager
-
-    order = [plan.fqn(n) for n in plan.nodes]
-    timeout = plan.scenario.shared["startup_timeout_s"]
     from rclpy.signals import SignalHandlerOptions
 
+    from wavedriver_sim.nodes.lifecycle_manager import LifecycleManager
+
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is the launcher's to handle
-    mgr = LifecycleManager(order, plan.namespace, poll=sup.poll)
+    return LifecycleManager([plan.fqn(n) for n in plan.nodes], plan.namespace, poll=sup.poll)
+
+
+def close_manager(mgr, code: int) -> None:
+    """Destroy the manager's node and shut rclpy down; if DDS deadlocks there, exit with ``code``."""
+    if "rclpy" not in sys.modules:
+        return
+    import rclpy
+    with exit_deadline(TEARDOWN_TIMEOUT_S, code):
+        if mgr is not None:
+            mgr.close()
+        rclpy.try_shutdown()
+
+
+def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
+    """Run the lifecycle of the graph; the exit code (0 done, 1 failed)."""
+    from lifecycle_msgs.msg import Transition
+
+    from wavedriver_sim.nodes.lifecycle_manager import GraphFailure
+
+    order = mgr.nodes
+    timeout = plan.scenario.shared["startup_timeout_s"]
     t0 = time.monotonic()
     code = 0
     try:
@@ -395,8 +413,6 @@ def drive(plan: Plan, sup: Supervisor, process_of: dict[str, str]) -> int:
         code = 1
     finally:
         sup.expect_exit = True
-        mgr.close()
-        rclpy.try_shutdown()
     return code
 
 
@@ -435,26 +451,33 @@ def run(args: argparse.Namespace) -> int:
         sup.start("foxglove_bridge", plan.foxglove_argv())
         print(f"[launch] Foxglove: ws://{plan.foxglove[0]}:{plan.foxglove[1]} (open connection -> Foxglove WebSocket)",
               file=sys.stderr)
+    mgr, code = None, 1
     try:
-        code = drive(plan, sup, process_of)
-        if plan.foxglove is not None:
-            sup.stop(["foxglove_bridge"])
-        left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
-        if left:
-            rest = [n for n in left if n != "recorder"]
-            sup.stop(rest + [n for n in left if n == "recorder"])
-    except KeyboardInterrupt:
-        print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
-        sup.expect_exit = True
-        names = list(sup.procs)
-        sup.stop([n for n in names if n != "recorder"] + [n for n in names if n == "recorder"])
-        code = 130
-    wall = time.monotonic() - t0
-    sim = sc.shared["duration_s"]
-    if code == 0:
-        print(f"[launch] done: {sim:g} s simulated in {wall:.1f} s wall "
-              f"(real-time factor {sim / wall:.1f}x)", file=sys.stderr)
-    if plan.bag is not None and plan.bag.exists():
-        print(f"[launch] bag: {plan.bag}", file=sys.stderr)
-        print(str(plan.bag))
-    return code
+        try:
+            mgr = start_manager(plan, sup)
+            code = drive(plan, sup, mgr, process_of)
+            if plan.foxglove is not None:
+                sup.stop(["foxglove_bridge"])
+            left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
+            if left:
+                rest = [n for n in left if n != "recorder"]
+                sup.stop(rest + [n for n in left if n == "recorder"])
+        except KeyboardInterrupt:
+            print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
+            sup.expect_exit = True
+            names = list(sup.procs)
+            sup.stop([n for n in names if n != "recorder"] + [n for n in names if n == "recorder"])
+            code = 130
+        wall = time.monotonic() - t0
+        sim = sc.shared["duration_s"]
+        if code == 0:
+            print(f"[launch] done: {sim:g} s simulated in {wall:.1f} s wall "
+                  f"(real-time factor {sim / wall:.1f}x)", file=sys.stderr)
+        if plan.bag is not None and plan.bag.exists():
+            print(f"[launch] bag: {plan.bag}", file=sys.stderr)
+            print(str(plan.bag))
+        sys.stdout.flush()
+        sys.stderr.flush()
+        return code
+    finally:  # last: everything the user needs is out before the DDS teardown
+        close_manager(mgr, code)

@@ -15,6 +15,7 @@ import sys
 import time
 
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 
 CLOCK_DEPTH = 100
 WAIT_S = 30.0  # wall seconds --wait-for waits for subscribers
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     context = rclpy.Context()
     rclpy.init(context=context)
     server = node = None
+    code = 1  # until the whole bag is played
     try:
         node = rclpy.create_node("wavedriver_play", context=context)
         clock_pub = node.create_publisher(
@@ -133,17 +135,20 @@ def run(args: argparse.Namespace) -> int:
         from rclpy.duration import Duration
         for pub in [clock_pub, *pubs.values()]:
             pub.wait_for_all_acked(Duration(seconds=2.0))
+        summary = {"bag": str(bag.file.parent), "messages": played, "topics": len(tracks),
+                   "bag_span_s": (bag.end_ns - bag.start_ns) * 1e-9, "wall_s": wall, "notes": notes}
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        else:
+            print(f"played {played} messages on {len(tracks)} topics ({summary['bag_span_s']:.3f} s of bag time) "
+                  f"in {wall:.3f} s" + "".join(f"\nnote: {n}" for n in notes))
+        sys.stdout.flush()
+        code = 0
     finally:
         if server is not None:
             server.stop()
-        if node is not None:
-            node.destroy_node()  # before shutdown, not left to interpreter exit
-        rclpy.shutdown(context=context)
-    summary = {"bag": str(bag.file.parent), "messages": played, "topics": len(tracks),
-               "bag_span_s": (bag.end_ns - bag.start_ns) * 1e-9, "wall_s": wall, "notes": notes}
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"played {played} messages on {len(tracks)} topics ({summary['bag_span_s']:.3f} s of bag time) "
-              f"in {wall:.3f} s" + "".join(f"\nnote: {n}" for n in notes))
-    return 0
+        with exit_deadline(TEARDOWN_TIMEOUT_S, code):
+            if node is not None:
+                node.destroy_node()  # before shutdown, not left to interpreter exit
+            rclpy.shutdown(context=context)
+    return code

@@ -20,6 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from wavedriver_sim import bag_io
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.foxglove_live import DEFAULT_HOST, DEFAULT_PORT, LiveServer
 
 NAME = "foxglove_bridge"
@@ -119,9 +120,11 @@ def main(argv=None) -> int:
     finally:
         if node is not None:
             node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        with exit_deadline(TEARDOWN_TIMEOUT_S, code):
+            if node is not None:
+                node.destroy_node()
+            if rclpy.ok():
+                rclpy.shutdown()
     sys.exit(code)
 
 

@@ -40,6 +40,7 @@ from rclpy.task import Future
 from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.nodes import time_source
 from wavedriver_sim.params import Param, help_text, validate
 from wavedriver_sim.scenario import SHARED, rates
@@ -342,9 +343,12 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def shutdown(nodes: Sequence[GraphNode]) -> None:
-    """Close (e.g. the recorder's bag) and destroy ``nodes`` in reverse start order, then rclpy."""
+def shutdown(nodes: Sequence[GraphNode], status: int = 0) -> None:
+    """Close ``nodes`` (e.g. the recorder's bag), then destroy them in reverse start order and shut rclpy
+    down; if DDS deadlocks in that teardown, the process exits with ``status`` (see exit_deadline)."""
     for node in reversed(list(nodes)):
         node.close()
-        node.destroy_node()
-    rclpy.try_shutdown()
+    with exit_deadline(TEARDOWN_TIMEOUT_S, status):
+        for node in reversed(list(nodes)):
+            node.destroy_node()
+        rclpy.try_shutdown()
