@@ -131,7 +131,9 @@ def test_killed_node_stops_the_run_naming_it_and_keeps_a_readable_bag(tmp_path, 
     proc = start(ros_env, tmp_path / "bag", "default", "--duration", "60", *FAST_NGS)
     try:
         _wait_until_running(proc)
-        pids = subprocess.run(["pgrep", "-f", "lib/wavedriver_control/hbdm_loop"], capture_output=True, text=True)
+        # this launch's own hbdm_loop (a child of its launcher), not another test's running beside it
+        pids = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", "lib/wavedriver_control/hbdm_loop"],
+                              capture_output=True, text=True)
         assert pids.stdout.split(), "hbdm_loop process not found"
         for pid in pids.stdout.split():
             subprocess.run(["kill", "-9", pid])
