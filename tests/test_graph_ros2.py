@@ -17,6 +17,7 @@ import rclpy  # noqa: E402
 from lifecycle_msgs.srv import GetState  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.parameter import Parameter as RclpyParameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
@@ -171,12 +172,15 @@ def test_a_manifest_copy_with_one_extra_topic_records_it(tmp_path, ros_env):
     pub = probe.node.create_publisher(Header, "/user/marker", 10)
     proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "20", "--manifest", str(path))
     try:
-        probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+        # The recorder subscribes when it is configured, before the run starts (the run itself may take
+        # only 0.2 s: a probe waiting for a RUNNING status could see COMPLETE first), and it records until
+        # the telescope's COMPLETE: markers it has acknowledged by then are in the bag.
+        probe.spin_until(lambda: pub.get_subscription_count() >= 1, timeout_s=120)
         for _ in range(3):
             msg = Header(frame_id="marker")
             msg.stamp = probe.node.get_clock().now().to_msg()
             pub.publish(msg)
-            probe.executor.spin_once(timeout_sec=0.2)
+        assert pub.wait_for_all_acked(Duration(seconds=30))
         _, err = proc.communicate(timeout=120)
     finally:
         probe.close()
