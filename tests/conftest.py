@@ -13,6 +13,8 @@ import io
 import itertools
 import os
 import re
+import shutil
+import subprocess
 import tokenize
 from pathlib import Path
 
@@ -48,6 +50,16 @@ def _children_tmpdir(tmp_path_factory) -> None:
     """TMPDIR of every process a test starts (the launcher's run logs among them): inside pytest's
     base temp directory, which pytest prunes, not /tmp."""
     os.environ["TMPDIR"] = str(tmp_path_factory.mktemp("children"))
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    """Once the whole run is over (in the xdist controller, after every worker): Fast DDS's own
+    ``fastdds shm clean`` removes the shared-memory segments (about 0.55 MB of /dev/shm each) of the
+    processes that were killed on purpose (killed node, killed launcher, timed-out sweep points). It
+    removes only files whose owner's lock is free."""
+    if hasattr(session.config, "workerinput") or shutil.which("fastdds") is None:
+        return
+    subprocess.run(["fastdds", "shm", "clean"], capture_output=True, timeout=60, check=False)
 
 
 # ---- test tiers: `unit` (no ROS), `graph` (rclpy / ROS processes), `browser` (a real Chromium) ----
