@@ -192,6 +192,42 @@ def test_signal_mid_run_leaves_readable_bag(tmp_path, ros_env, sig):
     assert _check_frames(bag).n_frames > 10
 
 
+# The recorder node in this process, configured (bag open), then: a SIGTERM (it stops like Ctrl-C), and a
+# second SIGTERM that lands inside the bag's close (as a killed launcher's two parent-death signals can).
+SIGNAL_DURING_CLOSE = textwrap.dedent("""
+    import os, signal, sys
+    import rclpy
+    from wavedriver_sim.nodes.recorder import RecorderNode
+    rclpy.init(args=sys.argv)
+    node = RecorderNode()
+    node.trigger_configure()
+    writer = node.writer
+    close = writer.close
+    def close_with_a_signal():
+        os.kill(os.getpid(), signal.SIGTERM)  # its Python handler runs here, inside the close
+        close()
+    writer.close = close_with_a_signal
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        print("first signal ignored")
+    except KeyboardInterrupt:
+        print("first signal: KeyboardInterrupt")
+    node.close()
+    print("bag closed")
+""")
+
+
+def test_a_second_signal_during_the_close_leaves_a_closed_bag(tmp_path, ros_env):
+    bag = tmp_path / "twice"
+    cmd = [sys.executable, "-c", SIGNAL_DURING_CLOSE, *_recorder_cmd(bag, 10)[3:]]
+    code, out = _finish(_start(cmd, ros_env))
+    assert code == 0, out
+    assert "first signal: KeyboardInterrupt" in out and "bag closed" in out.splitlines()[-1], out
+    assert (bag / "metadata.yaml").is_file()
+    with Reader(bag) as reader:  # a whole bag: metadata and the .mcap's summary, no message yet
+        assert {c.topic for c in reader.connections} == {"/telescope/residual", "/scenario", "/run_status"}
+
+
 def test_existing_bag_path_refused(tmp_path, ros_env):
     bag = tmp_path / "exists"
     bag.mkdir()

@@ -72,7 +72,7 @@ class RecorderNode(GraphNode):
         self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
         self.writer: BagWriter | None = None
         self.interrupted: str | None = None
-        self._writing = False
+        self._writing = self._closing = False
         self.completed = False
 
     def configure(self) -> None:
@@ -174,19 +174,27 @@ class RecorderNode(GraphNode):
         self.pub_status.publish(status)
 
     def _on_signal(self, signum, _frame) -> None:
-        """SIGINT/SIGTERM: stop like Ctrl-C (KeyboardInterrupt), but never in the middle of a write."""
-        self.interrupted = signal.Signals(signum).name
-        if not self._writing:
-            raise KeyboardInterrupt
+        """SIGINT/SIGTERM: stop like Ctrl-C (KeyboardInterrupt), but never in the middle of a write or of
+        the bag's close; a repeated signal once the bag is closed is ignored (the stop is under way). A
+        killed launcher's parent-death SIGTERM comes twice: as its main thread dies and as its last does."""
+        repeated = self.interrupted is not None
+        self.interrupted = self.interrupted or signal.Signals(signum).name
+        if self._writing or self._closing or (repeated and self.writer is None):
+            return
+        raise KeyboardInterrupt
 
     def close(self) -> None:
-        """Close the bag (idempotent)."""
+        """Close the bag (idempotent; a stop signal during it takes effect once it is closed)."""
         writer, self.writer = self.writer, None
         if writer is None:
             return
         if self.interrupted:
             self.get_logger().info(f"{self.interrupted}: closing the bag")
-        writer.close()
+        self._closing = True
+        try:
+            writer.close()
+        finally:
+            self._closing = False
         total = sum(self.counts.values())
         self.get_logger().info(f"bag closed: {self.bag_path} ({total} messages: "
                                + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
