@@ -190,6 +190,7 @@ class RecorderNode(GraphNode):
             return
         if self.interrupted:
             self.get_logger().info(f"{self.interrupted}: closing the bag")
+        stopping = self.interrupted is not None
         self._closing = True
         try:
             writer.close()
@@ -198,6 +199,8 @@ class RecorderNode(GraphNode):
         total = sum(self.counts.values())
         self.get_logger().info(f"bag closed: {self.bag_path} ({total} messages: "
                                + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
+        if self.interrupted and not stopping:  # the first stop signal came during the close: stop now
+            raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:
