@@ -7,8 +7,9 @@ nor Python threads run again, and Ctrl-C does nothing. The deadline is a POSIX t
 starts a thread (SIGEV_THREAD) that calls libc's ``_exit(status)``: it needs no GIL.
 
 Everything the process owes its user (a closed bag, printed results) must be done before the block;
-the teardown itself only releases DDS resources, which Fast DDS reclaims from a dead process when the
-next participant starts. Where the timer API is missing (not Linux/glibc) the block runs unguarded.
+the teardown itself only releases DDS resources (a process ended this way leaves its shared-memory
+files in /dev/shm, as a killed one does: ``fastdds shm clean``). Where the timer API is missing (not
+Linux/glibc) the block runs unguarded.
 """
 from __future__ import annotations
 

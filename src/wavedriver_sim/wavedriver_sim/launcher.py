@@ -27,7 +27,6 @@ import yaml
 from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError, require
-from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.scenario import Scenario, load_scenario
 from wavedriver_sim.share import share_path
 
@@ -369,13 +368,11 @@ def start_manager(plan: Plan, sup: Supervisor):
 
 def close_manager(mgr, code: int) -> None:
     """Destroy the manager's node and shut rclpy down; if DDS deadlocks there, exit with ``code``."""
-    if "rclpy" not in sys.modules:
+    if "rclpy" not in sys.modules:  # stopped before start_manager
         return
-    import rclpy
-    with exit_deadline(TEARDOWN_TIMEOUT_S, code):
-        if mgr is not None:
-            mgr.close()
-        rclpy.try_shutdown()
+    from wavedriver_sim.nodes.ros_common import destroy_nodes
+
+    destroy_nodes([mgr] if mgr is not None else [], code)
 
 
 def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:

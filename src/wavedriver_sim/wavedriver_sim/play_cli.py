@@ -15,7 +15,6 @@ import sys
 import time
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 
 CLOCK_DEPTH = 100
 WAIT_S = 30.0  # wall seconds --wait-for waits for subscribers
@@ -147,8 +146,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if server is not None:
             server.stop()
-        with exit_deadline(TEARDOWN_TIMEOUT_S, code):
-            if node is not None:
-                node.destroy_node()  # before shutdown, not left to interpreter exit
-            rclpy.shutdown(context=context)
+        from wavedriver_sim.nodes.ros_common import destroy_nodes
+        destroy_nodes([node] if node is not None else [], code, context)  # not left to interpreter exit
     return code

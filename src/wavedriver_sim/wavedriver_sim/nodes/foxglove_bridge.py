@@ -20,8 +20,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from wavedriver_sim import bag_io
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.foxglove_live import DEFAULT_HOST, DEFAULT_PORT, LiveServer
+from wavedriver_sim.nodes.ros_common import destroy_nodes
 
 NAME = "foxglove_bridge"
 POLL_S = 0.5       # wall period of the publisher discovery and time broadcast, s
@@ -120,11 +120,7 @@ def main(argv=None) -> int:
     finally:
         if node is not None:
             node.close()
-        with exit_deadline(TEARDOWN_TIMEOUT_S, code):
-            if node is not None:
-                node.destroy_node()
-            if rclpy.ok():
-                rclpy.shutdown()
+        destroy_nodes([node] if node is not None else [], code)
     sys.exit(code)
 
 

@@ -105,6 +105,6 @@ class LifecycleManager(Node):
 
         self.spin_until(done, None, "run")
 
-    def close(self) -> None:
+    def destroy_node(self) -> None:
         self.executor_.remove_node(self)
-        self.destroy_node()
+        super().destroy_node()

@@ -26,6 +26,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import (
     DurabilityPolicy,
@@ -344,11 +345,16 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
 
 
 def shutdown(nodes: Sequence[GraphNode], status: int = 0) -> None:
-    """Close ``nodes`` (e.g. the recorder's bag), then destroy them in reverse start order and shut rclpy
-    down; if DDS deadlocks in that teardown, the process exits with ``status`` (see exit_deadline)."""
+    """Close ``nodes`` (e.g. the recorder's bag), then destroy them in reverse start order (destroy_nodes)."""
     for node in reversed(list(nodes)):
         node.close()
+    destroy_nodes(list(nodes)[::-1], status)
+
+
+def destroy_nodes(nodes: Sequence[Node], status: int, context=None) -> None:
+    """Destroy ``nodes`` and shut rclpy (``context``) down, the last DDS work of a process: if DDS deadlocks
+    there, the process exits with ``status`` after TEARDOWN_TIMEOUT_S (see exit_deadline)."""
     with exit_deadline(TEARDOWN_TIMEOUT_S, status):
-        for node in reversed(list(nodes)):
+        for node in nodes:
             node.destroy_node()
-        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)
