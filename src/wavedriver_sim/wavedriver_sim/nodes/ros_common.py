@@ -162,7 +162,7 @@ class SimTimeLogger:
         return getattr(self._logger, name)
 
 
-class GraphNode(LifecycleNode):
+class GraphNode(time_source.ClockOnDemand, LifecycleNode):
     """Base of every WaveDriver node: lifecycle, parameters, endpoints from the graph manifest.
 
     Subclasses set NAME, SUMMARY, TABLE (and RUNTIME: parameters that may change while running)
@@ -192,6 +192,10 @@ class GraphNode(LifecycleNode):
     def get_logger(self):
         """The node's logger; lines carry the simulated time (see :class:`SimTimeLogger`)."""
         return getattr(self, "_sim_logger", None) or super().get_logger()
+
+    def destroy_node(self) -> None:
+        self._time_source.detach_node()  # its /clock subscription goes before the node
+        super().destroy_node()
 
     # --- endpoints from the manifest -------------------------------------------------------
     def publisher(self, name: str):

@@ -1,20 +1,27 @@
-"""Simulated time for the graph's nodes: rclpy's TimeSource, reading /clock without building messages.
+"""Simulated time for the graph's nodes: rclpy's TimeSource, reading /clock when the clock is read.
 
-rclpy's TimeSource turns every /clock message into a rosgraph_msgs/Clock and then a Time in Python
-before it sets the node clock's ROS-time override.  The telescope publishes /clock every frame, so
-each node of a separate-process graph handles several hundred per wall second.
-:class:`CdrTimeSource` keeps TimeSource's subscription (``/clock``, so a remap moves it; best
-effort, depth 1) and its ``use_sim_time`` handling, and reads the time from the CDR bytes.
+rclpy's TimeSource runs a callback for every /clock message: the executor wakes, builds a
+rosgraph_msgs/Clock and a Time in Python, and sets the node clock's ROS-time override.  The
+telescope publishes /clock every frame, so each node of a separate-process graph would wake
+several hundred extra times per wall second for a time it reads a few times a second.
+:class:`OnDemandTimeSource` keeps TimeSource's ``use_sim_time`` handling and its subscription
+(``/clock`` on the node itself, so a remap moves it and ``ros2 node info`` lists it; best effort,
+depth 1), but no executor services that subscription: :meth:`OnDemandTimeSource.refresh` takes
+its newest sample, and :class:`ClockOnDemand` nodes call it whenever their ``get_clock()`` is read.
+rclpy internals that read the node's clock object directly (the stamps of /parameter_events) see
+the time of the last read.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
 
 from rclpy.clock import ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rclpy.time_source import CLOCK_TOPIC, TimeSource
+from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock
 
 from wavedriver_sim.bag_io import cdr_leading_stamp_ns
@@ -22,38 +29,80 @@ from wavedriver_sim.bag_io import cdr_leading_stamp_ns
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # rclpy TimeSource's
 
 
-class CdrTimeSource(TimeSource):
-    """rclpy's TimeSource with a raw (CDR) /clock subscription."""
+class OnDemandTimeSource(TimeSource):
+    """rclpy's TimeSource whose /clock subscription is read by :meth:`refresh`, not by an executor."""
 
     def _subscribe_to_clock_topic(self) -> None:
         node = self._get_node()
         if self._clock_sub is None and node is not None:
-            self._clock_sub = node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
+            check_is_valid_msg_type(Clock)  # loads the type support
+            with node.handle:  # an rcl subscription of the node that no executor knows about
+                self._clock_sub = _rclpy.Subscription(node.handle, Clock, CLOCK_TOPIC,
+                                                      CLOCK_QOS.get_c_qos_profile())
 
-    def _on_clock(self, data: bytes) -> None:
-        now = Time(nanoseconds=cdr_leading_stamp_ns(data), clock_type=ClockType.ROS_TIME)
+    def _unsubscribe(self) -> None:
+        if self._clock_sub is not None:
+            self._clock_sub.destroy_when_not_in_use()
+            self._clock_sub = None
+
+    @TimeSource.ros_time_is_active.setter  # type: ignore[attr-defined]
+    def ros_time_is_active(self, enabled: bool) -> None:
+        if not enabled:
+            self._unsubscribe()  # TimeSource's own teardown handles only rclpy Subscriptions
+        TimeSource.ros_time_is_active.fset(self, enabled)  # type: ignore[attr-defined]
+
+    def detach_node(self) -> None:
+        self._unsubscribe()
+        super().detach_node()
+
+    def refresh(self) -> None:
+        """Set the attached clocks to the newest /clock sample received since the last refresh, if any."""
+        sub = self._clock_sub
+        if sub is None:
+            return
+        with sub:
+            taken = sub.take_message(Clock, True)  # depth 1: the newest sample or None
+        if taken is None:
+            return
+        now = Time(nanoseconds=cdr_leading_stamp_ns(taken[0]), clock_type=ClockType.ROS_TIME)
         self._last_time_set = now
         for clock in self._associated_clocks:
             clock.set_ros_time_override(now)
 
 
+class ClockOnDemand:
+    """Node mixin (before rclpy's Node in the bases): ``get_clock()`` first refreshes the node's time source."""
+
+    _time_source: TimeSource
+
+    def get_clock(self):
+        source = self._time_source
+        if isinstance(source, OnDemandTimeSource):
+            source.refresh()
+        return super().get_clock()  # type: ignore[misc]
+
+
 def install(node: Node) -> None:
-    """Give ``node`` a CdrTimeSource in place of the TimeSource rclpy made (same use_sim_time, same /clock)."""
+    """Give ``node`` an OnDemandTimeSource in place of the TimeSource rclpy made (same use_sim_time, same /clock).
+
+    ``node`` should be a :class:`ClockOnDemand` node, so that reading its clock refreshes it.
+    """
     made = node._time_source  # rclpy keeps a node's TimeSource there; no public accessor
     made.detach_node()
     node.remove_on_set_parameters_callback(made._on_parameter_event)
-    node._time_source = CdrTimeSource(node=node)
+    node._time_source = OnDemandTimeSource(node=node)
     node._time_source.attach_clock(node.get_clock())
 
 
 def share(nodes: Sequence[Node]) -> None:
     """One /clock subscription for a process: every node's clock follows the first node's time source.
 
-    Each rclpy node subscribes to /clock on its own; in one process that is one Python callback
-    per node and frame for the same tick.  The nodes keep use_sim_time true; their clocks are
-    attached to the first node's time source instead of their own (rclpy's attach_clock).
+    The nodes keep use_sim_time true; their clocks are attached to the first node's time source
+    (rclpy's attach_clock) and their own sources leave /clock, so reading any node's clock
+    refreshes them all.
     """
     shared = nodes[0]._time_source
     for node in nodes[1:]:
         node._time_source.detach_node()
+        node._time_source = shared
         shared.attach_clock(node.get_clock())
