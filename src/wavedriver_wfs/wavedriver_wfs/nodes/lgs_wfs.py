@@ -52,6 +52,8 @@ class LgsWfsNode(GraphNode):
             raise InputError(f"{p['pupil']} sensor has {self.segments.n_modes} segment modes, "
                              f"the scenario expects {self.n_seg}")
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
+        self.fixed_photons = None if p["use_spacecraft_flux"] else photons_per_frame(
+            p["lgs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.residuals: dict[int, ModalCoefficients] = {}
         self.states: dict[int, LgsState] = {}
         self.pub = self.publisher("lgs_wfs/measurement")
@@ -68,9 +70,9 @@ class LgsWfsNode(GraphNode):
         self._try(msg.frame)
 
     def _photons(self, state: LgsState) -> float:
-        if self.p["use_spacecraft_flux"]:
+        if self.fixed_photons is None:
             return state.photon_flux * self.exposure_s
-        return photons_per_frame(self.p["lgs_mv"], exposure_s=self.exposure_s, throughput=self.p["throughput"])
+        return self.fixed_photons
 
     def _try(self, frame: int) -> None:
         if frame not in self.residuals or frame not in self.states:
