@@ -49,15 +49,17 @@ class FrameSensor:
         coeffs = np.asarray(coeffs, dtype=float)
         require(coeffs.shape == (self.n_modes,), f"frame has {coeffs.size} modes, sensor expects {self.n_modes}")
         require(photons > 0, f"photons per frame must be > 0, got {photons}")
-        expected = self.reference + self._response32 @ coeffs.astype(np.float32)
+        images = np.empty((2, self.reference.size))  # the expected counts, then the detected ones
+        expected = images[0]
+        np.add(self.reference, self._response32 @ coeffs.astype(np.float32), out=expected)
         np.maximum(expected, 0.0, out=expected)
         expected *= photons
         if rng is None:
-            noiseless = noisy = self._reconstruct(expected[None], photons)[0]
+            noiseless = noisy = self._reconstruct(images[:1], photons)[0]
             counts = expected
         else:  # both images through the reconstructor in one matrix product
-            counts = photon_counts(expected, rng)
-            noiseless, noisy = self._reconstruct(np.stack((expected, counts)), photons)
+            counts = photon_counts(expected, rng, out=images[1])
+            noiseless, noisy = self._reconstruct(images, photons)
         return (noisy, noiseless, counts) if return_counts else (noisy, noiseless)
 
     def _reconstruct(self, images: np.ndarray, photons: float) -> np.ndarray:
@@ -66,9 +68,14 @@ class FrameSensor:
         return (signals.astype(np.float32) @ self._command_t32).astype(float)
 
 
-def photon_counts(expected: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Photon-noise draw of ``expected`` counts: Poisson, normal approximation above GAUSSIAN_MIN_COUNTS."""
-    counts = expected + np.sqrt(expected) * rng.standard_normal(expected.size)
+def photon_counts(expected: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+    """Photon-noise draw of ``expected`` counts (1-D): Poisson, normal approximation above GAUSSIAN_MIN_COUNTS.
+
+    ``out``: a float64 array of the same size to draw into (returned).
+    """
+    counts = rng.standard_normal(expected.size, out=out)
+    counts *= np.sqrt(expected)
+    counts += expected
     faint = np.flatnonzero(expected < GAUSSIAN_MIN_COUNTS)
     if faint.size:
         counts[faint] = rng.poisson(expected[faint])
