@@ -110,9 +110,13 @@ def test_probe_beside_a_running_graph(tmp_path, ros_env):
         ok = probe.call(SetParameters, "/hbdm_loop/set_parameters",
                         SetParameters.Request(parameters=[_double("gain", 0.6)])).results[0]
         assert ok.successful, ok.reason
-        n_before = len(telemetry)
-        probe.spin_until(lambda: len(telemetry) >= n_before + 2)
-        assert telemetry[-1].gain[0] == pytest.approx(0.6) and telemetry[-1].gain[-1] == pytest.approx(0.3)
+        # Windows closed before the set may still be queued for the probe (it lags a composed graph): the new
+        # gain shows once they are through, and every window after it keeps it.
+        probe.spin_until(lambda: telemetry[-1].gain[0] == pytest.approx(0.6))
+        first_new = len(telemetry) - 1
+        probe.spin_until(lambda: len(telemetry) >= first_new + 3)
+        assert all(t.gain[0] == pytest.approx(0.6) and t.gain[-1] == pytest.approx(0.3)
+                   for t in telemetry[first_new:]), [(t.frame, t.gain[0]) for t in telemetry[first_new:]]
         switched_by = telemetry[-1].frame  # the bag then holds 20 more frames at the new gain
         probe.spin_until(lambda: telemetry[-1].frame > switched_by + 20)
     finally:
