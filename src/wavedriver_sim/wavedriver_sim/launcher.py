@@ -335,6 +335,11 @@ class Supervisor:
                 proc.wait()
 
 
+def recorder_last(names: list[str]) -> list[str]:
+    """``names`` with the recorder at the end: the order Supervisor.stop waits for them in."""
+    return [n for n in names if n != "recorder"] + [n for n in names if n == "recorder"]
+
+
 def log_tail(log: Path, max_bytes: int = 16384) -> str:
     """The last ``max_bytes`` of a node log (it grows all run long), "" if it cannot be read."""
     try:
@@ -372,7 +377,7 @@ def close_manager(mgr, code: int) -> None:
         return
     from wavedriver_sim.nodes.ros_common import destroy_nodes
 
-    destroy_nodes([mgr] if mgr is not None else [], code)
+    destroy_nodes([mgr], code)
 
 
 def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
@@ -457,13 +462,12 @@ def run(args: argparse.Namespace) -> int:
                 sup.stop(["foxglove_bridge"])
             left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
             if left:
-                rest = [n for n in left if n != "recorder"]
-                sup.stop(rest + [n for n in left if n == "recorder"])
+                sup.stop(recorder_last(left))
         except KeyboardInterrupt:
             print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
             sup.expect_exit = True
             names = list(sup.procs)
-            sup.stop([n for n in names if n != "recorder"] + [n for n in names if n == "recorder"])
+            sup.stop(recorder_last(names))
             code = 130
         wall = time.monotonic() - t0
         sim = sc.shared["duration_s"]

@@ -147,5 +147,5 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.stop()
         from wavedriver_sim.nodes.ros_common import destroy_nodes
-        destroy_nodes([node] if node is not None else [], code, context)  # not left to interpreter exit
+        destroy_nodes([node], code, context)  # not left to interpreter exit
     return code

@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     finally:
         if node is not None:
             node.close()
-        destroy_nodes([node] if node is not None else [], code)
+        destroy_nodes([node], code)
     sys.exit(code)
 
 

@@ -355,10 +355,11 @@ def shutdown(nodes: Sequence[GraphNode], status: int = 0) -> None:
     destroy_nodes(list(nodes)[::-1], status)
 
 
-def destroy_nodes(nodes: Sequence[Node], status: int, context=None) -> None:
-    """Destroy ``nodes`` and shut rclpy (``context``) down, the last DDS work of a process: if DDS deadlocks
-    there, the process exits with ``status`` after TEARDOWN_TIMEOUT_S (see exit_deadline)."""
+def destroy_nodes(nodes: Sequence[Node | None], status: int, context=None) -> None:
+    """Destroy ``nodes`` (None entries: never created) and shut rclpy (``context``) down, the last DDS work of
+    a process: if DDS deadlocks there, the process exits with ``status`` after TEARDOWN_TIMEOUT_S (exit_deadline)."""
     with exit_deadline(TEARDOWN_TIMEOUT_S, status):
         for node in nodes:
-            node.destroy_node()
+            if node is not None:
+                node.destroy_node()
         rclpy.try_shutdown(context=context)
