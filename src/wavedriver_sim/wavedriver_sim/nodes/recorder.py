@@ -1,21 +1,26 @@
 """Recorder node: writes the graph's topics to a rosbag2 bag (Jazzy layout, MCAP storage).
 
 Configure opens the bag and subscribes (raw: the CDR bytes from DDS go into the bag unchanged)
-to the manifest topics it records, with each topic's QoS.  Every message is logged at its own
-simulated time: the header stamp (every graph type opens with one; rosgraph_msgs/Clock with its
-time), else the node's simulated ROS time, so the bag has one simulated timeline.  The scenario
+to the manifest topics it records, with each topic's QoS and KEEP_ALL history.  The subscriptions
+are polled (:class:`~wavedriver_sim.nodes.polled_subscription.PolledSubscription`): every
+``DRAIN_PERIOD_S`` of steady time the recorder takes what they hold and writes it in simulated-time
+order, so no message wakes it.  Every message is logged at its own simulated time: the header
+stamp (every graph type opens with one; rosgraph_msgs/Clock with its time), else the node's
+simulated ROS time, so the bag has one simulated timeline.  The scenario
 also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
 COMPLETE on ``run_status`` and every recorded topic holds the count the manifest gives for the run
 (or ``done_timeout_s`` of steady time later, with an error naming the short topics), the bag is
 closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
-launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too; a signal that
-lands during a write takes effect once the write is whole.
+launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too, after writing what the
+subscriptions hold; a signal that lands while messages are written takes effect once they are.
 """
 from __future__ import annotations
 
 import signal
 import sys
 import time
+from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -26,11 +31,13 @@ from wavedriver_sim import bag_io
 from wavedriver_sim.bag_writer import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.manifest import expected_count
+from wavedriver_sim.nodes.polled_subscription import PolledSubscription
 from wavedriver_sim.nodes.ros_common import QOS, GraphNode, keep_all, message_class, run, set_stamp, steady_clock
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_frames
 
 AUTO = "auto"
+DRAIN_PERIOD_S = 0.02  # steady time between two takes of everything the subscriptions hold
 TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
     Param("topics", [AUTO], f"manifest topics to record (relative names, e.g. 'telescope/residual'); '{AUTO}' "
@@ -78,21 +85,22 @@ class RecorderNode(GraphNode):
     def configure(self) -> None:
         frames = n_frames(self.p)
         self.expected = {}
-        # inline writes: a worker thread woken per message costs the lockstep more in GIL hand-offs (measured
-        # 1.9 -> 1.0 ms a frame composed) than overlapping the chunk compression saves
+        # inline writes: a worker thread costs the lockstep more in GIL hand-offs (measured 1.9 -> 1.0 ms a frame
+        # composed, woken per message) than overlapping the chunk compression saves
         self.writer = BagWriter(self.bag_path, compression=self.p["compression"], background=False)
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.open()
         self.counts: dict[str, int] = {}
+        self.sources: list[_Source] = []
         for topic in self.topics:
             qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
             conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
-            sub = self.create_subscription(  # KEEP_ALL: a recorder that lags queues, never drops
-                message_class(topic.msgtype), topic.name, self._recorder_for(name, conn, topic), keep_all(qos),
-                raw=True,
+            sub = PolledSubscription(  # KEEP_ALL: messages wait in the reader until drained, none is dropped
+                self, message_class(topic.msgtype), topic.name, keep_all(qos),
                 event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
             self._endpoints.append((sub, 1))
+            self.sources.append(_Source(sub, name, conn, topic.name, bag_io.starts_with_stamp(topic.msgtype)))
             self.counts[name] = 0
             count = expected_count(topic, frames, self.rates, self.p)
             if count is not None:
@@ -101,37 +109,40 @@ class RecorderNode(GraphNode):
             self.subscribe("run_status", self._on_status)
         self.pub_status = self.publisher("run_status")
         self.telescope_done_at: float | None = None
-        self.create_timer(0.05, self._tick, clock=steady_clock())
+        self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
 
     # --- recording ------------------------------------------------------------------------
-    def _recorder_for(self, name: str, conn, topic):
-        counts = self.counts
-        stamped = bag_io.starts_with_stamp(topic.msgtype)
-        on_first = self._store_scenario if topic.name == "scenario" else None
-        on_status = self._on_status_cdr if topic.name == "run_status" else None
-
-        def record(data: bytes) -> None:
-            writer = self.writer
-            if writer is None:  # closed: late callbacks of the shutdown are dropped
-                return
-            ts = bag_io.cdr_leading_stamp_ns(data) if stamped else self.get_clock().now().nanoseconds
-            self._writing = True
-            try:
-                writer.write(conn, ts, data)
-                counts[name] += 1
-                if on_first is not None and counts[name] == 1:
-                    on_first(data)
-            finally:
-                self._writing = False
-            if on_status is not None:
-                on_status(data)
-            if self.interrupted:  # a signal came during the write: interrupt now that it is whole
-                raise KeyboardInterrupt
-
-        return record
+    def _drain(self) -> None:
+        """Write every message the subscriptions hold, in simulated-time order (each topic's own order kept)."""
+        writer = self.writer
+        if writer is None:
+            return
+        batch: list[tuple[int, int, bytes]] = []
+        for i, source in enumerate(self.sources):
+            samples = source.sub.take_all()
+            if not samples:
+                continue
+            if source.stamped:
+                batch += [(bag_io.cdr_leading_stamp_ns(data), i, data) for data in samples]
+            else:
+                now = self.get_clock().now().nanoseconds
+                batch += [(now, i, data) for data in samples]
+        batch.sort(key=itemgetter(0))  # stable: equal stamps stay in topic, then arrival, order
+        self._writing = True  # a stop signal now takes effect once the batch is written
+        try:
+            for ts, i, data in batch:
+                source = self.sources[i]
+                writer.write(source.conn, ts, data)
+                count = self.counts[source.name] = self.counts[source.name] + 1
+                if source.topic == "scenario" and count == 1:
+                    self._store_scenario(data)
+                elif source.topic == "run_status":
+                    self._on_status(deserialize_message(data, RunStatus))
+        finally:
+            self._writing = False
 
     def _store_scenario(self, data: bytes) -> None:
         msg = deserialize_message(data, Scenario)
@@ -144,9 +155,6 @@ class RecorderNode(GraphNode):
         return report
 
     # --- the end of the run ----------------------------------------------------------------
-    def _on_status_cdr(self, data: bytes) -> None:
-        self._on_status(deserialize_message(data, RunStatus))
-
     def _on_status(self, msg: RunStatus) -> None:
         if msg.node.rsplit("/", 1)[-1] != self.get_name() and msg.state == RunStatus.COMPLETE \
                 and self.telescope_done_at is None:
@@ -156,6 +164,9 @@ class RecorderNode(GraphNode):
         return {t: (self.counts[t], n) for t, n in self.expected.items() if self.counts[t] < n}
 
     def _tick(self) -> None:
+        self._drain()
+        if self.interrupted:  # a stop signal came while the batch was written
+            raise KeyboardInterrupt
         if self.completed or self.telescope_done_at is None:
             return
         short = self._short()
@@ -184,15 +195,17 @@ class RecorderNode(GraphNode):
         raise KeyboardInterrupt
 
     def close(self) -> None:
-        """Close the bag (idempotent; a stop signal during it takes effect once it is closed)."""
-        writer, self.writer = self.writer, None
-        if writer is None:
+        """Write what the subscriptions hold and close the bag (idempotent; a stop signal during it takes
+        effect once the bag is closed)."""
+        if self.writer is None:
             return
         if self.interrupted:
             self.get_logger().info(f"{self.interrupted}: closing the bag")
         stopping = self.interrupted is not None
         self._closing = True
         try:
+            self._drain()
+            writer, self.writer = self.writer, None
             writer.close()
         finally:
             self._closing = False
@@ -201,6 +214,17 @@ class RecorderNode(GraphNode):
                                + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
         if self.interrupted and not stopping:  # the first stop signal came during the close: stop now
             raise KeyboardInterrupt
+
+
+@dataclass(frozen=True)
+class _Source:
+    """One recorded topic: its subscription, resolved name, bag connection, manifest name, stamp in the CDR."""
+
+    sub: PolledSubscription
+    name: str
+    conn: object
+    topic: str
+    stamped: bool
 
 
 def main(argv=None) -> int:

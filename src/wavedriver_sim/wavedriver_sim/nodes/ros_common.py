@@ -43,6 +43,7 @@ from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.nodes import time_source
+from wavedriver_sim.nodes.polled_subscription import PolledSubscription
 from wavedriver_sim.params import Param, help_text, validate
 from wavedriver_sim.scenario import SHARED, rates
 
@@ -184,7 +185,7 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         self.manifest = graph_manifest.load(self.p["graph_manifest"] or None)
         self.done = Future()  # completes at the shutdown transition; the process then exits
         self._sim_logger = SimTimeLogger(self)
-        self._endpoints: list[tuple[Any, int]] = []  # (publisher or subscription, minimum matches)
+        self._endpoints: list[tuple[Any, int]] = []  # (publisher or (polled) subscription, minimum matches)
         self._configured = False
         if self.RUNTIME:
             self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -195,6 +196,9 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
 
     def destroy_node(self) -> None:
         self._time_source.detach_node()  # its /clock subscription goes before the node
+        for ep, _ in self._endpoints:
+            if isinstance(ep, PolledSubscription):  # rclpy's destroy_node knows only its own endpoints
+                ep.destroy()
         super().destroy_node()
 
     # --- endpoints from the manifest -------------------------------------------------------
@@ -263,6 +267,8 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         for ep, _ in self._endpoints:
             if isinstance(ep, Publisher):
                 self.destroy_lifecycle_publisher(ep)
+            elif isinstance(ep, PolledSubscription):
+                ep.destroy()
             else:
                 self.destroy_subscription(ep)
         self._endpoints = []

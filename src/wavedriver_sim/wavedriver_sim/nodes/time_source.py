@@ -6,8 +6,9 @@ telescope publishes /clock every frame, so each node of a separate-process graph
 several hundred extra times per wall second for a time it reads a few times a second.
 :class:`OnDemandTimeSource` keeps TimeSource's ``use_sim_time`` handling and its subscription
 (``/clock`` on the node itself, so a remap moves it and ``ros2 node info`` lists it; best effort,
-depth 1), but no executor services that subscription: :meth:`OnDemandTimeSource.refresh` takes
-its newest sample, and :class:`ClockOnDemand` nodes call it whenever their ``get_clock()`` is read.
+depth 1), but as a :class:`~wavedriver_sim.nodes.polled_subscription.PolledSubscription`:
+:meth:`OnDemandTimeSource.refresh` takes its newest sample, and :class:`ClockOnDemand` nodes call
+it whenever their ``get_clock()`` is read.
 rclpy internals that read the node's clock object directly (the stamps of /parameter_events) see
 the time of the last read.
 """
@@ -16,15 +17,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from rclpy.clock import ClockType
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rclpy.time_source import CLOCK_TOPIC, TimeSource
-from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock
 
 from wavedriver_sim.bag_io import cdr_leading_stamp_ns
+from wavedriver_sim.nodes.polled_subscription import PolledSubscription
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # rclpy TimeSource's
 
@@ -35,14 +35,11 @@ class OnDemandTimeSource(TimeSource):
     def _subscribe_to_clock_topic(self) -> None:
         node = self._get_node()
         if self._clock_sub is None and node is not None:
-            check_is_valid_msg_type(Clock)  # loads the type support
-            with node.handle:  # an rcl subscription of the node that no executor knows about
-                self._clock_sub = _rclpy.Subscription(node.handle, Clock, CLOCK_TOPIC,
-                                                      CLOCK_QOS.get_c_qos_profile())
+            self._clock_sub = PolledSubscription(node, Clock, CLOCK_TOPIC, CLOCK_QOS)
 
     def _unsubscribe(self) -> None:
         if self._clock_sub is not None:
-            self._clock_sub.destroy_when_not_in_use()
+            self._clock_sub.destroy()
             self._clock_sub = None
 
     @TimeSource.ros_time_is_active.setter  # type: ignore[attr-defined]
@@ -60,11 +57,10 @@ class OnDemandTimeSource(TimeSource):
         sub = self._clock_sub
         if sub is None:
             return
-        with sub:
-            taken = sub.take_message(Clock, True)  # depth 1: the newest sample or None
+        taken = sub.take()  # depth 1: the newest sample or None
         if taken is None:
             return
-        now = Time(nanoseconds=cdr_leading_stamp_ns(taken[0]), clock_type=ClockType.ROS_TIME)
+        now = Time(nanoseconds=cdr_leading_stamp_ns(taken), clock_type=ClockType.ROS_TIME)
         self._last_time_set = now
         for clock in self._associated_clocks:
             clock.set_ros_time_override(now)
