@@ -52,6 +52,16 @@ def _children_tmpdir(tmp_path_factory) -> None:
     os.environ["TMPDIR"] = str(tmp_path_factory.mktemp("children"))
 
 
+@pytest.fixture(scope="session")
+def lantern_cache(tmp_path_factory) -> Path:
+    """One photonic-lantern transfer-matrix cache for the session's lantern tests, so a coarse BPM run that
+    two modules need runs once (shared by the xdist workers: cache entries are written atomically)."""
+    base = tmp_path_factory.getbasetemp()
+    path = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "lantern-cache"
+    path.mkdir(exist_ok=True)
+    return path
+
+
 def pytest_sessionfinish(session, exitstatus) -> None:
     """Once the whole run is over (in the xdist controller, after every worker): Fast DDS's own
     ``fastdds shm clean`` removes the shared-memory segments (about 0.55 MB of /dev/shm each) of the

@@ -1,4 +1,5 @@
-"""Photonic-lantern sensor: injection, outputs, reconstructor, photon noise, factory (coarse BPM, temp cache)."""
+"""Photonic-lantern sensor: injection, outputs, reconstructor, photon noise, factory (coarse BPM, the session's
+lantern cache)."""
 from __future__ import annotations
 
 import hcipy
@@ -16,8 +17,8 @@ COARSE = BPMNumerics(grid_size=128, pixel=1.2e-6, step=12e-6, absorber_width=8e-
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("wavedriver-cache")
+def cache(lantern_cache):
+    return lantern_cache
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """trade pl: presets, flux convention, Cramer-Rao floor per curve, convergence check and its exclusion of
-ill-conditioned curves from the sigma_10 crossing (coarse BPM, a short taper, a few frames, temp cache)."""
+ill-conditioned curves from the sigma_10 crossing (coarse BPM, a short taper, a few frames, the session's lantern
+cache)."""
 from __future__ import annotations
 
 import json
@@ -26,18 +27,18 @@ FINE = BPMNumerics(grid_size=160, pixel=0.96e-6, step=6e-6, absorber_width=8e-6)
 SHORT = (("taper_length", 1.5e-3),)
 
 
-def tiny_config(tmp_path, **kw) -> PlTradeConfig:
+def tiny_config(cache_dir, **kw) -> PlTradeConfig:
     base = dict(frames=32, mv_min=0.0, mv_max=8.0, mv_step=8.0, f_numbers=(5.0, 6.0), zwfs_sim_pixels=12,
-                pl_pixels_per_pupil=16, cache_dir=tmp_path / "cache", numerics=COARSE, fine_numerics=FINE,
+                pl_pixels_per_pupil=16, cache_dir=cache_dir, numerics=COARSE, fine_numerics=FINE,
                 lanterns=("few-mode",), lantern_overrides=SHORT)
     return PlTradeConfig(**(base | kw))
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
+def study(tmp_path_factory, lantern_cache):
     tmp = tmp_path_factory.mktemp("trade-pl")
     # the few-mode preset only: the literal one's 36-51 MM-end modes make every sensor build slow
-    result = run_study(tiny_config(tmp, flux="incident"), tmp / "out")
+    result = run_study(tiny_config(lantern_cache, flux="incident"), tmp / "out")
     return tmp, result
 
 
@@ -107,11 +108,11 @@ def test_ill_conditioned_path_excludes_the_curve():
             assert sweep["lit/pl-achromatic"]["mv_at_sigma10_excluded"] == 4.2
 
 
-def test_lantern_noise_sits_above_its_cramer_rao_floor(tmp_path):
+def test_lantern_noise_sits_above_its_cramer_rao_floor(lantern_cache):
     """Detected flux: a passive, lossy optical system cannot beat the floor (ideal_limit.py); the paper's
     incident rescaling is not such a system, so it is not tested against it."""
     s = make_sensor("pl-dispersed", geometry=lantern_geometry("paper-literal", taper_length=1.5e-3),
-                    numerics=COARSE, cache_dir=tmp_path, pixels_per_pupil=16)
+                    numerics=COARSE, cache_dir=lantern_cache, pixels_per_pupil=16)
     study = StudyConfig(frames=32)
     photons = pupil_photons(s, 5.0, study)
     floor = detected_ideal_limit(s, photons, study)
