@@ -113,8 +113,8 @@ def _messages(bag: Path, topic: str) -> list:
     return sorted((store.deserialize_cdr(data, t) for _, t, _, data in iter_raw(bag, [topic])), key=lambda m: m.frame)
 
 
-def _wait_until_running(proc, extra_s: float = 1.0) -> None:
-    """Block until the telescope has started frame 0 (its log says so), then ``extra_s`` more."""
+def _wait_until_running(proc, extra_s: float = 1.0) -> Path:
+    """Block until the telescope has started frame 0 (its log says so), then ``extra_s`` more; the run's logs."""
     first = proc.stderr.readline()
     run_dir = Path(first.rsplit("logs in ", 1)[1].strip())
     deadline = time.monotonic() + 120
@@ -122,7 +122,7 @@ def _wait_until_running(proc, extra_s: float = 1.0) -> None:
         log = run_dir / "telescope.log"
         if log.exists() and "graph wired" in log.read_text():
             time.sleep(extra_s)
-            return
+            return run_dir
         time.sleep(0.1)
     raise AssertionError(f"the run never started: {first}")
 
@@ -152,7 +152,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     # still stops on an explicit SIGINT, and so do its nodes
     proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000",
                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
+    run_dir = _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -161,6 +161,9 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     n = bag.streams["/telescope/residual"].n_frames
     assert n > 0
     np.testing.assert_array_equal(bag.streams["/telescope/residual"].frame, np.arange(n))
+    # the recorder is stopped once the other nodes have exited: every frame the telescope published is in the bag
+    published = int(re.search(r"stopped: (\d+) frames published", (run_dir / "telescope.log").read_text()).group(1))
+    assert n == published
 
 
 @pytest.mark.parametrize("override, message", [

@@ -334,10 +334,11 @@ class Supervisor:
                 proc.kill()
                 proc.wait()
 
-
-def recorder_last(names: list[str]) -> list[str]:
-    """``names`` with the recorder at the end: the order Supervisor.stop waits for them in."""
-    return [n for n in names if n != "recorder"] + [n for n in names if n == "recorder"]
+    def stop_graph(self, names: list[str]) -> None:
+        """Stop ``names``, the recorder last: it is signalled once the others have exited, so the bag it
+        closes holds every message they published."""
+        self.stop([n for n in names if n != "recorder"])
+        self.stop([n for n in names if n == "recorder"])
 
 
 def log_tail(log: Path, max_bytes: int = 16384) -> str:
@@ -462,12 +463,12 @@ def run(args: argparse.Namespace) -> int:
                 sup.stop(["foxglove_bridge"])
             left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
             if left:
-                sup.stop(recorder_last(left))
+                sup.stop_graph(left)
         except KeyboardInterrupt:
             print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
             sup.expect_exit = True
             names = list(sup.procs)
-            sup.stop(recorder_last(names))
+            sup.stop_graph(names)
             code = 130
         wall = time.monotonic() - t0
         sim = sc.shared["duration_s"]

@@ -171,5 +171,12 @@ class TelescopeNode(GraphNode):
         self._status(RunStatus.COMPLETE, f"{n} frames, {sim:g} s simulated")
 
 
+    def close(self) -> None:
+        model = getattr(self, "model", None)  # None: never configured
+        if model is not None and not getattr(self, "_closed", False):
+            self._closed = True
+            self.get_logger().info(f"stopped: {model.frame} frames published")
+
+
 def main(argv=None) -> int:
     sys.exit(run(TelescopeNode, argv))
