@@ -45,6 +45,17 @@ def ros_env() -> dict[str, str]:
     return fresh_ros_env()
 
 
+@pytest.fixture
+def ros_context():
+    """An rclpy context of the test's own, on a fresh test domain (loopback only)."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _children_tmpdir(tmp_path_factory) -> None:
     """TMPDIR of every process a test starts (the launcher's run logs among them): inside pytest's

@@ -15,18 +15,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Int64  # noqa: E402
 
-from conftest import fresh_ros_env  # noqa: E402
 from wavedriver_sim.nodes.polled_subscription import PolledSubscription  # noqa: E402
 
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 def _spin_until(executor, predicate, what: str, timeout_s: float = 20.0) -> None:
@@ -40,10 +32,10 @@ def _subscribed(node: Node) -> list[str]:
     return [name for name, _ in node.get_subscriber_names_and_types_by_node(node.get_name(), node.get_namespace())]
 
 
-def test_samples_wait_for_the_take_in_order(context):
-    node = Node("reader", namespace="/ns", context=context)
-    source = Node("writer", context=context)
-    executor = EventsExecutor(context=context)
+def test_samples_wait_for_the_take_in_order(ros_context):
+    node = Node("reader", namespace="/ns", context=ros_context)
+    source = Node("writer", context=ros_context)
+    executor = EventsExecutor(context=ros_context)
     try:
         sub = PolledSubscription(node, Int64, "data", KEEP_ALL)
         assert sub.topic_name == "/ns/data"
@@ -71,10 +63,10 @@ def test_samples_wait_for_the_take_in_order(context):
         source.destroy_node()
 
 
-def test_incompatible_publisher_is_reported_through_the_executor(context):
-    node = Node("reader", context=context)
-    source = Node("writer", context=context)
-    executor = EventsExecutor(context=context)
+def test_incompatible_publisher_is_reported_through_the_executor(ros_context):
+    node = Node("reader", context=ros_context)
+    source = Node("writer", context=ros_context)
+    executor = EventsExecutor(context=ros_context)
     events = []
     try:
         sub = PolledSubscription(node, Int64, "data", KEEP_ALL,

@@ -13,16 +13,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
-from conftest import fresh_ros_env  # noqa: E402
 from wavedriver_sim.nodes import time_source  # noqa: E402
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 class Follower(time_source.ClockOnDemand, Node):
@@ -43,13 +34,13 @@ def _wait_for(predicate, what: str, timeout_s: float = 20.0) -> None:
 
 
 @pytest.mark.parametrize("remap", [None, "/sim2/clock"])
-def test_node_clock_follows_the_clock_topic_and_use_sim_time(context, remap):
+def test_node_clock_follows_the_clock_topic_and_use_sim_time(ros_context, remap):
     topic = remap or "/clock"
     cli_args = ["--ros-args", "-r", f"/clock:={remap}"] if remap else None
-    node = Follower("follower", context=context, cli_args=cli_args,
+    node = Follower("follower", context=ros_context, cli_args=cli_args,
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
-    source = Node("clock_source", context=context)
-    executor = SingleThreadedExecutor(context=context)
+    source = Node("clock_source", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     try:
         time_source.install(node)
         assert not [s for s in node.subscriptions if s.msg_type is Clock]  # rclpy's own subscription is gone
