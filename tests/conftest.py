@@ -1,9 +1,9 @@
 """Shared fixtures: every ROS process a test starts stays on loopback and on its own domain.
 
 Test tiers (markers registered in pyproject.toml): a test is ``graph`` when its module's code uses
-ROS (see :func:`module_uses_ros`) or it takes ``ros_env``, ``browser`` when its module says so, and
-``unit`` otherwise.  A tier marker set on a test or module by hand wins, so a ROS-free test in a
-ROS module can say ``@pytest.mark.unit``.  ``make test-fast`` runs ``-m unit``.
+ROS (see :func:`module_uses_ros`) or it takes ``ros_env`` or ``ros_context``, ``browser`` when its
+module says so, and ``unit`` otherwise.  A tier marker set on a test or module by hand wins, so a
+ROS-free test in a ROS module can say ``@pytest.mark.unit``.  ``make test-fast`` runs ``-m unit``.
 """
 from __future__ import annotations
 
@@ -85,7 +85,7 @@ def pytest_sessionfinish(session, exitstatus) -> None:
 
 # ---- test tiers: `unit` (no ROS), `graph` (rclpy / ROS processes), `browser` (a real Chromium) ----
 TIERS = ("unit", "graph", "browser")
-ROS_NAMES = frozenset({"rclpy", "graph_runs", "fresh_ros_env", "ros_env"})
+ROS_NAMES = frozenset({"rclpy", "graph_runs", "fresh_ros_env", "ros_env", "ros_context"})
 ROS_CODE_IN_STRING = re.compile(r"^\s*(?:import|from)\s+rclpy\b", re.MULTILINE)
 
 
@@ -93,8 +93,8 @@ ROS_CODE_IN_STRING = re.compile(r"^\s*(?:import|from)\s+rclpy\b", re.MULTILINE)
 def module_uses_ros(path: Path) -> bool:
     """Whether a test module's code (not its comments or docstrings) touches ROS.
 
-    True if the module names ``rclpy``, ``graph_runs``, ``fresh_ros_env`` or ``ros_env`` as code (an
-    import, a call, a fixture argument), calls ``importorskip("rclpy...")``, or holds Python source
+    True if the module names ``rclpy``, ``graph_runs``, ``fresh_ros_env``, ``ros_env`` or ``ros_context`` as
+    code (an import, a call, a fixture argument), calls ``importorskip("rclpy...")``, or holds Python source
     in a string that imports rclpy (a script run in a subprocess)."""
     tokens = [t for t in tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
               if t.type not in (tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT)]
@@ -121,5 +121,6 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if any(item.get_closest_marker(tier) for tier in TIERS):
             continue
-        ros = "ros_env" in getattr(item, "fixturenames", ()) or module_uses_ros(Path(item.path))
+        fixtures = getattr(item, "fixturenames", ())
+        ros = "ros_env" in fixtures or "ros_context" in fixtures or module_uses_ros(Path(item.path))
         item.add_marker(pytest.mark.graph if ros else pytest.mark.unit)
