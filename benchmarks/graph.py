@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -64,6 +65,11 @@ def main() -> None:
             print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
                   f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
                   f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s start-up/shutdown)")
+    if args.repeat > 1:  # the VM's speed scatters: the spread says how far one figure can be trusted
+        for (composed, record), values in factors.items():
+            label = ("composed" if composed else "separate") + ("" if record else ", no recorder")
+            print(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
+                  f"({min(values):.1f}-{max(values):.1f}x)")
     if args.recording_cost:
         for composed in modes:
             with_rec, without = (sum(factors[(composed, r)]) / len(factors[(composed, r)]) for r in (True, False))
