@@ -170,8 +170,8 @@ class TelescopeNode(GraphNode):
         self.finished = True
         self._status(RunStatus.COMPLETE, f"{n} frames, {sim:g} s simulated")
 
-
     def close(self) -> None:
+        """Log how many frames were published (once; the SIGINT test checks the bag holds them all)."""
         model = getattr(self, "model", None)  # None: never configured
         if model is not None and not getattr(self, "_closed", False):
             self._closed = True
