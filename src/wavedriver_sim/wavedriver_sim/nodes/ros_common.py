@@ -196,10 +196,18 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
 
     def destroy_node(self) -> None:
         self._time_source.detach_node()  # its /clock subscription goes before the node
-        for ep, _ in self._endpoints:
-            if isinstance(ep, PolledSubscription):  # rclpy's destroy_node knows only its own endpoints
-                ep.destroy()
+        self._destroy_endpoints()  # rclpy's destroy_node does not know the polled subscriptions
         super().destroy_node()
+
+    def _destroy_endpoints(self) -> None:
+        for ep, _ in self._endpoints:
+            if isinstance(ep, Publisher):
+                self.destroy_lifecycle_publisher(ep)
+            elif isinstance(ep, PolledSubscription):
+                ep.destroy()
+            else:
+                self.destroy_subscription(ep)
+        self._endpoints = []
 
     # --- endpoints from the manifest -------------------------------------------------------
     def publisher(self, name: str):
@@ -264,14 +272,7 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.close()
-        for ep, _ in self._endpoints:
-            if isinstance(ep, Publisher):
-                self.destroy_lifecycle_publisher(ep)
-            elif isinstance(ep, PolledSubscription):
-                ep.destroy()
-            else:
-                self.destroy_subscription(ep)
-        self._endpoints = []
+        self._destroy_endpoints()
         self._configured = False
         return SUCCESS
 

@@ -53,6 +53,7 @@ class TelescopeNode(GraphNode):
             ngs_ratio=r.pl_ratio)
         self.get_logger().info(f"generating {cfg.n_frames * cfg.subframes} subframes x {cfg.n_modes} modes")
         self.model = TelescopeModel(cfg)
+        self._stop_logged = False
         self.pub_clock = self.publisher("clock")
         self.pub_scenario = self.publisher("scenario")
         self.pub_status = self.publisher("run_status")
@@ -172,10 +173,9 @@ class TelescopeNode(GraphNode):
 
     def close(self) -> None:
         """Log how many frames were published (once; the SIGINT test checks the bag holds them all)."""
-        model = getattr(self, "model", None)  # None: never configured
-        if model is not None and not getattr(self, "_closed", False):
-            self._closed = True
-            self.get_logger().info(f"stopped: {model.frame} frames published")
+        if self._configured and not self._stop_logged:
+            self._stop_logged = True
+            self.get_logger().info(f"stopped: {self.model.frame} frames published")
 
 
 def main(argv=None) -> int:
