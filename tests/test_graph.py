@@ -1,6 +1,7 @@
 """The closed-loop node graph over real DDS, every node its own process, recorded and analysed."""
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -127,16 +128,21 @@ def _wait_until_running(proc, extra_s: float = 1.0) -> Path:
     raise AssertionError(f"the run never started: {first}")
 
 
+def _child_pids(proc: subprocess.Popen, executable: str) -> list[int]:
+    """The pids of ``executable`` started by this test's launcher ``proc`` (not another test's beside it)."""
+    out = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", executable], capture_output=True, text=True).stdout
+    return [int(pid) for pid in out.split()]
+
+
 def test_killed_node_stops_the_run_naming_it_and_keeps_a_readable_bag(tmp_path, ros_env):
     proc = start(ros_env, tmp_path / "bag", "default", "--duration", "60", *FAST_NGS)
     try:
         _wait_until_running(proc)
         # this launch's own hbdm_loop (a child of its launcher), not another test's running beside it
-        pids = subprocess.run(["pgrep", "-P", str(proc.pid), "-f", "lib/wavedriver_control/hbdm_loop"],
-                              capture_output=True, text=True)
-        assert pids.stdout.split(), "hbdm_loop process not found"
-        for pid in pids.stdout.split():
-            subprocess.run(["kill", "-9", pid])
+        pids = _child_pids(proc, "lib/wavedriver_control/hbdm_loop")
+        assert pids, "hbdm_loop process not found"
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -153,7 +159,17 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000",
                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     run_dir = _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
-    proc.send_signal(signal.SIGINT)
+    # The recorder runs behind when the stop comes (here: stopped for a moment, as a busy machine does):
+    # the other nodes wait for its acknowledgements before they destroy their writers.
+    recorder = _child_pids(proc, "lib/wavedriver_sim/recorder")
+    assert len(recorder) == 1, recorder
+    os.kill(recorder[0], signal.SIGSTOP)
+    try:
+        time.sleep(0.3)  # frames it has not acknowledged pile up in the telescope's writer
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.7)
+    finally:
+        os.kill(recorder[0], signal.SIGCONT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert re.search(r"\[launch\] running: frame [1-9]\d* of 30000 \(\d+ of 3000 s simulated\)", err), err

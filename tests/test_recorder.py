@@ -192,14 +192,13 @@ def test_signal_mid_run_leaves_readable_bag(tmp_path, ros_env, sig):
     assert _check_frames(bag).n_frames > 10
 
 
-# The recorder node in this process, configured (bag open); a SIGTERM lands inside the bag's close, either
-# as the second one (a killed launcher's two parent-death signals) or as the first.
+# The recorder node in this process, configured (bag open), with the stop-signal handling of every node
+# process; a SIGTERM lands inside the bag's close (a killed launcher's parent-death signal does so).
 SIGNAL_DURING_CLOSE = textwrap.dedent("""
     import os, signal, sys
-    import rclpy
+    from wavedriver_sim.nodes import ros_common
     from wavedriver_sim.nodes.recorder import RecorderNode
-    mode = sys.argv[1]
-    rclpy.init(args=sys.argv)
+    ros_common.init_process(sys.argv)
     node = RecorderNode()
     node.trigger_configure()
     writer = node.writer
@@ -208,30 +207,18 @@ SIGNAL_DURING_CLOSE = textwrap.dedent("""
         os.kill(os.getpid(), signal.SIGTERM)  # its Python handler runs here, inside the close
         close()
     writer.close = close_with_a_signal
-    if mode == "second":
-        try:
-            os.kill(os.getpid(), signal.SIGTERM)
-            print("first signal ignored")
-        except KeyboardInterrupt:
-            print("first signal: KeyboardInterrupt")
-    try:
-        node.close()
-        print("close: returned")
-    except KeyboardInterrupt:
-        print("close: KeyboardInterrupt")
+    node.close()
+    print("close: returned; stop requested by", ros_common.STOP.signal_name)
 """)
 
 
-@pytest.mark.parametrize("mode, after_close", [("second", "returned"), ("first", "KeyboardInterrupt")])
-def test_a_signal_during_the_close_leaves_a_closed_bag(tmp_path, ros_env, mode, after_close):
-    """The close is never interrupted; a first stop signal during it stops the node once it is done."""
+def test_a_signal_during_the_close_leaves_a_closed_bag(tmp_path, ros_env):
+    """The close is never interrupted: the signal is recorded as a stop request."""
     bag = tmp_path / "signalled"
-    cmd = [sys.executable, "-c", SIGNAL_DURING_CLOSE, mode, *_recorder_cmd(bag, 10)[3:]]
+    cmd = [sys.executable, "-c", SIGNAL_DURING_CLOSE, *_recorder_cmd(bag, 10)[3:]]
     code, out = _finish(_start(cmd, ros_env))
     assert code == 0, out
-    assert f"close: {after_close}" in out, out
-    if mode == "second":
-        assert "first signal: KeyboardInterrupt" in out, out
+    assert "close: returned; stop requested by SIGTERM" in out, out
     with Reader(bag) as reader:  # a whole bag: metadata and the .mcap's summary, no message yet
         assert {c.topic for c in reader.connections} == {"/telescope/residual", "/scenario", "/run_status"}
 

@@ -3,14 +3,13 @@
 Usage: python -m wavedriver_sim.composed NODE[,NODE...] [--manifest PATH] --ros-args ...
 The same lifecycle nodes with the same parameters and remaps as separate processes, driven by
 the launcher's lifecycle manager through their services; the process ends when every node has
-been shut down (or on Ctrl-C).  DDS still carries the topics, so the bag is identical.
+been shut down (or on SIGINT/SIGTERM: ros_common.StopRequest).  DDS still carries the topics, so the bag is identical.
 """
 from __future__ import annotations
 
 import os
 import sys
 
-import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 
@@ -18,7 +17,7 @@ from wavedriver_sim import dds_env
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.nodes import time_source
-from wavedriver_sim.nodes.ros_common import shutdown, spin_until, wait_all
+from wavedriver_sim.nodes.ros_common import init_process, shutdown, spin_until, wait_all
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if own[:1] in (["-h"], ["--help"]) else 2
     names = own[0].split(",")
     dds_env.apply_defaults(os.environ)
-    rclpy.init(args=["composed", *ros_args])
+    init_process(["composed", *ros_args])
     executor = EventsExecutor()
     nodes = []
     code = 0
@@ -44,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         shutdown(nodes, code)

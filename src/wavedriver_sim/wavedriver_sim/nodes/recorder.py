@@ -12,11 +12,10 @@ COMPLETE on ``run_status`` and every recorded topic holds the count the manifest
 (or ``done_timeout_s`` of steady time later, with an error naming the short topics), the bag is
 closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
 launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too, after writing what the
-subscriptions hold; a signal that lands while messages are written takes effect once they are.
+subscriptions hold: the process stops between callbacks (ros_common.StopRequest), never inside a write.
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -32,7 +31,16 @@ from wavedriver_sim.bag_writer import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.manifest import expected_count
 from wavedriver_sim.nodes.polled_subscription import PolledSubscription
-from wavedriver_sim.nodes.ros_common import QOS, GraphNode, keep_all, message_class, run, set_stamp, steady_clock
+from wavedriver_sim.nodes.ros_common import (
+    QOS,
+    STOP,
+    GraphNode,
+    keep_all,
+    message_class,
+    run,
+    set_stamp,
+    steady_clock,
+)
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_frames
 
@@ -78,8 +86,6 @@ class RecorderNode(GraphNode):
                 f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
         self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
         self.writer: BagWriter | None = None
-        self.interrupted: str | None = None
-        self._writing = self._closing = False
         self.completed = False
 
     def configure(self) -> None:
@@ -110,8 +116,6 @@ class RecorderNode(GraphNode):
         self.pub_status = self.publisher("run_status")
         self.telescope_done_at: float | None = None
         self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
 
     # --- recording ------------------------------------------------------------------------
@@ -131,18 +135,14 @@ class RecorderNode(GraphNode):
                 now = self.get_clock().now().nanoseconds
                 batch += [(now, i, data) for data in samples]
         batch.sort(key=itemgetter(0))  # stable: equal stamps stay in topic, then arrival, order
-        self._writing = True  # a stop signal now takes effect once the batch is written
-        try:
-            for ts, i, data in batch:
-                source = self.sources[i]
-                writer.write(source.conn, ts, data)
-                count = self.counts[source.name] = self.counts[source.name] + 1
-                if source.topic == "scenario" and count == 1:
-                    self._store_scenario(data)
-                elif source.topic == "run_status":
-                    self._on_status(deserialize_message(data, RunStatus))
-        finally:
-            self._writing = False
+        for ts, i, data in batch:
+            source = self.sources[i]
+            writer.write(source.conn, ts, data)
+            count = self.counts[source.name] = self.counts[source.name] + 1
+            if source.topic == "scenario" and count == 1:
+                self._store_scenario(data)
+            elif source.topic == "run_status":
+                self._on_status(deserialize_message(data, RunStatus))
 
     def _store_scenario(self, data: bytes) -> None:
         msg = deserialize_message(data, Scenario)
@@ -165,8 +165,6 @@ class RecorderNode(GraphNode):
 
     def _tick(self) -> None:
         self._drain()
-        if self.interrupted:  # a stop signal came while the batch was written
-            raise KeyboardInterrupt
         if self.completed or self.telescope_done_at is None:
             return
         short = self._short()
@@ -184,36 +182,18 @@ class RecorderNode(GraphNode):
         set_stamp(status, self.get_clock().now().nanoseconds)
         self.pub_status.publish(status)
 
-    def _on_signal(self, signum, _frame) -> None:
-        """SIGINT/SIGTERM: stop like Ctrl-C (KeyboardInterrupt), but never in the middle of a write or of
-        the bag's close; a repeated signal once the bag is closed is ignored (the stop is under way). A
-        killed launcher's parent-death SIGTERM comes twice: as its main thread dies and as its last does."""
-        repeated = self.interrupted is not None
-        self.interrupted = self.interrupted or signal.Signals(signum).name
-        if self._writing or self._closing or (repeated and self.writer is None):
-            return
-        raise KeyboardInterrupt
-
     def close(self) -> None:
-        """Write what the subscriptions hold and close the bag (idempotent; a stop signal during it takes
-        effect once the bag is closed)."""
+        """Write what the subscriptions hold and close the bag (idempotent)."""
         if self.writer is None:
             return
-        if self.interrupted:
-            self.get_logger().info(f"{self.interrupted}: closing the bag")
-        stopping = self.interrupted is not None
-        self._closing = True
-        try:
-            self._drain()
-            writer, self.writer = self.writer, None
-            writer.close()
-        finally:
-            self._closing = False
+        if STOP.signal_name:
+            self.get_logger().info(f"{STOP.signal_name}: closing the bag")
+        self._drain()
+        writer, self.writer = self.writer, None
+        writer.close()
         total = sum(self.counts.values())
         self.get_logger().info(f"bag closed: {self.bag_path} ({total} messages: "
                                + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
-        if self.interrupted and not stopping:  # the first stop signal came during the close: stop now
-            raise KeyboardInterrupt
 
 
 @dataclass(frozen=True)

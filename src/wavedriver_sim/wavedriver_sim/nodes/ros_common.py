@@ -13,6 +13,7 @@ import array
 import gc
 import importlib
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -22,6 +23,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -36,6 +38,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_check_compatible,
 )
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from wavedriver_sim import dds_env
@@ -48,6 +51,10 @@ from wavedriver_sim.params import Param, help_text, validate
 from wavedriver_sim.scenario import SHARED, rates
 
 PUBLISHER_DEPTH = 1000  # samples a VOLATILE publisher keeps for a reliable reader that lags (10 s of 100 Hz frames)
+WIRING_POLL_S = 0.005
+# The executor returns to Python this often (s) when nothing completes, to see a stop signal or rclpy.ok().
+SPIN_SLICE_S = 0.1
+ACK_TIMEOUT_S = 2.0  # steady time a stopping node waits for its readers to acknowledge what it published
 QOS = {
     "lockstep": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE),
@@ -74,9 +81,47 @@ def offered(qos: QoSProfile) -> QoSProfile:
 def keep_all(qos: QoSProfile) -> QoSProfile:
     """``qos`` with KEEP_ALL history: a reader (the recorder, a manager) that must lose nothing queued."""
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability, durability=qos.durability)
-WIRING_POLL_S = 0.005
-# The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
-SPIN_SLICE_S = 0.5
+
+
+class StopRequest:
+    """The first SIGINT/SIGTERM a node process receives; :func:`spin_until` polls it.
+
+    The handler only records the signal, so a stop never lands inside a callback (a frame, a bag write)
+    and rclpy's context stays valid while the node stops: it still waits for its readers'
+    acknowledgements and closes its files.  (rclpy's own handler would shut the context down at once,
+    and the messages still in a DDS writer would die with it.)
+    """
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._record)
+
+    def _record(self, signum, _frame) -> None:
+        self.signal_name = self.signal_name or signal.Signals(signum).name
+
+
+STOP = StopRequest()
+
+
+def init_process(args: Sequence[str]) -> None:
+    """rclpy for a process of graph nodes: stop signals go to :data:`STOP`, not to rclpy's handler."""
+    rclpy.init(args=list(args), signal_handler_options=SignalHandlerOptions.NO)
+    STOP.install()
+
+
+def await_acknowledgements(publishers: Sequence[Publisher], timeout_s: float) -> list[str]:
+    """Wait (steady time, ``timeout_s`` in all) until every matched reliable reader has acknowledged what
+    ``publishers`` sent; the topics still unacknowledged.  A DDS writer's unacknowledged samples are lost
+    when it is destroyed, so a stopping node calls this first."""
+    deadline = time.monotonic() + timeout_s
+    late = []
+    for pub in publishers:
+        if not pub.wait_for_all_acked(Duration(nanoseconds=int(1e9 * max(0.0, deadline - time.monotonic())))):
+            late.append(pub.topic_name)
+    return late
 
 
 def float64_field(values) -> array.array:
@@ -199,7 +244,18 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         self._destroy_endpoints()  # rclpy's destroy_node does not know the polled subscriptions
         super().destroy_node()
 
+    def flush(self) -> None:
+        """Wait until the node's readers have what it published (a warning names the topics they have not)."""
+        if not self.context.ok():
+            return
+        publishers = [ep for ep, _ in self._endpoints if isinstance(ep, Publisher)]
+        late = await_acknowledgements(publishers, ACK_TIMEOUT_S)
+        if late:
+            self.get_logger().warning(f"stopping with messages not acknowledged within {ACK_TIMEOUT_S:g} s on "
+                                      f"{', '.join(late)}: a reader may miss them")
+
     def _destroy_endpoints(self) -> None:
+        self.flush()
         for ep, _ in self._endpoints:
             if isinstance(ep, Publisher):
                 self.destroy_lifecycle_publisher(ep)
@@ -256,8 +312,11 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         deadline = time.monotonic() + self.p["startup_timeout_s"]
-        while (missing := self.unmatched()) and time.monotonic() < deadline:
+        while (missing := self.unmatched()) and time.monotonic() < deadline and STOP.signal_name is None:
             time.sleep(WIRING_POLL_S)
+        if missing and STOP.signal_name is not None:
+            self.get_logger().info(f"{STOP.signal_name} while waiting for {', '.join(missing)}: not activated")
+            return FAILURE
         if missing:
             self.get_logger().error(f"not wired after {self.p['startup_timeout_s']:g} s: {', '.join(missing)}")
             return FAILURE
@@ -308,8 +367,8 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
 
 
 def spin_until(executor, future: Future) -> None:
-    """Spin ``executor`` until ``future`` completes or rclpy shuts down (Ctrl-C, SIGTERM)."""
-    while rclpy.ok() and not future.done():
+    """Spin ``executor`` until ``future`` completes, a stop signal comes (:data:`STOP`) or rclpy shuts down."""
+    while rclpy.ok() and not future.done() and STOP.signal_name is None:
         executor.spin_until_future_complete(future, timeout_sec=SPIN_SLICE_S)
 
 
@@ -337,7 +396,7 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
               "'ros2 lifecycle set <node> configure' then 'activate') drives it.")
         return 0
     dds_env.apply_defaults(os.environ)
-    rclpy.init(args=argv)
+    init_process(argv)
     try:
         node = node_cls()
     except InputError as exc:
@@ -348,7 +407,7 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
     executor.add_node(node)
     try:
         spin_until(executor, node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         shutdown([node])
@@ -356,7 +415,10 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
 
 
 def shutdown(nodes: Sequence[GraphNode], status: int = 0) -> None:
-    """Close ``nodes`` (e.g. the recorder's bag), then destroy them in reverse start order (destroy_nodes)."""
+    """Wait for the readers of what ``nodes`` published, close them (e.g. the recorder's bag, which so holds
+    what the others in this process sent), then destroy them in reverse start order (destroy_nodes)."""
+    for node in nodes:
+        node.flush()
     for node in reversed(list(nodes)):
         node.close()
     destroy_nodes(list(nodes)[::-1], status)

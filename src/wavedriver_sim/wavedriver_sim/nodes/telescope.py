@@ -160,9 +160,9 @@ class TelescopeNode(GraphNode):
                 self._advance()
 
     def _complete_run(self) -> None:
-        # No wait for acknowledgements here: Fast DDS acknowledges at its heartbeat period (3 s by default), and
-        # the node stays up until the launcher shuts it down, which it does once the recorder has
-        # counted every expected message.
+        # No wait for acknowledgements here: the node stays up until the launcher shuts it down, which it
+        # does once the recorder has counted every expected message (and a stopping node waits for them:
+        # GraphNode.flush).
         n = self.model.n_frames
         wall = time.monotonic() - self.t_start
         sim = n / self.rates.base_rate_hz
