@@ -12,7 +12,7 @@ from wavedriver_wfs.sensor_base import image_response
 
 @pytest.fixture(scope="module")
 def zwfs():
-    return FrameSensor(make_sensor("zwfs", "circular", "ttf", 12))
+    return FrameSensor.from_sensor(make_sensor("zwfs", "circular", "ttf", 12))
 
 
 def test_noiseless_frame_reconstructs_the_input(zwfs):
@@ -28,7 +28,7 @@ def test_noise_matches_linear_propagation_of_photon_noise(zwfs, photons):
     a = np.zeros(3)
     draws = np.array([zwfs.measure(a, photons, rng)[0] - zwfs.measure(a, photons, None)[1] for _ in range(3000)])
     measured = np.sqrt(np.mean(draws.var(axis=0)))
-    expected = linear_theory_sigma(zwfs.reconstructor, zwfs.reference, photons, band=1.0)
+    expected = linear_theory_sigma(zwfs.sensor.reconstructor, zwfs.reference, photons, band=1.0)
     assert measured == pytest.approx(expected, rel=0.05)
 
 
@@ -50,7 +50,7 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
     np.testing.assert_allclose(coarse.reference_image.sum(), fine.reference_image.sum(), rtol=1e-12)
     a = np.array([[20e-12, -10e-12, 5e-12]])
     np.testing.assert_allclose(coarse.images(a).sum(), fine.images(a).sum(), rtol=1e-12)
-    clean = FrameSensor(coarse).measure(a[0], 1e9, None)[1]
+    clean = FrameSensor.from_sensor(coarse).measure(a[0], 1e9, None)[1]
     np.testing.assert_allclose(clean, a[0], rtol=0.05)
 
 
@@ -60,7 +60,7 @@ def test_single_precision_frame_path_matches_the_double_precision_reconstructor(
     """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise and
     3e-6 of the signal."""
     sensor = make_sensor(kind, pupil, modes, pixels)
-    frame = FrameSensor(sensor)
+    frame = FrameSensor.from_sensor(sensor)
     rng = np.random.default_rng(5)
     a = 50e-12 * rng.standard_normal(frame.n_modes)
     photons = 1e8

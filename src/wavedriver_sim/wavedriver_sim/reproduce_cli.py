@@ -19,10 +19,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from wavedriver_sim.code_version import code_version
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
 from wavedriver_sim.reproduce import Row, Study, StudyJob, discover, order_rows, row_from_json, run_study, select
-from wavedriver_sim.sweep import code_version
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -30,10 +30,9 @@ from typing import Any
 
 import yaml
 
+from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import InputError, require
 
-CODE_PACKAGES = ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")
-CODE_SUFFIXES = (".py", ".yaml", ".msg")
 SEED_KEY = "/**.seed"
 ERROR_TAIL_LINES = 12
 POINT_TIMEOUT_S = 3600.0  # default wall-clock limit of one point's launch, s
@@ -101,36 +100,6 @@ def grid_points(axes: Sequence[Axis], seeds: Sequence[int] | None) -> list[Point
             extra = () if seed is None else (f"{SEED_KEY}={seed}",)
             points.append(Point(params, seed, overrides + extra))
     return points
-
-
-def _source_files(package: str) -> tuple[Path, list[Path]]:
-    """The package's source folder and its code files (Python package + scenarios/), sorted."""
-    import importlib.util
-
-    spec = importlib.util.find_spec(package)
-    if spec is None or not spec.submodule_search_locations:
-        raise InputError(f"package {package} not importable")
-    folder = Path(list(spec.submodule_search_locations)[0]).resolve().parent
-    files = [p for p in (folder / package).rglob("*") if p.suffix in CODE_SUFFIXES and "__pycache__" not in p.parts]
-    files += list((folder / "scenarios").glob("*.yaml"))
-    return folder, sorted(files)
-
-
-def code_version() -> str:
-    """sha256 (16 hex) over the Python sources and scenarios of the three WaveDriver packages.
-
-    Not ``git describe``: the tree a sweep runs is often dirty (uncommitted edits change results
-    without changing the commit), and a remote worker may not have a git checkout at all.  The
-    packages are installed with --symlink-install, so these files are exactly the code that runs.
-    """
-    digest = hashlib.sha256()
-    for package in CODE_PACKAGES:
-        folder, files = _source_files(package)
-        for path in files:
-            digest.update(f"{package}/{path.relative_to(folder)}\0".encode())
-            digest.update(path.read_bytes())
-            digest.update(b"\0")
-    return digest.hexdigest()[:16]
 
 
 def point_key(resolved: Mapping[str, Any], code: str, extra: str = "") -> str:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from wavedriver_sim.code_version import code_version
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
@@ -30,7 +31,6 @@ from wavedriver_sim.sweep import (
     Axis,
     PointJob,
     closed_loop_wfe_pm,
-    code_version,
     grid_points,
     load_cached,
     parse_grid,

@@ -20,24 +20,55 @@ from __future__ import annotations
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.sensor_base import WavefrontSensor, image_response
+from wavedriver_wfs.reconstructor import NORMALISATIONS, normalised_images
 
 GAUSSIAN_MIN_COUNTS = 1e4
+FRAME_ARRAYS = ("reference", "response", "command_matrix_t", "signal_reference")
 
 
 class FrameSensor:
-    """Noisy and noiseless reconstructions of single frames through a linearised sensor."""
+    """Noisy and noiseless reconstructions of single frames through a linearised sensor.
 
-    def __init__(self, sensor: WavefrontSensor):
+    Holds arrays only (no optics), so it can be stored and loaded without hcipy
+    (:mod:`wavedriver_wfs.calibration_cache`): ``reference`` (n_pixels,) the reference image and
+    ``response`` (n_pixels, n_modes) the image per m rms, both in fractions of the pupil photons;
+    ``command_matrix_t`` (n_signals, n_modes) and ``signal_reference`` (n_signals,) the
+    reconstructor's, which normalises counts by ``normalisation`` (reconstructor.normalised_images).
+    ``sensor``: the optical model it was calibrated from (None when loaded).
+    """
+
+    def __init__(self, reference, response, command_matrix_t, signal_reference, normalisation: str, sensor=None):
         self.sensor = sensor
-        self.reference = np.asarray(sensor.reference_image, dtype=float)
-        self.reconstructor = sensor.reconstructor
-        self._response32 = np.ascontiguousarray(image_response(sensor), dtype=np.float32)
-        self._command_t32 = np.ascontiguousarray(self.reconstructor.linear.command_matrix.T, dtype=np.float32)
+        self.reference = np.asarray(reference, dtype=float)
+        self.response = np.ascontiguousarray(response, dtype=np.float32)
+        self.command_matrix_t = np.ascontiguousarray(command_matrix_t, dtype=np.float32)
+        self.signal_reference = np.asarray(signal_reference, dtype=float)
+        self.normalisation = str(normalisation)
+        n_pixels, n_modes = self.response.shape
+        require(self.reference.shape == (n_pixels,) and self.command_matrix_t.shape[1] == n_modes
+                and self.signal_reference.shape == self.command_matrix_t.shape[:1],
+                f"inconsistent frame-sensor arrays: reference {self.reference.shape}, response {self.response.shape}, "
+                f"command matrix (transposed) {self.command_matrix_t.shape}, signal reference "
+                f"{self.signal_reference.shape}")
+        require(self.normalisation in NORMALISATIONS,
+                f"normalisation must be one of {', '.join(NORMALISATIONS)}; got {self.normalisation!r}")
+
+    @classmethod
+    def from_sensor(cls, sensor) -> FrameSensor:
+        """Calibrate a :class:`~wavedriver_wfs.sensor_base.WavefrontSensor` (push-pull image response)."""
+        from wavedriver_wfs.sensor_base import image_response
+
+        rec = sensor.reconstructor
+        return cls(sensor.reference_image, image_response(sensor), rec.linear.command_matrix.T, rec.reference,
+                   rec.normalisation, sensor=sensor)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays that define the frame sensor (FRAME_ARRAYS), for storing."""
+        return {name: getattr(self, name) for name in FRAME_ARRAYS}
 
     @property
     def n_modes(self) -> int:
-        return self.sensor.n_modes
+        return self.response.shape[1]
 
     def measure(self, coeffs: np.ndarray, photons: float, rng: np.random.Generator | None,
                 return_counts: bool = False):
@@ -51,7 +82,7 @@ class FrameSensor:
         require(photons > 0, f"photons per frame must be > 0, got {photons}")
         images = np.empty((2, self.reference.size))  # the expected counts, then the detected ones
         expected = images[0]
-        np.add(self.reference, self._response32 @ coeffs.astype(np.float32), out=expected)
+        np.add(self.reference, self.response @ coeffs.astype(np.float32), out=expected)
         np.maximum(expected, 0.0, out=expected)
         expected *= photons
         if rng is None:
@@ -64,8 +95,8 @@ class FrameSensor:
 
     def _reconstruct(self, images: np.ndarray, photons: float) -> np.ndarray:
         """The sensor reconstructor's result (n, n_modes), m rms, its VMM in single precision."""
-        signals = self.reconstructor.normalise(images, photons) - self.reconstructor.reference
-        return (signals.astype(np.float32) @ self._command_t32).astype(float)
+        signals = normalised_images(self.normalisation, images, photons, self.signal_reference) - self.signal_reference
+        return (signals.astype(np.float32) @ self.command_matrix_t).astype(float)
 
 
 def photon_counts(expected: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:

@@ -55,3 +55,18 @@ class LinearReconstructor:
     def reconstruct(self, differential_signal: np.ndarray) -> np.ndarray:
         """Modal coefficients (..., n_modes) in m rms from differential signals (..., n_signals)."""
         return np.asarray(differential_signal) @ self.command_matrix.T
+
+
+NORMALISATIONS = ("photons", "port_flux")
+
+
+def normalised_images(kind: str, images_in_photons: np.ndarray, photons: float, reference: np.ndarray) -> np.ndarray:
+    """Detector counts -> a sensor's normalised images: ``photons`` divides by the expected photons per
+    frame (ZWFS, PCWFS, MZWFS: fraction of the pupil photons), ``port_flux`` by each image's own total
+    (the photonic lantern; an all-dark image becomes ``reference``, the flat signal: zero differential)."""
+    if kind == "photons":
+        return np.asarray(images_in_photons) / photons
+    require(kind == "port_flux", f"normalisation must be one of {', '.join(NORMALISATIONS)}; got {kind!r}")
+    img = np.asarray(images_in_photons, dtype=float)
+    total = img.sum(axis=-1, keepdims=True)
+    return np.where(total > 0, img / np.where(total > 0, total, 1.0), reference)

@@ -20,7 +20,7 @@ import numpy as np
 
 from wavedriver_sim.errors import require
 from wavedriver_wfs.pupils import ModalBasis, Pupil, pupil_covariance
-from wavedriver_wfs.reconstructor import LinearReconstructor, push_pull_interaction_matrix
+from wavedriver_wfs.reconstructor import LinearReconstructor, normalised_images, push_pull_interaction_matrix
 from wavedriver_wfs.static_wfe import make_static_wfe
 
 DEFAULT_WAVELENGTH = 500e-9  # m
@@ -36,13 +36,15 @@ class SensorReconstructor:
     divides by the total port flux) subclasses it and overrides :meth:`normalise`.
     """
 
+    normalisation = "photons"  # reconstructor.normalised_images
+
     def __init__(self, reference: np.ndarray, interaction_matrix: np.ndarray, svd_cutoff: float):
         self.reference = np.asarray(reference, dtype=float)
         self.linear = LinearReconstructor(interaction_matrix, svd_cutoff)
 
     def normalise(self, images_in_photons: np.ndarray, photons: float) -> np.ndarray:
         """Images in counts -> images in the sensor's normalised units (here: fraction of photons)."""
-        return np.asarray(images_in_photons) / photons
+        return normalised_images(self.normalisation, images_in_photons, photons, self.reference)
 
     def reconstruct(self, images_in_photons: np.ndarray, photons: float) -> np.ndarray:
         """Modal coefficients (n, n_modes) in m rms from images in counts (n, n_pixels)."""

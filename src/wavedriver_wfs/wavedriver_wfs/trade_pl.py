@@ -50,6 +50,7 @@ import scipy.fft
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
+from wavedriver_wfs.calibration_cache import default_cache_dir
 from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.lantern import make_sensor as make_lantern
 from wavedriver_wfs.lantern.cli_args import LanternOptions
@@ -64,7 +65,7 @@ from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.presets import FLUX_MODES, PRESETS, geometry_record
 from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL
-from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics, default_cache_dir
+from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics
 from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import (
     PM,

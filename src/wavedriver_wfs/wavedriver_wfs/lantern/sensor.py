@@ -34,12 +34,7 @@ DEFAULT_PIXELS_PER_PUPIL = 48
 class PortFluxReconstructor(SensorReconstructor):
     """Normalise each image by its total port flux (paper), then subtract the normalised flat image."""
 
-    def normalise(self, images_in_photons: np.ndarray, photons: float) -> np.ndarray:
-        img = np.asarray(images_in_photons, dtype=float)
-        total = img.sum(axis=-1, keepdims=True)
-        # an all-dark frame carries no information: compare it to the flat signal (zero differential)
-        flat = self.reference
-        return np.where(total > 0, img / np.where(total > 0, total, 1.0), flat)
+    normalisation = "port_flux"
 
 
 class PhotonicLanternSensor(PupilModes):

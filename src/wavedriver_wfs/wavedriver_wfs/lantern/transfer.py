@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim.errors import require
+from wavedriver_wfs.calibration_cache import default_cache_dir
 
 from .bpm import BPMGrid, LanternProfile, SplitStepBPM, power
 from .geometry import LanternGeometry, check_wavelength
@@ -83,11 +84,6 @@ class TransferMatrix:
     @property
     def mode_names(self) -> list[str]:
         return [m.name for m in self.modes]
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("WAVEDRIVER_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "wavedriver"
 
 
 def cache_key(geometry: LanternGeometry, numerics: BPMNumerics, wavelength: float) -> str:

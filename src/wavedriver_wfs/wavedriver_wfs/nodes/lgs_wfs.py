@@ -39,15 +39,12 @@ class LgsWfsNode(GraphNode):
     TABLE = TABLE
 
     def configure(self) -> None:
-        from wavedriver_wfs.frame_sensor import FrameSensor  # hcipy: not needed to read the TABLE
-        from wavedriver_wfs.sensor import make_sensor
-
         p = self.p
         self.n_seg = n_segment_modes(p)
         self.exposure_s = 1.0 / self.rates.base_rate_hz
-        self.get_logger().info(f"calibrating {p['wfs']} on {p['pupil']} at {p['pixels_per_pupil']} px/pupil")
-        self.segments = FrameSensor(make_sensor(p["wfs"], p["pupil"], "segments", p["pixels_per_pupil"]))
-        self.ttf = FrameSensor(make_sensor(p["wfs"], p["pupil"], "ttf", p["pixels_per_pupil"]))
+        # the detector image's panels need the optical model: the segment sensor is then calibrated afresh
+        self.segments = self._sensor("segments", optics=p["publish_image"])
+        self.ttf = self._sensor("ttf")
         if self.segments.n_modes != self.n_seg:
             raise InputError(f"{p['pupil']} sensor has {self.segments.n_modes} segment modes, "
                              f"the scenario expects {self.n_seg}")
@@ -60,6 +57,22 @@ class LgsWfsNode(GraphNode):
         self.pub_image = self.publisher("lgs_wfs/image") if p["publish_image"] else None
         self.subscribe("telescope/residual", self._on_residual)
         self.subscribe("lgs/state", self._on_state)
+
+    def _sensor(self, modes: str, optics: bool = False):
+        """The calibrated frame sensor of ``modes``: from the calibration cache unless ``optics`` is needed."""
+        from wavedriver_wfs.calibration_cache import frame_sensor
+        from wavedriver_wfs.frame_sensor import FrameSensor
+
+        p = self.p
+        what = f"{p['wfs']} on {p['pupil']} {modes} at {p['pixels_per_pupil']} px/pupil"
+        if optics:
+            from wavedriver_wfs.sensor import make_sensor
+
+            self.get_logger().info(f"calibrating {what}")
+            return FrameSensor.from_sensor(make_sensor(p["wfs"], p["pupil"], modes, p["pixels_per_pupil"]))
+        sensor, cached = frame_sensor(p["wfs"], p["pupil"], modes, p["pixels_per_pupil"])
+        self.get_logger().info(f"{what}: {'from the calibration cache' if cached else 'calibrated and cached'}")
+        return sensor
 
     def _on_residual(self, msg: ModalCoefficients) -> None:
         self.residuals[msg.frame] = msg

@@ -38,8 +38,7 @@ class PlWfsNode(GraphNode):
     TABLE = TABLE
 
     def configure(self) -> None:
-        from wavedriver_wfs.frame_sensor import FrameSensor  # hcipy: not needed to read the TABLE
-        from wavedriver_wfs.sensor import make_sensor
+        from wavedriver_wfs.calibration_cache import frame_sensor
 
         p = self.p
         self.exposure_s = 1.0 / p["pl_rate_hz"]
@@ -51,7 +50,9 @@ class PlWfsNode(GraphNode):
             " (first use: beam propagation per wavelength, then cached)" if lantern else ""))
         extra = ({"progress": True, "geometry": p["lantern"], "f_number": p["f_number"], "flux": p["flux"]}
                  if lantern else {})
-        self.sensor = FrameSensor(make_sensor(p["wfs"], pupil, "ttf", pixels, **extra))
+        self.sensor, cached = frame_sensor(p["wfs"], pupil, "ttf", pixels, **extra)
+        source = "from the calibration cache" if cached else "calibrated and cached"
+        self.get_logger().info(f"{p['wfs']} NGS sensor {source}")
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
         self.pub = self.publisher("pl_wfs/measurement")

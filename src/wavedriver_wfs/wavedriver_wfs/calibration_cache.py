@@ -1,0 +1,64 @@
+"""Calibrated frame sensors on disk, so a WFS node that has run once starts without the optics (hcipy).
+
+An entry holds a :class:`~wavedriver_wfs.frame_sensor.FrameSensor`'s arrays (``.npz``, no pickles),
+keyed by a SHA-256 of the sensor's arguments, the WaveDriver code version
+(:func:`wavedriver_sim.code_version.code_version`) and the hcipy and numpy versions, so an edit of
+any sensor model or a new library calibrates afresh.  Entries are written atomically (``os.replace``):
+processes may share a cache.  Directory: ``$WAVEDRIVER_CACHE``, else ``~/.cache/wavedriver``, as the
+lantern's transfer matrices.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wavedriver_sim.code_version import code_version
+from wavedriver_wfs.frame_sensor import FRAME_ARRAYS, FrameSensor
+
+SUBDIR = "frame_sensors"
+UNCACHED_ARGS = ("progress",)  # make_sensor arguments that do not change the calibration
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("WAVEDRIVER_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "wavedriver"
+
+
+def entry_path(cache_dir: Path, name: str, pupil: str, modes: str, pixels_per_pupil: int | None,
+               **kwargs: Any) -> Path:
+    """Where the calibration of ``make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs)`` is stored."""
+    key = {"sensor": [name, pupil, modes, pixels_per_pupil],
+           "kwargs": {k: v for k, v in sorted(kwargs.items()) if k not in UNCACHED_ARGS},
+           "code": code_version(), "hcipy": version("hcipy"), "numpy": np.__version__}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:24]
+    return Path(cache_dir) / SUBDIR / f"{name}-{pupil}-{modes}-{digest}.npz"
+
+
+def frame_sensor(name: str, pupil: str, modes: str, pixels_per_pupil: int | None = None,
+                 cache_dir: Path | None = None, **kwargs: Any) -> tuple[FrameSensor, bool]:
+    """The FrameSensor of ``make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs)`` and whether it came
+    from the cache; a missing or unreadable entry is calibrated (importing the optics) and stored."""
+    path = entry_path(cache_dir or default_cache_dir(), name, pupil, modes, pixels_per_pupil, **kwargs)
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                stored = {k: f[k] for k in FRAME_ARRAYS}
+                return FrameSensor(**stored, normalisation=str(f["normalisation"])), True
+        except (OSError, ValueError, KeyError) as exc:  # a damaged entry: calibrate again, replace it
+            print(f"calibration cache: {path} unreadable ({exc}); calibrating again", file=sys.stderr)
+    from wavedriver_wfs.sensor import make_sensor
+
+    sensor = FrameSensor.from_sensor(make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+    arrays: dict[str, Any] = {**sensor.arrays(), "normalisation": np.array(sensor.normalisation)}
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return sensor, False

@@ -1,0 +1,72 @@
+"""The frame-sensor calibration cache: a stored sensor measures bitwise as a calibrated one, and loads without hcipy."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from wavedriver_wfs import calibration_cache
+from wavedriver_wfs.calibration_cache import entry_path, frame_sensor
+
+SENSOR = ("zwfs", "circular", "ttf", 12)
+
+
+def _frames(sensor, n: int = 50) -> np.ndarray:
+    rng, draw = np.random.default_rng(1), np.random.default_rng(2)
+    out = []
+    for _ in range(n):
+        a = 30e-12 * draw.standard_normal(sensor.n_modes)
+        out += [*sensor.measure(a, 10 ** draw.uniform(3, 9), rng), *sensor.measure(a, 1e6, None)]
+    return np.array(out)
+
+
+def test_a_cached_sensor_measures_bitwise_as_the_calibrated_one(tmp_path):
+    calibrated, cached = frame_sensor(*SENSOR, cache_dir=tmp_path)
+    assert not cached and calibrated.sensor is not None
+    loaded, cached = frame_sensor(*SENSOR, cache_dir=tmp_path)
+    assert cached and loaded.sensor is None
+    assert loaded.normalisation == calibrated.normalisation == "photons"
+    for name, array in calibrated.arrays().items():
+        np.testing.assert_array_equal(getattr(loaded, name), array, err_msg=name)
+    np.testing.assert_array_equal(_frames(loaded), _frames(calibrated))
+
+
+def test_loading_needs_no_optics(tmp_path):
+    frame_sensor(*SENSOR, cache_dir=tmp_path)
+    code = ("import sys; from wavedriver_wfs.calibration_cache import frame_sensor; "
+            f"s, cached = frame_sensor(*{SENSOR!r}, cache_dir={str(tmp_path)!r}); "
+            "print(cached, 'hcipy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "False"]
+
+
+def test_each_calibration_has_its_own_entry(tmp_path, monkeypatch):
+    base = entry_path(tmp_path, *SENSOR)
+    assert entry_path(tmp_path, *SENSOR, progress=True) == base  # progress output changes no calibration
+    others = {entry_path(tmp_path, "zwfs", "circular", "ttf", 16), entry_path(tmp_path, "pcwfs", "circular", "ttf", 12),
+              entry_path(tmp_path, *SENSOR, svd_cutoff=1e-2)}
+    assert len(others) == 3 and base not in others
+    monkeypatch.setattr(calibration_cache, "code_version", lambda: "an edited sensor model")
+    assert entry_path(tmp_path, *SENSOR) != base
+
+
+def test_a_damaged_entry_is_calibrated_again(tmp_path, capsys):
+    path = entry_path(tmp_path, *SENSOR)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not an npz")
+    sensor, cached = frame_sensor(*SENSOR, cache_dir=tmp_path)
+    assert not cached and "unreadable" in capsys.readouterr().err
+    assert frame_sensor(*SENSOR, cache_dir=tmp_path)[1]
+    np.testing.assert_array_equal(_frames(frame_sensor(*SENSOR, cache_dir=tmp_path)[0]), _frames(sensor))
+
+
+def test_inconsistent_arrays_are_refused():
+    from wavedriver_sim.errors import InputError
+    from wavedriver_wfs.frame_sensor import FrameSensor
+
+    with pytest.raises(InputError, match="inconsistent frame-sensor arrays"):
+        FrameSensor(np.ones(4), np.ones((5, 3)), np.ones((4, 3)), np.ones(4), "photons")
+    with pytest.raises(InputError, match="normalisation must be one of"):
+        FrameSensor(np.ones(4), np.ones((4, 3)), np.ones((4, 3)), np.ones(4), "bogus")
