@@ -20,15 +20,11 @@ from typing import Any
 import numpy as np
 
 from wavedriver_sim.code_version import code_version
+from wavedriver_wfs.cache_dir import default_cache_dir
 from wavedriver_wfs.frame_sensor import FRAME_ARRAYS, FrameSensor
 
 SUBDIR = "frame_sensors"
 UNCACHED_ARGS = ("progress",)  # make_sensor arguments that do not change the calibration
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("WAVEDRIVER_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "wavedriver"
 
 
 def entry_path(cache_dir: Path, name: str, pupil: str, modes: str, pixels_per_pupil: int | None,

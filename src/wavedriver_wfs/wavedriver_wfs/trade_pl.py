@@ -50,7 +50,7 @@ import scipy.fft
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
-from wavedriver_wfs.calibration_cache import default_cache_dir
+from wavedriver_wfs.cache_dir import default_cache_dir
 from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.lantern import make_sensor as make_lantern
 from wavedriver_wfs.lantern.cli_args import LanternOptions

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.calibration_cache import default_cache_dir
+from wavedriver_wfs.cache_dir import default_cache_dir
 
 from .bpm import BPMGrid, LanternProfile, SplitStepBPM, power
 from .geometry import LanternGeometry, check_wavelength
