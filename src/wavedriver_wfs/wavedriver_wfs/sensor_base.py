@@ -33,17 +33,18 @@ class SensorReconstructor:
 
     This class normalises by the expected photons per frame (ZWFS, PCWFS, MZWFS): the signal is
     ``images / photons - reference``. A sensor that normalises differently (the photonic lantern
-    divides by the total port flux) subclasses it and overrides :meth:`normalise`.
+    divides by the total port flux) subclasses it with another ``normalisation``, one of
+    :func:`wavedriver_wfs.reconstructor.normalised_images` (which the frame sensor applies too).
     """
 
-    normalisation = "photons"  # reconstructor.normalised_images
+    normalisation = "photons"
 
     def __init__(self, reference: np.ndarray, interaction_matrix: np.ndarray, svd_cutoff: float):
         self.reference = np.asarray(reference, dtype=float)
         self.linear = LinearReconstructor(interaction_matrix, svd_cutoff)
 
     def normalise(self, images_in_photons: np.ndarray, photons: float) -> np.ndarray:
-        """Images in counts -> images in the sensor's normalised units (here: fraction of photons)."""
+        """Images in counts -> images in the sensor's normalised units (``normalisation``)."""
         return normalised_images(self.normalisation, images_in_photons, photons, self.reference)
 
     def reconstruct(self, images_in_photons: np.ndarray, photons: float) -> np.ndarray:
