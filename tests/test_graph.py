@@ -165,7 +165,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     assert len(recorder) == 1, recorder
     os.kill(recorder[0], signal.SIGSTOP)
     try:
-        time.sleep(0.3)  # frames it has not acknowledged pile up in the telescope's writer
+        time.sleep(0.3)  # unacknowledged frames pile up in the telescope's writer (about 400 here; it keeps 1000)
         proc.send_signal(signal.SIGINT)
         time.sleep(0.7)
     finally:
