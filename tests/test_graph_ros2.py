@@ -4,6 +4,8 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -134,6 +136,54 @@ def test_probe_beside_a_running_graph(tmp_path, ros_env):
     assert set(np.round(gains, 6)) == {1.0, 0.6}
     switch = int(np.argmax(np.isclose(gains, 0.6)))
     assert np.allclose(gains[:switch], 1.0) and np.allclose(gains[switch:], 0.6)
+
+
+# A plain rclpy reader of every manifest topic (reliable), for the test to stop (SIGSTOP): it then never
+# acknowledges anything the graph publishes.
+STUCK_READER = textwrap.dedent("""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from wavedriver_sim import manifest
+    from wavedriver_sim.nodes.ros_common import message_class
+    rclpy.init()
+    node = rclpy.create_node("stuck_reader")
+    subs = [node.create_subscription(message_class(t.msgtype), "/" + t.name, lambda m: None,
+                                     QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            for t in manifest.load().topics]
+    print("subscribed", flush=True)
+    while True:
+        rclpy.spin_once(node, timeout_sec=0.1)
+""")
+
+
+def test_a_reader_that_never_acknowledges_delays_a_composed_stop_only_by_the_shared_wait(tmp_path, ros_env):
+    """Every node of the composed process waits for its readers' acknowledgements, within one shared
+    ACK_TIMEOUT_S: the process stops inside the launcher's grace (10 s), warns, and closes the bag."""
+    reader = subprocess.Popen([sys.executable, "-c", STUCK_READER], env=ros_env, stdout=subprocess.PIPE, text=True)
+    proc = None
+    try:
+        assert reader.stdout.readline().strip() == "subscribed"
+        proc = start(ros_env, tmp_path / "bag", "default", "--duration", "300", "--composed", *FAST_NGS)
+        probe = Probe(ros_env)
+        try:
+            probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+        finally:
+            probe.close()
+        os.kill(reader.pid, signal.SIGSTOP)
+        time.sleep(0.5)  # frames it will never acknowledge
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        reader.kill()
+        reader.communicate()
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "did not stop within" not in err, err
+    log = (Path(err.split("logs in ", 1)[1].split()[0]) / "composed.log").read_text()
+    assert "messages not acknowledged within" in log, log[-3000:]
+    assert read_bag(tmp_path / "bag").streams["/telescope/residual"].n_frames > 0
 
 
 def _ns_run(env, bag: Path, *args: str) -> subprocess.Popen:

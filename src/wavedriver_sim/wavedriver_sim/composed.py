@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
             nodes.append(graph.node(name).node_class()())
             executor.add_node(nodes[-1])
         time_source.share(nodes)
-        spin_until(executor, wait_all([n.done for n in nodes]))
+        spin_until(executor, wait_all([n.done for n in nodes]), nodes[-1])
     except InputError as exc:
         print(f"composed: error: {exc}", file=sys.stderr)
         code = 2

@@ -52,9 +52,13 @@ from wavedriver_sim.scenario import SHARED, rates
 
 PUBLISHER_DEPTH = 1000  # samples a VOLATILE publisher keeps for a reliable reader that lags (10 s of 100 Hz frames)
 WIRING_POLL_S = 0.005
-# The executor returns to Python this often (s) when nothing completes, to see a stop signal or rclpy.ok().
-SPIN_SLICE_S = 0.1
+# The executor returns to Python this often (s) when nothing completes, to see rclpy.ok().
+SPIN_SLICE_S = 0.5
+STOP_POLL_S = 0.05  # steady time between two looks at the stop request while spinning
 ACK_TIMEOUT_S = 2.0  # steady time a stopping node waits for its readers to acknowledge what it published
+# ... and at the cleanup transition: the launcher cleans up once the recorder holds every message, so this
+# wait only matters for a user's own lifecycle calls; short, as the nodes of a composed process clean up in turn
+CLEANUP_ACK_TIMEOUT_S = 0.5
 QOS = {
     "lockstep": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE),
@@ -84,10 +88,11 @@ def keep_all(qos: QoSProfile) -> QoSProfile:
 
 
 class StopRequest:
-    """The first SIGINT/SIGTERM a node process receives; :func:`spin_until` polls it.
+    """The first SIGINT/SIGTERM a node process receives; a steady timer of :func:`spin_until` sees it
+    and ends the spin.
 
-    The handler only records the signal, so a stop never lands inside a callback (a frame, a bag write)
-    and rclpy's context stays valid while the node stops: it still waits for its readers'
+    The handler only records the signal, so a stop never lands inside a callback (a frame, a bag
+    write), and rclpy's context stays valid while the node stops: it still waits for its readers'
     acknowledgements and closes its files.  (rclpy's own handler would shut the context down at once,
     and the messages still in a DDS writer would die with it.)
     """
@@ -244,18 +249,17 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         self._destroy_endpoints()  # rclpy's destroy_node does not know the polled subscriptions
         super().destroy_node()
 
-    def flush(self) -> None:
+    def flush(self, timeout_s: float = ACK_TIMEOUT_S) -> None:
         """Wait until the node's readers have what it published (a warning names the topics they have not)."""
         if not self.context.ok():
             return
         publishers = [ep for ep, _ in self._endpoints if isinstance(ep, Publisher)]
-        late = await_acknowledgements(publishers, ACK_TIMEOUT_S)
+        late = await_acknowledgements(publishers, timeout_s)
         if late:
-            self.get_logger().warning(f"stopping with messages not acknowledged within {ACK_TIMEOUT_S:g} s on "
+            self.get_logger().warning(f"stopping with messages not acknowledged within {timeout_s:.3g} s on "
                                       f"{', '.join(late)}: a reader may miss them")
 
     def _destroy_endpoints(self) -> None:
-        self.flush()
         for ep, _ in self._endpoints:
             if isinstance(ep, Publisher):
                 self.destroy_lifecycle_publisher(ep)
@@ -330,6 +334,7 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         return ret
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.flush(CLEANUP_ACK_TIMEOUT_S)
         self.close()
         self._destroy_endpoints()
         self._configured = False
@@ -366,10 +371,36 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         """Apply RUNTIME parameter changes (already validated)."""
 
 
-def spin_until(executor, future: Future) -> None:
-    """Spin ``executor`` until ``future`` completes, a stop signal comes (:data:`STOP`) or rclpy shuts down."""
-    while rclpy.ok() and not future.done() and STOP.signal_name is None:
-        executor.spin_until_future_complete(future, timeout_sec=SPIN_SLICE_S)
+def spin_until(executor, future: Future, node: Node) -> None:
+    """Spin ``executor`` (which services ``node``) until ``future`` completes, a stop signal comes
+    (:data:`STOP`) or rclpy shuts down."""
+    stopped = Future()
+
+    def watch() -> None:  # a timer, not the spin's timeout: a busy EventsExecutor does not return at it
+        if STOP.signal_name is not None and not stopped.done():
+            stopped.set_result(STOP.signal_name)
+
+    timer = node.create_timer(STOP_POLL_S, watch, clock=steady_clock())
+    try:
+        either = wait_any([future, stopped])
+        while rclpy.ok() and not either.done() and STOP.signal_name is None:
+            executor.spin_until_future_complete(either, timeout_sec=SPIN_SLICE_S)
+    finally:
+        node.destroy_timer(timer)
+
+
+def wait_any(futures: Sequence[Future]) -> Future:
+    """A future that completes when one of ``futures`` has."""
+    out = Future()
+
+    def check(_=None) -> None:
+        if any(f.done() for f in futures) and not out.done():
+            out.set_result(None)
+
+    for f in futures:
+        f.add_done_callback(check)
+    check()
+    return out
 
 
 def wait_all(futures: Sequence[Future]) -> Future:
@@ -406,7 +437,7 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        spin_until(executor, node.done)
+        spin_until(executor, node.done, node)
     except ExternalShutdownException:
         pass
     finally:
@@ -416,9 +447,11 @@ def run(node_cls: type[GraphNode], argv: Sequence[str] | None = None) -> int:
 
 def shutdown(nodes: Sequence[GraphNode], status: int = 0) -> None:
     """Wait for the readers of what ``nodes`` published, close them (e.g. the recorder's bag, which so holds
-    what the others in this process sent), then destroy them in reverse start order (destroy_nodes)."""
+    what the others in this process sent), then destroy them in reverse start order (destroy_nodes).  The
+    wait is ACK_TIMEOUT_S for all of them, well inside the launcher's grace before it kills the process."""
+    deadline = time.monotonic() + ACK_TIMEOUT_S
     for node in nodes:
-        node.flush()
+        node.flush(max(0.0, deadline - time.monotonic()))
     for node in reversed(list(nodes)):
         node.close()
     destroy_nodes(list(nodes)[::-1], status)
