@@ -391,24 +391,19 @@ def spin_until(executor, future: Future, node: Node) -> None:
 
 def wait_any(futures: Sequence[Future]) -> Future:
     """A future that completes when one of ``futures`` has."""
-    out = Future()
-
-    def check(_=None) -> None:
-        if any(f.done() for f in futures) and not out.done():
-            out.set_result(None)
-
-    for f in futures:
-        f.add_done_callback(check)
-    check()
-    return out
+    return _completes_when(any, futures)
 
 
 def wait_all(futures: Sequence[Future]) -> Future:
     """A future that completes when every one of ``futures`` has."""
+    return _completes_when(all, futures)
+
+
+def _completes_when(quantifier: Callable[[Any], bool], futures: Sequence[Future]) -> Future:
     out = Future()
 
     def check(_=None) -> None:
-        if all(f.done() for f in futures) and not out.done():
+        if quantifier(f.done() for f in futures) and not out.done():
             out.set_result(None)
 
     for f in futures:
