@@ -42,12 +42,10 @@ READER = textwrap.dedent("""
 """)
 
 
-def test_the_wait_returns_once_the_reader_has_every_sample():
-    env = fresh_ros_env()
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+def test_the_wait_returns_once_the_reader_has_every_sample(ros_context):
+    env = {**fresh_ros_env(), "ROS_DOMAIN_ID": str(ros_context.get_domain_id())}
     reader = subprocess.Popen([sys.executable, "-c", READER], env=env, stdout=subprocess.PIPE, text=True)
-    node = Node("ack_writer", context=ctx)
+    node = Node("ack_writer", context=ros_context)
     try:
         pub = node.create_publisher(UInt32, "acked", QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                                                                 reliability=ReliabilityPolicy.RELIABLE))
@@ -73,4 +71,3 @@ def test_the_wait_returns_once_the_reader_has_every_sample():
             reader.kill()
             reader.communicate()
         node.destroy_node()
-        rclpy.shutdown(context=ctx)

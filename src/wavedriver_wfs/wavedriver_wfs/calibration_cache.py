@@ -49,12 +49,18 @@ def frame_sensor(name: str, pupil: str, modes: str, pixels_per_pupil: int | None
                 return FrameSensor(**stored, normalisation=str(f["normalisation"])), True
         except (OSError, ValueError, KeyError) as exc:  # a damaged entry: calibrate again, replace it
             print(f"calibration cache: {path} unreadable ({exc}); calibrating again", file=sys.stderr)
-    from wavedriver_wfs.sensor import make_sensor
-
-    sensor = FrameSensor.from_sensor(make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs))
+    sensor = calibrate(name, pupil, modes, pixels_per_pupil, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
     arrays: dict[str, Any] = {**sensor.arrays(), "normalisation": np.array(sensor.normalisation)}
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
     return sensor, False
+
+
+def calibrate(name: str, pupil: str, modes: str, pixels_per_pupil: int | None = None, **kwargs: Any) -> FrameSensor:
+    """The FrameSensor of ``make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs)``, calibrated from the
+    optical model (which imports hcipy; the result keeps it as ``sensor``)."""
+    from wavedriver_wfs.sensor import make_sensor
+
+    return FrameSensor.from_sensor(make_sensor(name, pupil, modes, pixels_per_pupil, **kwargs))

@@ -35,8 +35,6 @@ from wavedriver_sim.nodes.ros_common import (
     QOS,
     STOP,
     GraphNode,
-    keep_all,
-    message_class,
     run,
     set_stamp,
     steady_clock,
@@ -102,10 +100,8 @@ class RecorderNode(GraphNode):
         for topic in self.topics:
             qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
             conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
-            sub = PolledSubscription(  # KEEP_ALL: messages wait in the reader until drained, none is dropped
-                self, message_class(topic.msgtype), topic.name, keep_all(qos),
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
-            self._endpoints.append((sub, 1))
+            sub = self.polled_subscription(
+                topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
             self.sources.append(_Source(sub, name, conn, topic.name, bag_io.starts_with_stamp(topic.msgtype)))
             self.counts[name] = 0
             count = expected_count(topic, frames, self.rates, self.p)

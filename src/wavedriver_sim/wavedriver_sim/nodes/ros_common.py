@@ -285,6 +285,15 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         self._endpoints.append((sub, 1))
         return sub
 
+    def polled_subscription(self, name: str, event_callbacks=None) -> PolledSubscription:
+        """KEEP_ALL subscription to manifest topic ``name`` that the node takes from (raw CDR): its samples wait
+        in the reader, none dropped, until :meth:`PolledSubscription.take_all`."""
+        topic = self.manifest.topic(name)
+        sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(QOS[topic.qos]),
+                                 event_callbacks=event_callbacks)
+        self._endpoints.append((sub, 1))
+        return sub
+
     def unmatched(self) -> list[str]:
         """Endpoints still short of their matches: the manifest's minimum, or every compatible one on the graph."""
         out = []

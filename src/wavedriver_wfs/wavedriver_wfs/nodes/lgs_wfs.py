@@ -60,16 +60,13 @@ class LgsWfsNode(GraphNode):
 
     def _sensor(self, modes: str, optics: bool = False):
         """The calibrated frame sensor of ``modes``: from the calibration cache unless ``optics`` is needed."""
-        from wavedriver_wfs.calibration_cache import frame_sensor
-        from wavedriver_wfs.frame_sensor import FrameSensor
+        from wavedriver_wfs.calibration_cache import calibrate, frame_sensor
 
         p = self.p
         what = f"{p['wfs']} on {p['pupil']} {modes} at {p['pixels_per_pupil']} px/pupil"
         if optics:
-            from wavedriver_wfs.sensor import make_sensor
-
             self.get_logger().info(f"calibrating {what}")
-            return FrameSensor.from_sensor(make_sensor(p["wfs"], p["pupil"], modes, p["pixels_per_pupil"]))
+            return calibrate(p["wfs"], p["pupil"], modes, p["pixels_per_pupil"])
         sensor, cached = frame_sensor(p["wfs"], p["pupil"], modes, p["pixels_per_pupil"])
         self.get_logger().info(f"{what}: {'from the calibration cache' if cached else 'calibrated and cached'}")
         return sensor
