@@ -80,6 +80,21 @@ def test_bad_input(call, name):
         call()
 
 
+def test_a_refusal_quotes_the_value():
+    """The messages formatted only on failure (errors.require with arguments) still quote the value."""
+    with pytest.raises(InputError, match=r"^exposure_s must be > 0 s, got -1.0$"):
+        ph.photons_per_frame(0.0, exposure_s=-1.0)
+    with pytest.raises(InputError, match=r"^beam must be 'gaussian' or 'tophat', got 'airy'$"):
+        ph.laser_irradiance(1.0, 2e-5, 3.6e7, beam="airy")
+
+
+def test_laser_magnitude_is_the_magnitude_of_its_irradiance():
+    irr = ph.laser_irradiance(1.0, 2e-5, 3.6e7, pointing_error_rad=3e-6)
+    assert ph.irradiance_magnitude(irr, 532e-9) == ph.laser_magnitude(1.0, 532e-9, 2e-5, 3.6e7, pointing_error_rad=3e-6)
+    assert ph.photons_per_frame(ph.irradiance_magnitude(irr, 532e-9), exposure_s=1.0, throughput=1.0) == pytest.approx(
+        irr * 532e-9 / (ph.H_PLANCK * ph.C_LIGHT) * ph.collecting_area(), rel=1e-12)
+
+
 def test_paper_1d_photons_reproduce_the_1d_budget_noise_constant():
     """paper-1d: the derived photons, read back through sigma^2 = 1/(4 N) rad^2 per frame and a white
     one-sided PSD 2 sigma^2 Ts, give the 1D budget's own noise PSD at every magnitude and frame time."""

@@ -8,7 +8,11 @@ class InputError(ValueError):
     """
 
 
-def require(condition: object, message: str) -> None:
-    """Raise :class:`InputError` with ``message`` unless ``condition`` holds."""
+def require(condition: object, message: str, *args: object) -> None:
+    """Raise :class:`InputError` with ``message`` unless ``condition`` holds.
+
+    ``args``, if any, are formatted into ``message`` (``str.format``) only when raising: for checks on
+    a per-frame path, where an f-string would be built on every call.
+    """
     if not condition:
-        raise InputError(message)
+        raise InputError(message.format(*args) if args else message)

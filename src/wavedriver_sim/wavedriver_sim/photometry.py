@@ -44,15 +44,15 @@ V_BANDWIDTH_M = 88e-9  # assumed top-hat width of V
 
 def v_zero_photon_flux(bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Photon flux of a V = 0 star (photons s^-1 m^-2) over the V band (flat f_lambda)."""
-    require(math.isfinite(bandwidth_m) and bandwidth_m > 0.0, f"bandwidth_m must be > 0 m, got {bandwidth_m}")
+    require(math.isfinite(bandwidth_m) and bandwidth_m > 0.0, "bandwidth_m must be > 0 m, got {}", bandwidth_m)
     return V_FLAM_ZERO_W_M2_M * bandwidth_m * V_LAMBDA_EFF_M / (H_PLANCK * C_LIGHT)
 
 
 def collecting_area(diameter_m: float = 6.0, obscuration: float = 0.0) -> float:
     """Collecting area (m^2) of a circular pupil with a central obscuration (fraction of D)."""
-    require(math.isfinite(diameter_m) and diameter_m > 0.0, f"diameter_m must be > 0 m, got {diameter_m}")
+    require(math.isfinite(diameter_m) and diameter_m > 0.0, "diameter_m must be > 0 m, got {}", diameter_m)
     require(math.isfinite(obscuration) and 0.0 <= obscuration < 1.0,
-            f"obscuration must be in [0, 1) (fraction of the diameter), got {obscuration}")
+            "obscuration must be in [0, 1) (fraction of the diameter), got {}", obscuration)
     return math.pi * diameter_m**2 * (1.0 - obscuration**2) / 4.0
 
 
@@ -60,9 +60,9 @@ def photons_per_frame(mv: float, exposure_s: float = 0.1, diameter_m: float = 6.
                       obscuration: float = 0.0, throughput: float = 0.1,
                       bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Detected V-band photons in one frame from a source of V magnitude ``mv``."""
-    require(math.isfinite(mv), f"mv (V magnitude) must be a finite number, got {mv}")
-    require(math.isfinite(exposure_s) and exposure_s > 0.0, f"exposure_s must be > 0 s, got {exposure_s}")
-    require(math.isfinite(throughput) and 0.0 < throughput <= 1.0, f"throughput must be in (0, 1], got {throughput}")
+    require(math.isfinite(mv), "mv (V magnitude) must be a finite number, got {}", mv)
+    require(math.isfinite(exposure_s) and exposure_s > 0.0, "exposure_s must be > 0 s, got {}", exposure_s)
+    require(math.isfinite(throughput) and 0.0 < throughput <= 1.0, "throughput must be in (0, 1], got {}", throughput)
     return (v_zero_photon_flux(bandwidth_m) * 10.0 ** (-0.4 * mv) * collecting_area(diameter_m, obscuration)
             * throughput * exposure_s)
 
@@ -104,12 +104,12 @@ def laser_irradiance(power_w: float, divergence_full_rad: float, range_m: float,
     divergence_full_rad: full angle (1/e^2 intensity for "gaussian", edge for "tophat").
     pointing_error_rad: angle between the beam axis and the telescope direction.
     """
-    require(math.isfinite(power_w) and power_w > 0.0, f"power_w must be > 0 W, got {power_w}")
+    require(math.isfinite(power_w) and power_w > 0.0, "power_w must be > 0 W, got {}", power_w)
     require(math.isfinite(divergence_full_rad) and divergence_full_rad > 0.0,
-            f"divergence_full_rad must be > 0 rad, got {divergence_full_rad}")
-    require(math.isfinite(range_m) and range_m > 0.0, f"range_m must be > 0 m, got {range_m}")
-    require(math.isfinite(pointing_error_rad), f"pointing_error_rad must be finite, got {pointing_error_rad}")
-    require(beam in ("gaussian", "tophat"), f"beam must be 'gaussian' or 'tophat', got {beam!r}")
+            "divergence_full_rad must be > 0 rad, got {}", divergence_full_rad)
+    require(math.isfinite(range_m) and range_m > 0.0, "range_m must be > 0 m, got {}", range_m)
+    require(math.isfinite(pointing_error_rad), "pointing_error_rad must be finite, got {}", pointing_error_rad)
+    require(beam in ("gaussian", "tophat"), "beam must be 'gaussian' or 'tophat', got {!r}", beam)
     half = 0.5 * divergence_full_rad
     w = range_m * half
     if beam == "gaussian":
@@ -121,8 +121,13 @@ def laser_magnitude(power_w: float, wavelength_m: float, divergence_full_rad: fl
                     beam: str = "gaussian", pointing_error_rad: float = 0.0,
                     bandwidth_m: float = V_BANDWIDTH_M) -> float:
     """Apparent V magnitude (photon-rate equivalent) of the LGS laser seen by the telescope."""
-    require(math.isfinite(wavelength_m) and wavelength_m > 0.0, f"wavelength_m must be > 0 m, got {wavelength_m}")
+    require(math.isfinite(wavelength_m) and wavelength_m > 0.0, "wavelength_m must be > 0 m, got {}", wavelength_m)
     irr = laser_irradiance(power_w, divergence_full_rad, range_m, beam=beam, pointing_error_rad=pointing_error_rad)
     require(irr > 0.0, "the telescope is outside the laser beam (pointing_error_rad beyond the top-hat edge)")
-    photon_flux = irr * wavelength_m / (H_PLANCK * C_LIGHT)
+    return irradiance_magnitude(irr, wavelength_m, bandwidth_m)
+
+
+def irradiance_magnitude(irradiance_w_m2: float, wavelength_m: float, bandwidth_m: float = V_BANDWIDTH_M) -> float:
+    """Apparent V magnitude (photon-rate equivalent) of monochromatic light of this irradiance (W m^-2, > 0)."""
+    photon_flux = irradiance_w_m2 * wavelength_m / (H_PLANCK * C_LIGHT)
     return float(-2.5 * math.log10(photon_flux / v_zero_photon_flux(bandwidth_m)))

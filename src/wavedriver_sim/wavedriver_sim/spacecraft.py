@@ -63,7 +63,7 @@ def quarter_wave_range(diameter_m: float, wavelength_m: float) -> float:
 
 def tip_tilt_from_offset(offset_xy_m, range_m: float, diameter_m: float) -> np.ndarray:
     """Noll Z2, Z3 coefficients (m rms) of a source offset laterally by (x, y) at range R."""
-    require(np.isfinite(range_m) and range_m > 0.0, f"range_m must be > 0 m, got {range_m}")
+    require(math.isfinite(range_m) and range_m > 0.0, "range_m must be > 0 m, got {}", range_m)
     return -np.asarray(offset_xy_m, dtype=float) / range_m * (diameter_m / 4.0)
 
 
@@ -144,27 +144,32 @@ class LGSFormation:
         self._n_burns = self._n_accel = self._n_sched = 0
         self._hold_ns = int(round(c.accel_hold_s * NS))
         self._period_ns = int(round(c.burn_period_s * NS))
-        self._p = np.zeros(3)
-        self._v = np.zeros(3)
-        self._a = self._rng_accel.uniform(-c.accel_max_m_s2, c.accel_max_m_s2, 3)
-        self._e = self._rng_point.standard_normal(2) * c.pointing_jitter_rad
+        # The state is kept as Python floats (position, velocity, acceleration per axis; pointing error
+        # per axis): the same IEEE operations as on numpy 3-vectors, without their per-call overhead.
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._a = self._rng_accel.uniform(-c.accel_max_m_s2, c.accel_max_m_s2, 3).tolist()
+        self._e = [n * c.pointing_jitter_rad for n in self._rng_point.standard_normal(2).tolist()]
         self._r0 = c.nominal_range_m
         self._flux0 = photometry.laser_irradiance(c.laser_power_w, c.laser_divergence_full_rad, self._r0)
 
     def _propagate(self, dt: float) -> None:
-        self._p += self._v * dt + 0.5 * self._a * dt * dt
-        self._v += self._a * dt
+        p, v, a = self._p, self._v, self._a
+        for i in range(3):
+            p[i] += v[i] * dt + 0.5 * a[i] * dt * dt
+            v[i] += a[i] * dt
 
     def _burn(self) -> None:
         c = self.config
-        self._v = -self._p / c.burn_period_s + self._rng_burn.normal(0.0, c.burn_dv_error_m_s, 3)
+        dv_error = self._rng_burn.normal(0.0, c.burn_dv_error_m_s, 3).tolist()
+        self._v = [-p / c.burn_period_s + n for p, n in zip(self._p, dv_error)]
         self._n_burns += 1
 
     def step(self, dt: float) -> FormationState:
         """Advance by dt seconds (> 0) and return the new state."""
-        require(np.isfinite(dt) and dt > 0.0, f"dt must be > 0 s, got {dt}")
+        require(math.isfinite(dt) and dt > 0.0, "dt must be > 0 s, got {}", dt)
         step_ns = int(round(dt * NS))
-        require(step_ns >= 1, f"dt must be >= 1 ns, got {dt}")
+        require(step_ns >= 1, "dt must be >= 1 ns, got {}", dt)
         t_end = self._t_ns + step_ns
         while True:
             next_accel = (self._n_accel + 1) * self._hold_ns
@@ -177,7 +182,7 @@ class LGSFormation:
             if t_ev == next_accel:
                 self._n_accel += 1
                 c = self.config
-                self._a = self._rng_accel.uniform(-c.accel_max_m_s2, c.accel_max_m_s2, 3)
+                self._a = self._rng_accel.uniform(-c.accel_max_m_s2, c.accel_max_m_s2, 3).tolist()
             if t_ev == next_burn:
                 self._n_sched += 1
                 self._burn()
@@ -188,22 +193,22 @@ class LGSFormation:
             self._burn()
         phi = math.exp(-step_ns / NS / c.pointing_corr_s)
         kick = math.sqrt(1.0 - phi * phi) * c.pointing_jitter_rad
-        self._e = phi * self._e + kick * self._rng_point.standard_normal(2)
+        self._e = [phi * e + kick * n for e, n in zip(self._e, self._rng_point.standard_normal(2).tolist())]
         self._t_ns = t_end
         return self.state()
 
     def state(self) -> FormationState:
         c = self.config
-        r = self._r0 + float(self._p[2])
-        tt = tip_tilt_from_offset(self._p[:2], r, c.diameter_m)
+        x, y, z = self._p
+        r = self._r0 + z
+        tt = tip_tilt_from_offset((x, y), r, c.diameter_m)
         focus = focus_change(r, self._r0, c.diameter_m)
         e = math.hypot(*self._e)
         irr = photometry.laser_irradiance(c.laser_power_w, c.laser_divergence_full_rad, r, pointing_error_rad=e)
-        mag = photometry.laser_magnitude(c.laser_power_w, c.laser_wavelength_m, c.laser_divergence_full_rad, r,
-                                         pointing_error_rad=e)
-        return FormationState(t_s=self._t_ns / NS, offset_m=self._p.copy(), velocity_m_s=self._v.copy(),
-                              range_m=float(r), zernike_m=np.array([tt[0], tt[1], focus]),
-                              pointing_error_rad=self._e.copy(), flux_factor=float(irr / self._flux0),
+        mag = photometry.irradiance_magnitude(irr, c.laser_wavelength_m)
+        return FormationState(t_s=self._t_ns / NS, offset_m=np.array(self._p), velocity_m_s=np.array(self._v),
+                              range_m=r, zernike_m=np.array([tt[0], tt[1], focus]),
+                              pointing_error_rad=np.array(self._e), flux_factor=irr / self._flux0,
                               lgs_magnitude=mag, n_burns=self._n_burns)
 
 

@@ -185,7 +185,7 @@ class TelescopeModel:
         """Schedule the M1 segment command answering M1 frame ``m1_frame`` (m rms per segment mode)."""
         command = np.asarray(command, dtype=float)
         require(command.shape == (self.config.n_segment_modes,),
-                f"M1 command has {command.size} modes, expected {self.config.n_segment_modes}")
+                "M1 command has {} modes, expected {}", command.size, self.config.n_segment_modes)
         end_sub = (m1_frame + 1) * self.config.m1_ratio * self.n_sub
         self.m1.schedule(self._apply_at(end_sub), command)
 
@@ -193,5 +193,5 @@ class TelescopeModel:
         """Schedule the HBDM command answering base frame ``frame`` (m rms, full wavefront vector)."""
         command = np.asarray(command, dtype=float)
         require(command.shape == (self.config.n_modes,),
-                f"HBDM command has {command.size} modes, expected {self.config.n_modes}")
+                "HBDM command has {} modes, expected {}", command.size, self.config.n_modes)
         self.hbdm.schedule(self._apply_at((frame + 1) * self.n_sub), command)

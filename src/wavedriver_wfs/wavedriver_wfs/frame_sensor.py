@@ -78,8 +78,8 @@ class FrameSensor:
         (noisy == noiseless).  With ``return_counts`` the detector counts (n_pixels,) come third.
         """
         coeffs = np.asarray(coeffs, dtype=float)
-        require(coeffs.shape == (self.n_modes,), f"frame has {coeffs.size} modes, sensor expects {self.n_modes}")
-        require(photons > 0, f"photons per frame must be > 0, got {photons}")
+        require(coeffs.shape == (self.n_modes,), "frame has {} modes, sensor expects {}", coeffs.size, self.n_modes)
+        require(photons > 0, "photons per frame must be > 0, got {}", photons)
         images = np.empty((2, self.reference.size))  # the expected counts, then the detected ones
         expected = images[0]
         np.add(self.reference, self.response @ coeffs.astype(np.float32), out=expected)
