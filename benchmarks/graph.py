@@ -6,6 +6,10 @@ Prints, per mode, the steady-state lockstep time per frame and the real-time fac
 telescope's own log: time from frame 0 to the last frame), and the whole wall time incl. start-up.
 ``--recording-cost`` also runs each mode without the recorder (``launch --no-record``), the runs
 alternating, and prints the real-time factor recorded / not recorded.
+``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
+shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV: the
+machine's speed drifts by tens of percent within minutes, so only runs interleaved like this compare two
+codes.
 """
 from __future__ import annotations
 
@@ -17,14 +21,20 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 PATTERN = re.compile(r"(\d+) frames, ([\d.]+) s simulated in ([\d.]+) s wall after start-up")
+REPO = Path(__file__).resolve().parents[1]
+THIS = "this tree"
 
 
-def run_once(scenario: str, duration: float, composed: bool, extra: list[str], record: bool = True) -> dict:
-    """One launch; its bag and logs are deleted afterwards (a 600 s bag is about 240 MB)."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # the launcher claims a free domain
+def run_once(scenario: str, duration: float, composed: bool, extra: list[str], record: bool = True,
+             env: Mapping[str, str] | None = None) -> dict:
+    """One launch in ``env`` (default: this process's); its bag and logs are deleted afterwards (a 600 s bag
+    is about 240 MB)."""
+    env = dict(os.environ if env is None else env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # free domain
     with tempfile.TemporaryDirectory(prefix="wd-bench-") as tmp:
         env["TMPDIR"] = tmp  # the launcher's log directory goes there too
         cmd = [sys.executable, "-m", "wavedriver_sim.cli", "launch", scenario, "--duration", str(duration),
@@ -40,6 +50,32 @@ def run_once(scenario: str, duration: float, composed: bool, extra: list[str], r
     return {"frames": int(frames), "sim_s": float(sim), "steady_s": float(steady), "total_s": wall}
 
 
+def _run(cmd: list[str], cwd: Path, what: str) -> str:
+    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"graph.py: {what} failed:\n{(out.stdout + out.stderr)[-3000:]}")
+    return out.stdout
+
+
+@contextmanager
+def reference_tree(rev: str) -> Iterator[dict[str, str]]:
+    """The environment of commit ``rev`` built in a temporary worktree (removed afterwards)."""
+    commit = _run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], REPO, f"git rev-parse {rev}").strip()
+    with tempfile.TemporaryDirectory(prefix="wd-bench-ref-") as tmp:
+        tree = Path(tmp) / "tree"
+        _run(["git", "worktree", "add", "--detach", str(tree), commit], REPO, f"git worktree add {rev}")
+        try:
+            (tree / ".venv").symlink_to(REPO / ".venv")  # the same Python packages; only the workspace differs
+            print(f"building {rev} ({commit[:10]}) in {tree} ...", flush=True)
+            _run(["bash", "-c", 'source .venv/bin/activate && AMENT_PREFIX_PATH="$VIRTUAL_ENV" '
+                  "colcon build --merge-install --symlink-install --base-paths src"], tree, f"building {rev}")
+            dump = _run(["bash", "-c", "set +u; source tools/env.sh && env -0"], tree, f"sourcing {rev}'s env")
+            env = dict(item.split("=", 1) for item in dump.split("\0") if "=" in item)
+            yield env
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="default")
@@ -50,31 +86,61 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="runs per mode (the VM's timings scatter)")
     parser.add_argument("--recording-cost", action="store_true",
                         help="also run each mode without the recorder and print recorded / not recorded")
+    parser.add_argument("--against", metavar="REV",
+                        help="also run commit REV (built in a temporary worktree), alternating with this tree, "
+                             "and print this tree / REV")
     args = parser.parse_args()
+    if args.repeat < 1 or args.duration <= 0:
+        parser.error("--repeat must be >= 1 and --duration > 0")
     extra = [a for s in args.overrides for a in ("--set", s)]
+    if args.against is None:
+        measure(args, extra, {THIS: None})
+        return
+    with reference_tree(args.against) as env:
+        measure(args, extra, {THIS: None, args.against: env})
+
+
+def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[str, str] | None]) -> None:
+    """Run every mode ``args.repeat`` times, each run on every tree in turn, and print the figures."""
     print(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
     modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
     records = (True, False) if args.recording_cost else (True,)
-    factors: dict[tuple[bool, bool], list[float]] = {}
-    for composed in [m for m in modes for _ in range(args.repeat)]:
+    factors: dict[tuple[str, bool, bool], list[float]] = {}
+    runs = [m for m in modes for _ in range(args.repeat)]
+    for i, composed in enumerate(runs):
         for record in records:
-            r = run_once(args.scenario, args.duration, composed, extra, record)
-            factors.setdefault((composed, record), []).append(r["sim_s"] / r["steady_s"])
-            label = ("composed (one process)" if composed else "separate processes    ") + ("" if record else
-                                                                                          ", no recorder")
-            print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
-                  f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
-                  f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s start-up/shutdown)")
+            # ABBA order: a drift of the machine's speed within a pair does not favour one tree
+            for tree, env in (list(trees.items()) if i % 2 == 0 else list(trees.items())[::-1]):
+                r = run_once(args.scenario, args.duration, composed, extra, record, env)
+                factors.setdefault((tree, composed, record), []).append(r["sim_s"] / r["steady_s"])
+                label = ("composed (one process)" if composed else "separate processes    ") + \
+                    ("" if record else ", no recorder") + ("" if len(trees) == 1 else f", {tree}")
+                print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
+                      f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
+                      f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s "
+                      "start-up/shutdown)", flush=True)
     if args.repeat > 1:  # the VM's speed scatters: the spread says how far one figure can be trusted
-        for (composed, record), values in factors.items():
-            label = ("composed" if composed else "separate") + ("" if record else ", no recorder")
+        for (tree, composed, record), values in factors.items():
+            label = ("composed" if composed else "separate") + ("" if record else ", no recorder") + \
+                ("" if len(trees) == 1 else f", {tree}")
             print(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
                   f"({min(values):.1f}-{max(values):.1f}x)")
     if args.recording_cost:
+        for tree in trees:
+            for composed in modes:
+                with_rec, without = (statistics.mean(factors[(tree, composed, r)]) for r in (True, False))
+                print(f"recording cost, {'composed' if composed else 'separate'}"
+                      f"{'' if len(trees) == 1 else ', ' + tree}: real-time factor {with_rec:.1f}x recorded / "
+                      f"{without:.1f}x not = {with_rec / without:.3f} (mean of {args.repeat})")
+    if len(trees) > 1:
+        reference = list(trees)[1]
         for composed in modes:
-            with_rec, without = (sum(factors[(composed, r)]) / len(factors[(composed, r)]) for r in (True, False))
-            print(f"recording cost, {'composed' if composed else 'separate'}: real-time factor {with_rec:.1f}x "
-                  f"recorded / {without:.1f}x not = {with_rec / without:.3f} (mean of {args.repeat})")
+            for record in records:
+                ours, theirs = factors[(THIS, composed, record)], factors[(reference, composed, record)]
+                pairs = ", ".join(f"{a / b:.2f}" for a, b in zip(ours, theirs))
+                print(f"{'composed' if composed else 'separate'}{'' if record else ', no recorder'}: this tree / "
+                      f"{reference} = {statistics.median(ours) / statistics.median(theirs):.2f} (medians; "
+                      f"run by run {pairs})")
 
 
 if __name__ == "__main__":
