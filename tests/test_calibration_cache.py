@@ -1,6 +1,7 @@
 """The frame-sensor calibration cache: a stored sensor measures bitwise as a calibrated one, and loads without hcipy."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -50,6 +51,31 @@ def test_each_calibration_has_its_own_entry(tmp_path, monkeypatch):
     assert len(others) == 3 and base not in others
     monkeypatch.setattr(calibration_cache, "code_version", lambda: "an edited sensor model")
     assert entry_path(tmp_path, *SENSOR) != base
+
+
+def test_the_least_recently_used_entries_go_when_the_cache_is_full(tmp_path, monkeypatch):
+    """A load marks its entry used; a store removes the least recently used entries beyond MAX_BYTES."""
+    versions = iter(f"code version {i}" for i in range(100))
+    monkeypatch.setattr(calibration_cache, "code_version", lambda: next(versions))
+    paths = []
+    for i in range(3):  # three code versions' entries, used at t = 1000, 2000, 3000 s
+        frame_sensor(*SENSOR, cache_dir=tmp_path)
+        paths.append(max((tmp_path / calibration_cache.SUBDIR).glob("*.npz"), key=lambda p: p.stat().st_mtime_ns))
+        os.utime(paths[-1], (1000.0 * (i + 1),) * 2)
+    size = paths[0].stat().st_size
+    (tmp_path / calibration_cache.SUBDIR / "x.tmp123.npz").write_bytes(b"a writer's unfinished entry")
+    monkeypatch.setattr(calibration_cache, "code_version", lambda: "code version 0")  # the oldest: a hit
+    assert frame_sensor(*SENSOR, cache_dir=tmp_path)[1]
+    assert paths[0].stat().st_mtime > 3000.0
+    assert calibration_cache.prune(tmp_path / calibration_cache.SUBDIR, 3 * size) == []
+    assert calibration_cache.prune(tmp_path / calibration_cache.SUBDIR, 2 * size, keep=paths[1]) == [paths[2]]
+    assert [p.exists() for p in paths] == [True, True, False]
+    assert (tmp_path / calibration_cache.SUBDIR / "x.tmp123.npz").exists()
+    monkeypatch.setattr(calibration_cache, "MAX_BYTES", size)  # a store keeps its own entry whatever the cap
+    monkeypatch.setattr(calibration_cache, "code_version", lambda: "a new code version")
+    frame_sensor(*SENSOR, cache_dir=tmp_path)
+    assert not any(p.exists() for p in paths)
+    assert len(list((tmp_path / calibration_cache.SUBDIR).glob("*-*-*-*.npz"))) == 1
 
 
 def test_a_damaged_entry_is_calibrated_again(tmp_path, capsys):

@@ -5,7 +5,9 @@ keyed by a SHA-256 of the sensor's arguments, the WaveDriver code version
 (:func:`wavedriver_sim.code_version.code_version`) and the hcipy and numpy versions, so an edit of
 any sensor model or a new library calibrates afresh.  Entries are written atomically (``os.replace``):
 processes may share a cache.  Directory: ``$WAVEDRIVER_CACHE``, else ``~/.cache/wavedriver``, as the
-lantern's transfer matrices.
+lantern's transfer matrices.  Every code version adds its own entries, so after each store the least
+recently used entries are removed while the directory holds more than MAX_BYTES (a removed entry is
+only calibrated again when next needed).
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from wavedriver_wfs.frame_sensor import FRAME_ARRAYS, FrameSensor
 
 SUBDIR = "frame_sensors"
 UNCACHED_ARGS = ("progress",)  # make_sensor arguments that do not change the calibration
+MAX_BYTES = 256 * 2**20  # the entries kept: about 70 calibrations of the EAC1 PCWFS segment sensor
 
 
 def entry_path(cache_dir: Path, name: str, pupil: str, modes: str, pixels_per_pupil: int | None,
@@ -46,7 +49,9 @@ def frame_sensor(name: str, pupil: str, modes: str, pixels_per_pupil: int | None
         try:
             with np.load(path, allow_pickle=False) as f:
                 stored = {k: f[k] for k in FRAME_ARRAYS}
-                return FrameSensor(**stored, normalisation=str(f["normalisation"])), True
+                loaded = FrameSensor(**stored, normalisation=str(f["normalisation"]))
+            _mark_used(path)
+            return loaded, True
         except (OSError, ValueError, KeyError) as exc:  # a damaged entry: calibrate again, replace it
             print(f"calibration cache: {path} unreadable ({exc}); calibrating again", file=sys.stderr)
     sensor = calibrate(name, pupil, modes, pixels_per_pupil, **kwargs)
@@ -55,7 +60,46 @@ def frame_sensor(name: str, pupil: str, modes: str, pixels_per_pupil: int | None
     arrays: dict[str, Any] = {**sensor.arrays(), "normalisation": np.array(sensor.normalisation)}
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
+    prune(path.parent, keep=path)
     return sensor, False
+
+
+def _mark_used(path: Path) -> None:
+    """Entries are pruned least recently used first: a load counts as a use (the file's mtime)."""
+    try:
+        os.utime(path)
+    except OSError:  # removed by another process meanwhile, or a read-only cache: nothing to mark
+        pass
+
+
+def prune(directory: Path, max_bytes: int | None = None, keep: Path | None = None) -> list[Path]:
+    """Remove the least recently used entries of ``directory`` (never ``keep``) until they total at most
+    ``max_bytes`` (default MAX_BYTES); returns the removed paths.  Files being written (``*.tmp<pid>.npz``)
+    are left alone."""
+    max_bytes = MAX_BYTES if max_bytes is None else max_bytes
+    entries = []
+    for path in Path(directory).glob("*.npz"):
+        if ".tmp" in path.name:
+            continue
+        try:
+            st = path.stat()
+        except FileNotFoundError:  # pruned by another process
+            continue
+        entries.append((st.st_mtime, st.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    removed = []
+    for _, size, path in sorted(entries):
+        if total <= max_bytes:
+            break
+        if path == keep:
+            continue
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        total -= size
+        removed.append(path)
+    return removed
 
 
 def calibrate(name: str, pupil: str, modes: str, pixels_per_pupil: int | None = None, **kwargs: Any) -> FrameSensor:
