@@ -156,9 +156,9 @@ def test_killed_node_stops_the_run_naming_it_and_keeps_a_readable_bag(tmp_path, 
 def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     # started ignoring SIGINT, as a background job of a non-interactive shell (CI) is: the launcher
     # still stops on an explicit SIGINT, and so do its nodes
-    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000",
+    proc = start(ros_env, tmp_path / "bag", "m1_only", "--duration", "3000", "--progress-every", "1",
                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    run_dir = _wait_until_running(proc, extra_s=6.0)  # past the launcher's first progress note (5 s)
+    run_dir = _wait_until_running(proc, extra_s=2.5)  # past the launcher's first progress notes (every 1 s)
     # The recorder runs behind when the stop comes (here: stopped for a moment, as a busy machine does):
     # the other nodes wait for its acknowledgements before they destroy their writers.
     recorder = _child_pids(proc, "lib/wavedriver_sim/recorder")
@@ -193,6 +193,13 @@ def test_bad_scenario_values_are_refused_before_any_node_starts(tmp_path, ros_en
     run = launch(ros_env, tmp_path / "bag", "default", "--set", override, timeout=60)
     assert run.returncode == 2
     assert message in run.stderr
+    assert not (tmp_path / "bag").exists()
+
+
+def test_a_negative_progress_interval_is_refused_before_any_node_starts(tmp_path, ros_env):
+    run = launch(ros_env, tmp_path / "bag", "default", "--progress-every", "-1", timeout=60)
+    assert run.returncode == 2
+    assert "--progress-every must be >= 0 s" in run.stderr
     assert not (tmp_path / "bag").exists()
 
 

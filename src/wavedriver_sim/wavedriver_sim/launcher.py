@@ -13,6 +13,7 @@ import argparse
 import datetime as dt
 import fcntl
 import hashlib
+import math
 import os
 import signal
 import subprocess
@@ -83,6 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MCAP chunk compression of the bag (default zstd)")
     parser.add_argument("--foxglove", action="store_true",
                         help="serve the graph's topics live on a Foxglove WebSocket (foxglove_bridge node)")
+    parser.add_argument("--progress-every", type=float, default=PROGRESS_EVERY_S, metavar="S",
+                        help=f"wall seconds between progress lines (default {PROGRESS_EVERY_S:g}; 0: none)")
     parser.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
     parser.add_argument("--foxglove-host", default="127.0.0.1",
                         help="address the Foxglove WebSocket binds (default 127.0.0.1: this machine only)")
@@ -122,6 +125,9 @@ class Plan:
             self.ros_names[node] = name
         require(len(set(self.ros_names.values())) == len(self.nodes), "--node-name gives two nodes the same name")
         self.compression = args.bag_compression
+        require(math.isfinite(args.progress_every) and args.progress_every >= 0,
+                f"--progress-every must be >= 0 s (0: no progress lines), got {args.progress_every:g}")
+        self.progress_every_s = args.progress_every or math.inf
         self.composed = args.composed
         self.foxglove = (args.foxglove_host, args.foxglove_port) if args.foxglove else None
         if self.foxglove is not None:
@@ -398,7 +404,7 @@ def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
             mgr.transition([node], Transition.TRANSITION_ACTIVATE, timeout)
         required = [plan.fqn(n) for n in ("recorder", "telescope") if n in plan.nodes]
         mgr.wait_complete(required, plan.fqn("telescope"),
-                          lambda s: print(progress_line(s, t0), file=sys.stderr), PROGRESS_EVERY_S)
+                          lambda s: print(progress_line(s, t0), file=sys.stderr), plan.progress_every_s)
         sup.expect_exit = True
         for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP):
             mgr.transition(order[::-1], transition, STOP_GRACE_S)
