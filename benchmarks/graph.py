@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import statistics
 import subprocess
 import sys
@@ -51,10 +52,22 @@ def run_once(scenario: str, duration: float, composed: bool, extra: list[str], r
 
 
 def _run(cmd: list[str], cwd: Path, what: str) -> str:
-    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
-    if out.returncode != 0:
-        raise SystemExit(f"graph.py: {what} failed:\n{(out.stdout + out.stderr)[-3000:]}")
-    return out.stdout
+    """``cmd``'s output; on Ctrl-C its whole process group (colcon's workers too) is ended before returning."""
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate()
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        raise
+    if proc.returncode != 0:
+        raise SystemExit(f"graph.py: {what} failed:\n{(out + err)[-3000:]}")
+    return out
 
 
 @contextmanager
@@ -141,6 +154,9 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                 print(f"{'composed' if composed else 'separate'}{'' if record else ', no recorder'}: this tree / "
                       f"{reference} = {statistics.median(ours) / statistics.median(theirs):.2f} (medians; "
                       f"run by run {pairs})")
+        if args.repeat < 3:  # the same commit against itself gave 0.89 in one 10 s composed pair here
+            print("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
+                  "machine; use --repeat 3 or more)")
 
 
 if __name__ == "__main__":
