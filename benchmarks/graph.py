@@ -154,7 +154,7 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                 print(f"{'composed' if composed else 'separate'}{'' if record else ', no recorder'}: this tree / "
                       f"{reference} = {statistics.median(ours) / statistics.median(theirs):.2f} (medians; "
                       f"run by run {pairs})")
-        if args.repeat < 3:  # the same commit against itself gave 0.89 in one 10 s composed pair here
+        if args.repeat < 3:  # see README, Speed: one pair of the same commit gave 0.89
             print("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
                   "machine; use --repeat 3 or more)")
 
