@@ -1,6 +1,7 @@
 """The version of the WaveDriver code that runs: a hash of its sources (sweep and calibration caches key on it)."""
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 
@@ -23,12 +24,14 @@ def _source_files(package: str) -> tuple[Path, list[Path]]:
     return folder, sorted(files)
 
 
+@functools.cache
 def code_version() -> str:
     """sha256 (16 hex) over the Python sources and scenarios of the three WaveDriver packages.
 
     Not ``git describe``: the tree a sweep runs is often dirty (uncommitted edits change results
     without changing the commit), and a remote worker may not have a git checkout at all.  The
-    packages are installed with --symlink-install, so these files are exactly the code that runs.
+    packages are installed with --symlink-install, so these files are the code that runs; hashed once
+    per process, when first asked, as a file edited later does not change the modules already imported.
     """
     digest = hashlib.sha256()
     for package in CODE_PACKAGES:
