@@ -3,9 +3,21 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 
 def default_cache_dir() -> Path:
     """``$WAVEDRIVER_CACHE``, else ``~/.cache/wavedriver``."""
     env = os.environ.get("WAVEDRIVER_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "wavedriver"
+
+
+def save_npz_atomic(path: Path, **arrays: Any) -> None:
+    """Write ``arrays`` to the ``.npz`` ``path`` through a temporary file and ``os.replace``: processes
+    sharing a cache never read a half-written entry (the temporary is ``<stem>.tmp<pid>.npz``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)

@@ -3,7 +3,7 @@
 An entry holds a :class:`~wavedriver_wfs.frame_sensor.FrameSensor`'s arrays (``.npz``, no pickles),
 keyed by a SHA-256 of the sensor's arguments, the WaveDriver code version
 (:func:`wavedriver_sim.code_version.code_version`) and the hcipy and numpy versions, so an edit of
-any sensor model or a new library calibrates afresh.  Entries are written atomically (``os.replace``):
+any sensor model or a new library calibrates afresh.  Entries are written atomically (``cache_dir.save_npz_atomic``):
 processes may share a cache.  Directory: ``$WAVEDRIVER_CACHE``, else ``~/.cache/wavedriver``, as the
 lantern's transfer matrices.  Every code version adds its own entries, so after each store the least
 recently used entries are removed while the directory holds more than MAX_BYTES (a removed entry is
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from wavedriver_sim.code_version import code_version
-from wavedriver_wfs.cache_dir import default_cache_dir
+from wavedriver_wfs.cache_dir import default_cache_dir, save_npz_atomic
 from wavedriver_wfs.frame_sensor import FRAME_ARRAYS, FrameSensor
 
 SUBDIR = "frame_sensors"
@@ -55,11 +55,7 @@ def frame_sensor(name: str, pupil: str, modes: str, pixels_per_pupil: int | None
         except (OSError, ValueError, KeyError) as exc:  # a damaged entry: calibrate again, replace it
             print(f"calibration cache: {path} unreadable ({exc}); calibrating again", file=sys.stderr)
     sensor = calibrate(name, pupil, modes, pixels_per_pupil, **kwargs)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    arrays: dict[str, Any] = {**sensor.arrays(), "normalisation": np.array(sensor.normalisation)}
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    save_npz_atomic(path, **sensor.arrays(), normalisation=np.array(sensor.normalisation))
     prune(path.parent, keep=path)
     return sensor, False
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.cache_dir import default_cache_dir
+from wavedriver_wfs.cache_dir import default_cache_dir, save_npz_atomic
 
 from .bpm import BPMGrid, LanternProfile, SplitStepBPM, power
 from .geometry import LanternGeometry, check_wavelength
@@ -137,12 +136,9 @@ def compute_transfer_matrix(
 
 
 def _save(path: Path, tm: TransferMatrix, key_payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     table = np.array([[m.l, m.m, m.parity, m.u, m.w] for m in tm.modes], dtype=float)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez(tmp, matrix=tm.matrix, modes=table, port_power=tm.port_power_at_mm_end,
-             meta=json.dumps(key_payload, sort_keys=True))
-    os.replace(tmp, path)  # atomic: no half-written cache entries
+    save_npz_atomic(path, matrix=tm.matrix, modes=table, port_power=tm.port_power_at_mm_end,
+                    meta=json.dumps(key_payload, sort_keys=True))
 
 
 def _load(path: Path, geometry: LanternGeometry, wavelength: float) -> TransferMatrix:
