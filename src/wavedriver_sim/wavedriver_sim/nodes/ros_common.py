@@ -392,7 +392,7 @@ def spin_until(executor, future: Future, node: Node) -> None:
     timer = node.create_timer(STOP_POLL_S, watch, clock=steady_clock())
     try:
         either = wait_any([future, stopped])
-        while rclpy.ok() and not either.done() and STOP.signal_name is None:
+        while rclpy.ok() and not either.done():
             executor.spin_until_future_complete(either, timeout_sec=SPIN_SLICE_S)
     finally:
         node.destroy_timer(timer)
