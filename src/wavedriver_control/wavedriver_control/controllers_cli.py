@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.errors import require
 
 
@@ -53,8 +54,7 @@ def run(args) -> int:
     plot(report, curves, png)
     report["figure"] = png
     path = os.path.join(args.out, "controllers.json")
-    with open(path, "w") as fh:
-        json.dump(report, fh, indent=2)
+    write_text_atomic(path, json.dumps(report, indent=2))
     for name, c in report["controllers"].items():
         r = c["residual_pm"]
         print(f"{name:52s} {'diverged' if r is None else f'{r:7.2f} pm'}"

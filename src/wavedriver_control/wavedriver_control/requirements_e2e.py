@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from wavedriver_control.budget import BudgetParams, discrete_stability, optimize
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.errors import InputError, require
 
 SCENARIO = "default"
@@ -378,7 +379,7 @@ def run(args: argparse.Namespace) -> int:
         engine = engine_info(client).to_json_dict()
     result = assemble(study, budgets, doc["points"], budget_min)
     result["engine"] = engine
-    (args.out / "requirements_e2e.json").write_text(json.dumps(result, indent=1) + "\n")
+    write_text_atomic(args.out / "requirements_e2e.json", json.dumps(result, indent=1) + "\n")
     if args.json:
         print(json.dumps(result, allow_nan=False))
     else:

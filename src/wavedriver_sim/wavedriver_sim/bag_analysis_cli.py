@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.bag_analysis import (
     TOPICS,
     Analysis,
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     doc = summary(result, str(args.bag))
     doc["plots"] = [] if args.no_plots else [str(p) for p in write_plots(result, out)]
     doc["summary_json"] = str(out / "summary.json")
-    (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps(doc, indent=2) + "\n")
     if args.json:
         print(json.dumps(doc, indent=2))
     else:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
@@ -192,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "REPORT.md").write_text(report_markdown(rows, chosen, meta))
     doc = {"rows": [r.to_json_dict() for r in rows], "mode": mode,
            "quick_notes": {s.name: s.quick_note for s in chosen}, **meta}
-    (out / "reproduce.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    write_text_atomic(out / "reproduce.json", json.dumps(doc, indent=1, allow_nan=False))
     print(text_summary(rows), file=sys.stderr)
     print(f"[reproduce] report: {out / 'REPORT.md'} ({doc['wall_time_s']:.0f} s)", file=sys.stderr)
     if args.json:

@@ -30,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import InputError, require
 
@@ -143,14 +144,7 @@ def load_cached(out_dir: Path, key: str) -> dict | None:
 def store_cached(out_dir: Path, record: Mapping[str, Any]) -> None:
     """Cache a finished point's record under its key (written by the client, so a cluster whose
     workers do not share the client's filesystem still fills the client's cache)."""
-    _write_atomic(cache_path(out_dir, record["key"]), json.dumps(record, indent=1) + "\n")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(cache_path(out_dir, record["key"]), json.dumps(record, indent=1) + "\n")
 
 
 def die_with_parent() -> None:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
@@ -132,7 +133,7 @@ CSV_FIXED = ("status", "cached", "wall_s", "closed_loop_wfe_pm", "open_loop_wfe_
 def write_results(doc: dict, out: Path) -> None:
     """results.json, results.csv and wfe_vs_params.png in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(doc, indent=1) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
     keys = list(dict.fromkeys(k for p in doc["points"] for k in p["params"]))
     with open(out / "results.csv", "w", newline="") as fh:
         writer = csv.writer(fh)

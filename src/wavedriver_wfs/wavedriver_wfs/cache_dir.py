@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from wavedriver_sim.atomic_file import replace_atomically
+
 
 def default_cache_dir() -> Path:
     """``$WAVEDRIVER_CACHE``, else ``~/.cache/wavedriver``."""
@@ -15,9 +17,6 @@ def default_cache_dir() -> Path:
 
 
 def save_npz_atomic(path: Path, **arrays: Any) -> None:
-    """Write ``arrays`` to the ``.npz`` ``path`` through a temporary file and ``os.replace``: processes
-    sharing a cache never read a half-written entry (the temporary is ``<stem>.tmp<pid>.npz``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    """Write ``arrays`` to the ``.npz`` ``path`` atomically (processes sharing a cache never read a
+    half-written entry); the temporary is ``<stem>.tmp<pid>.npz``."""
+    replace_atomically(path, lambda tmp: np.savez(tmp, **arrays), f"{Path(path).stem}.tmp{os.getpid()}.npz")

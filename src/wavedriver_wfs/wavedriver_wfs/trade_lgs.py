@@ -22,7 +22,6 @@ The command line is :mod:`wavedriver_wfs.trade_lgs_cli`.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.conventions import SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
@@ -324,7 +324,5 @@ def run_study(config: LgsTradeConfig, out_dir: Path, map_points: Callable = seri
         "sigma_10_pm": SIGMA_10_PM, "magnitude_sweep": sweep, "low_order_check": low, "chop_scan": scan,
         "pngs": files, "wall_time_s": time.monotonic() - t0,
     }
-    tmp = out_dir / "trade_lgs_wfs.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, out_dir / "trade_lgs_wfs.json")
+    write_text_atomic(out_dir / "trade_lgs_wfs.json", json.dumps(summary, indent=1))
     return summary

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 import scipy.fft
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
@@ -642,6 +643,6 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "timing_s": {"lantern_setup": t_lantern, "convergence": t_convergence, "total": time.monotonic() - t_start},
         "outputs": ["trade_pl.json", "trade_pl_sigma_n.png", "trade_pl_images.png"],
     }
-    (out / "trade_pl.json").write_text(json.dumps(result, indent=2))
+    write_text_atomic(out / "trade_pl.json", json.dumps(result, indent=2))
     _log(f"trade pl: wrote {out / 'trade_pl.json'} and PNGs in {result['timing_s']['total']:.0f} s")
     return result

@@ -1,0 +1,42 @@
+"""wavedriver_sim.atomic_file: a file is replaced whole or left as it was."""
+import os
+
+import numpy as np
+import pytest
+
+from wavedriver_sim.atomic_file import replace_atomically, write_text_atomic
+from wavedriver_wfs.cache_dir import save_npz_atomic
+
+
+def test_text_is_written_and_replaced_leaving_no_temporary(tmp_path):
+    path = tmp_path / "sub" / "result.json"
+    write_text_atomic(path, "first\n")
+    write_text_atomic(path, "second\n")
+    assert path.read_text() == "second\n"
+    assert os.listdir(path.parent) == ["result.json"]
+
+
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):
+    path = tmp_path / "result.json"
+    path.write_text("old")
+
+    def half_then_fail(tmp):
+        tmp.write_text("ne")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        replace_atomically(path, half_then_fail)
+    assert path.read_text() == "old"
+    assert os.listdir(tmp_path) == ["result.json"]
+
+
+def test_npz_entries_go_through_a_named_temporary(tmp_path, monkeypatch):
+    seen = []
+    real_replace = os.replace
+    monkeypatch.setattr(os, "replace", lambda src, dst: (seen.append(src), real_replace(src, dst)))
+    path = tmp_path / "entry.npz"
+    save_npz_atomic(path, a=np.arange(3.0))
+    assert [os.path.basename(s) for s in seen] == [f"entry.tmp{os.getpid()}.npz"]
+    with np.load(path) as f:
+        np.testing.assert_array_equal(f["a"], [0.0, 1.0, 2.0])
+    assert os.listdir(tmp_path) == ["entry.npz"]
