@@ -46,8 +46,13 @@ def run_once(scenario: str, duration: float, composed: bool, extra: list[str], r
         if out.returncode != 0:
             raise SystemExit(out.stderr)
         run_dir = Path(re.search(r"logs in (\S+)", out.stderr).group(1))
-        log = (run_dir / ("composed.log" if composed else "telescope.log")).read_text()
-    frames, sim, steady = PATTERN.search(log).groups()
+        log_path = run_dir / ("composed.log" if composed else "telescope.log")
+        log = log_path.read_text()
+        found = PATTERN.search(log)
+        if found is None:  # the telescope's "run complete" line changed, or the run did not log it
+            tail = "\n".join(log.splitlines()[-10:])
+            raise SystemExit(f"graph benchmark: no run-complete line in {log_path.name}; its last lines:\n{tail}")
+    frames, sim, steady = found.groups()
     return {"frames": int(frames), "sim_s": float(sim), "steady_s": float(steady), "total_s": wall}
 
 

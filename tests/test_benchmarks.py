@@ -1,0 +1,27 @@
+"""benchmarks/graph.py on a real launch: the figures it prints are read from the telescope's own log line."""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+GRAPH_BENCHMARK = [sys.executable, str(REPO / "benchmarks" / "graph.py")]
+
+
+def test_graph_benchmark_reports_a_real_composed_run(ros_env):
+    proc = subprocess.run([*GRAPH_BENCHMARK, "--scenario", "m1_only", "--duration", "2", "--mode", "composed"],
+                          env=ros_env, capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    line = re.search(r"composed \(one process\): ([\d.]+) ms per lockstep frame, real-time factor ([\d.]+)x steady "
+                     r"\(([\d.]+)x incl\. ([\d.]+) s start-up/shutdown\)", proc.stdout)
+    assert line is not None, proc.stdout
+    ms_per_frame, steady, overall, startup = map(float, line.groups())
+    assert ms_per_frame > 0 and steady > 0 and startup > 0
+    assert overall < steady  # the whole wall time includes the start-up the steady rate leaves out
+
+
+def test_graph_benchmark_refuses_a_bad_repeat_before_running(ros_env):
+    proc = subprocess.run([*GRAPH_BENCHMARK, "--repeat", "0"], env=ros_env, capture_output=True, text=True,
+                          timeout=60, cwd=REPO)
+    assert proc.returncode == 2 and "--repeat must be >= 1" in proc.stderr
+    assert "real-time factor" not in proc.stdout
