@@ -89,8 +89,8 @@ class RecorderNode(GraphNode):
     def configure(self) -> None:
         frames = n_frames(self.p)
         self.expected = {}
-        # inline writes: a worker thread costs the lockstep more in GIL hand-offs (measured 1.9 -> 1.0 ms a frame
-        # composed, woken per message) than overlapping the chunk compression saves
+        # inline writes: a worker thread costs the lockstep more in GIL hand-offs than overlapping the chunk
+        # compression saves (README, Speed)
         self.writer = BagWriter(self.bag_path, compression=self.p["compression"], background=False)
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
