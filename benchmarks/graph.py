@@ -3,7 +3,8 @@
 Usage: ./wavedriver is not needed; run inside the environment:
     set +u; source tools/env.sh; python benchmarks/graph.py [--duration 60] [--scenario default]
 Prints, per mode, the steady-state lockstep time per frame and the real-time factor (from the
-telescope's own log: time from frame 0 to the last frame), and the whole wall time incl. start-up.
+telescope's own log: time from frame 0 to the last frame), and the whole wall time incl. start-up;
+with ``--mode both`` the two modes alternate run by run.
 ``--recording-cost`` also runs each mode without the recorder (``launch --no-record``), the runs
 alternating, and prints the real-time factor recorded / not recorded.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
@@ -124,8 +125,9 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
     modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
     records = (True, False) if args.recording_cost else (True,)
     factors: dict[tuple[str, bool, bool], list[float]] = {}
-    runs = [m for m in modes for _ in range(args.repeat)]
-    for i, composed in enumerate(runs):
+    # the modes alternate run by run, so a slow spell of the machine falls on both
+    runs = [(i, m) for i in range(args.repeat) for m in modes]
+    for i, composed in runs:
         for record in records:
             # ABBA order: a drift of the machine's speed within a pair does not favour one tree
             for tree, env in (list(trees.items()) if i % 2 == 0 else list(trees.items())[::-1]):

@@ -9,7 +9,7 @@ GRAPH_BENCHMARK = [sys.executable, str(REPO / "benchmarks" / "graph.py")]
 
 
 def test_graph_benchmark_reports_a_real_composed_run(ros_env):
-    proc = subprocess.run([*GRAPH_BENCHMARK, "--scenario", "m1_only", "--duration", "2", "--mode", "composed"],
+    proc = subprocess.run([*GRAPH_BENCHMARK, "--scenario", "m1_only", "--duration", "20", "--mode", "composed"],
                           env=ros_env, capture_output=True, text=True, timeout=120, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     line = re.search(r"composed \(one process\): ([\d.]+) ms per lockstep frame, real-time factor ([\d.]+)x steady "
