@@ -54,6 +54,8 @@ def run_once(scenario: str, duration: float, composed: bool, extra: list[str], r
             tail = "\n".join(log.splitlines()[-10:])
             raise SystemExit(f"graph benchmark: no run-complete line in {log_path.name}; its last lines:\n{tail}")
     frames, sim, steady = found.groups()
+    if float(steady) <= 0:  # the telescope logs its wall time to 10 ms
+        raise SystemExit(f"graph benchmark: {frames} frames ran in under 10 ms of wall time; use a longer --duration")
     return {"frames": int(frames), "sim_s": float(sim), "steady_s": float(steady), "total_s": wall}
 
 
