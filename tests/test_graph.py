@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 pytest.importorskip("rclpy")
 
@@ -180,6 +181,35 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
     # the recorder is stopped once the other nodes have exited: every frame the telescope published is in the bag
     published = int(re.search(r"stopped: (\d+) frames published", (run_dir / "telescope.log").read_text()).group(1))
     assert n == published
+
+
+def test_sigint_during_a_long_configure_stops_the_graph_at_once(tmp_path, ros_env):
+    # An empty cache: pl_wfs's configure starts the photonic lantern's first beam propagation (minutes), and
+    # lgs_wfs calibrates its sensors.  A stop there ends the set-up at once instead of after it (or at the
+    # launcher's kill, STOP_GRACE_S later), and leaves no half-written cache entry.
+    cache = tmp_path / "cache"
+    proc = start({**ros_env, "WAVEDRIVER_CACHE": str(cache)}, tmp_path / "bag", "default", "--duration", "10")
+    try:
+        run_dir = Path(proc.stderr.readline().rsplit("logs in ", 1)[1].strip())
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            log = run_dir / "pl_wfs.log"
+            if log.exists() and "first use: beam propagation" in log.read_text():
+                break
+            time.sleep(0.1)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "did not stop within" not in err, err  # no node had to be killed after the launcher's grace
+    assert "SIGINT during configure: not configured" in (run_dir / "pl_wfs.log").read_text()
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:  # the recorder closed its bag, before any frame
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == 0
+    assert not [p for p in cache.rglob("*") if ".tmp" in p.name]
 
 
 @pytest.mark.parametrize("override, message", [

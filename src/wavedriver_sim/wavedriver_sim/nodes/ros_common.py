@@ -10,13 +10,14 @@ void) and starts the node; deactivate, cleanup and shutdown close everything.  A
 from __future__ import annotations
 
 import array
+import contextlib
 import gc
 import importlib
 import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -94,18 +95,34 @@ class StopRequest:
     The handler only records the signal, so a stop never lands inside a callback (a frame, a bag
     write), and rclpy's context stays valid while the node stops: it still waits for its readers'
     acknowledgements and closes its files.  (rclpy's own handler would shut the context down at once,
-    and the messages still in a DDS writer would die with it.)
+    and the messages still in a DDS writer would die with it.)  The one exception is a block marked
+    :meth:`interruptible`: long set-up (a calibration, a beam propagation) that a stop ends at once.
     """
 
     def __init__(self) -> None:
         self.signal_name: str | None = None
+        self._interruptible = 0
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._record)
 
+    @contextlib.contextmanager
+    def interruptible(self) -> Iterator[None]:
+        """A block that a stop request ends with KeyboardInterrupt, at once or at its start if one came
+        before: for set-up whose files are written atomically (wavedriver_sim.atomic_file)."""
+        if self.signal_name is not None:
+            raise KeyboardInterrupt
+        self._interruptible += 1
+        try:
+            yield
+        finally:
+            self._interruptible -= 1
+
     def _record(self, signum, _frame) -> None:
         self.signal_name = self.signal_name or signal.Signals(signum).name
+        if self._interruptible:
+            raise KeyboardInterrupt
 
 
 STOP = StopRequest()
@@ -319,6 +336,9 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
             self.configure()
         except InputError as exc:
             self.get_logger().error(f"configure failed: {exc}")
+            return FAILURE
+        except KeyboardInterrupt:  # a stop request inside a STOP.interruptible() block of configure
+            self.get_logger().info(f"{STOP.signal_name} during configure: not configured")
             return FAILURE
         self._configured = True
         return SUCCESS

@@ -19,7 +19,7 @@ import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
 from wavedriver_msgs.msg import ModalCoefficients, RunStatus, Scenario
 
-from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run, set_stamp, steady_clock
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run, set_stamp, steady_clock
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes
 from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel, basis_names
@@ -52,7 +52,8 @@ class TelescopeNode(GraphNode):
             f0_hz=p["f0_hz"], alpha=p["alpha"], psd_form=p["psd_form"], band_max_hz=p["band_max_hz"],
             ngs_ratio=r.pl_ratio)
         self.get_logger().info(f"generating {cfg.n_frames * cfg.subframes} subframes x {cfg.n_modes} modes")
-        self.model = TelescopeModel(cfg)
+        with STOP.interruptible():  # seconds for a long run; writes nothing
+            self.model = TelescopeModel(cfg)
         self._stop_logged = False
         self.pub_clock = self.publisher("clock")
         self.pub_scenario = self.publisher("scenario")

@@ -16,7 +16,7 @@ from sensor_msgs.msg import Image
 from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_segment_modes
@@ -43,8 +43,9 @@ class LgsWfsNode(GraphNode):
         self.n_seg = n_segment_modes(p)
         self.exposure_s = 1.0 / self.rates.base_rate_hz
         # the detector image's panels need the optical model: the segment sensor is then calibrated afresh
-        self.segments = self._sensor("segments", optics=p["publish_image"])
-        self.ttf = self._sensor("ttf")
+        with STOP.interruptible():  # a calibration takes seconds; the cache's entries are written atomically
+            self.segments = self._sensor("segments", optics=p["publish_image"])
+            self.ttf = self._sensor("ttf")
         if self.segments.n_modes != self.n_seg:
             raise InputError(f"{p['pupil']} sensor has {self.segments.n_modes} segment modes, "
                              f"the scenario expects {self.n_seg}")

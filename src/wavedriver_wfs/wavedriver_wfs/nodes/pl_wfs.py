@@ -12,7 +12,7 @@ import sys
 import numpy as np
 from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 
-from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_wfs.lantern import FLUX_MODES, PAPER_F_NUMBER, PRESETS
@@ -50,7 +50,8 @@ class PlWfsNode(GraphNode):
             " (first use: beam propagation per wavelength, then cached)" if lantern else ""))
         extra = ({"progress": True, "geometry": p["lantern"], "f_number": p["f_number"], "flux": p["flux"]}
                  if lantern else {})
-        self.sensor, cached = frame_sensor(p["wfs"], pupil, "ttf", pixels, **extra)
+        with STOP.interruptible():  # a first lantern build takes minutes; its caches are written atomically
+            self.sensor, cached = frame_sensor(p["wfs"], pupil, "ttf", pixels, **extra)
         source = "from the calibration cache" if cached else "calibrated and cached"
         self.get_logger().info(f"{p['wfs']} NGS sensor {source}")
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
