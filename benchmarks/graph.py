@@ -169,4 +169,8 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:  # the launch in progress got the same Ctrl-C and stopped its graph
+        print("graph benchmark: interrupted", file=sys.stderr)
+        sys.exit(130)
