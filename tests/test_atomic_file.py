@@ -36,7 +36,7 @@ def test_npz_entries_go_through_a_named_temporary(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "replace", lambda src, dst: (seen.append(src), real_replace(src, dst)))
     path = tmp_path / "entry.npz"
     save_npz_atomic(path, a=np.arange(3.0))
-    assert [os.path.basename(s) for s in seen] == [f"entry.tmp{os.getpid()}.npz"]
+    assert [os.path.basename(s) for s in seen] == [f".entry.npz.tmp{os.getpid()}"]
     with np.load(path) as f:
         np.testing.assert_array_equal(f["a"], [0.0, 1.0, 2.0])
     assert os.listdir(tmp_path) == ["entry.npz"]

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from wavedriver_sim.atomic_file import temporary_path
 from wavedriver_wfs import calibration_cache
 from wavedriver_wfs.calibration_cache import entry_path, frame_sensor
 
@@ -63,14 +64,15 @@ def test_the_least_recently_used_entries_go_when_the_cache_is_full(tmp_path, mon
         paths.append(max((tmp_path / calibration_cache.SUBDIR).glob("*.npz"), key=lambda p: p.stat().st_mtime_ns))
         os.utime(paths[-1], (1000.0 * (i + 1),) * 2)
     size = paths[0].stat().st_size
-    (tmp_path / calibration_cache.SUBDIR / "x.tmp123.npz").write_bytes(b"a writer's unfinished entry")
+    unfinished = temporary_path(tmp_path / calibration_cache.SUBDIR / "x.npz")
+    unfinished.write_bytes(b"a writer's unfinished entry")
     monkeypatch.setattr(calibration_cache, "code_version", lambda: "code version 0")  # the oldest: a hit
     assert frame_sensor(*SENSOR, cache_dir=tmp_path)[1]
     assert paths[0].stat().st_mtime > 3000.0
     assert calibration_cache.prune(tmp_path / calibration_cache.SUBDIR, 3 * size) == []
     assert calibration_cache.prune(tmp_path / calibration_cache.SUBDIR, 2 * size, keep=paths[1]) == [paths[2]]
     assert [p.exists() for p in paths] == [True, True, False]
-    assert (tmp_path / calibration_cache.SUBDIR / "x.tmp123.npz").exists()
+    assert unfinished.exists()
     monkeypatch.setattr(calibration_cache, "MAX_BYTES", size)  # a store keeps its own entry whatever the cap
     monkeypatch.setattr(calibration_cache, "code_version", lambda: "a new code version")
     frame_sensor(*SENSOR, cache_dir=tmp_path)

@@ -1,8 +1,8 @@
 """Files written whole or not at all: a temporary file beside the target, then ``os.replace``.
 
 A reader (another process sharing a cache, a user's script, a study killed and run again) sees the
-old file or the new one, never half of one.  The temporary, ``.<name>.tmp<pid>`` or the ``tmp_name``
-given, is removed if the write fails.
+old file or the new one, never half of one.  The temporary (:func:`temporary_path`: hidden, and not
+ending in the target's suffix, so globs for the targets skip it) is removed if the write fails.
 """
 from __future__ import annotations
 
@@ -11,11 +11,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def replace_atomically(path: str | os.PathLike, write: Callable[[Path], object], tmp_name: str | None = None) -> None:
-    """Call ``write(tmp)`` for a temporary file in ``path``'s directory (created), then move it onto ``path``."""
+def temporary_path(path: str | os.PathLike) -> Path:
+    """Where this process writes ``path`` before moving it into place: ``.<name>.tmp<pid>`` beside it."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+def replace_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
+    """Call ``write(tmp)`` for :func:`temporary_path` (its directory created), then move it onto ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(tmp_name or f".{path.name}.tmp{os.getpid()}")
+    tmp = temporary_path(path)
     try:
         write(tmp)
         os.replace(tmp, path)

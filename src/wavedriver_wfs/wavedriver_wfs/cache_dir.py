@@ -18,5 +18,9 @@ def default_cache_dir() -> Path:
 
 def save_npz_atomic(path: Path, **arrays: Any) -> None:
     """Write ``arrays`` to the ``.npz`` ``path`` atomically (processes sharing a cache never read a
-    half-written entry); the temporary is ``<stem>.tmp<pid>.npz``."""
-    replace_atomically(path, lambda tmp: np.savez(tmp, **arrays), f"{Path(path).stem}.tmp{os.getpid()}.npz")
+    half-written entry; wavedriver_sim.atomic_file)."""
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to the temporary's name
+            np.savez(f, **arrays)
+
+    replace_atomically(path, write)

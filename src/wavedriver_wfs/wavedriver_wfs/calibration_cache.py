@@ -70,13 +70,11 @@ def _mark_used(path: Path) -> None:
 
 def prune(directory: Path, max_bytes: int | None = None, keep: Path | None = None) -> list[Path]:
     """Remove the least recently used entries of ``directory`` (never ``keep``) until they total at most
-    ``max_bytes`` (default MAX_BYTES); returns the removed paths.  Files being written (``*.tmp<pid>.npz``)
-    are left alone."""
+    ``max_bytes`` (default MAX_BYTES); returns the removed paths.  Files being written (their temporaries,
+    wavedriver_sim.atomic_file) do not match ``*.npz`` and are left alone."""
     max_bytes = MAX_BYTES if max_bytes is None else max_bytes
     entries = []
     for path in Path(directory).glob("*.npz"):
-        if ".tmp" in path.name:
-            continue
         try:
             st = path.stat()
         except FileNotFoundError:  # pruned by another process
