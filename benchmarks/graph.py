@@ -136,36 +136,44 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                 r = run_once(args.scenario, args.duration, composed, extra, record, env)
                 factors.setdefault((tree, composed, record), []).append(r["sim_s"] / r["steady_s"])
                 label = ("composed (one process)" if composed else "separate processes    ") + \
-                    ("" if record else ", no recorder") + ("" if len(trees) == 1 else f", {tree}")
+                    _qualifiers(record, tree, trees)
                 print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
                       f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
                       f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s "
                       "start-up/shutdown)", flush=True)
     if args.repeat > 1:  # the VM's speed scatters: the spread says how far one figure can be trusted
         for (tree, composed, record), values in factors.items():
-            label = ("composed" if composed else "separate") + ("" if record else ", no recorder") + \
-                ("" if len(trees) == 1 else f", {tree}")
+            label = _mode(composed) + _qualifiers(record, tree, trees)
             print(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
                   f"({min(values):.1f}-{max(values):.1f}x)")
     if args.recording_cost:
         for tree in trees:
             for composed in modes:
                 with_rec, without = (statistics.mean(factors[(tree, composed, r)]) for r in (True, False))
-                print(f"recording cost, {'composed' if composed else 'separate'}"
-                      f"{'' if len(trees) == 1 else ', ' + tree}: real-time factor {with_rec:.1f}x recorded / "
-                      f"{without:.1f}x not = {with_rec / without:.3f} (mean of {args.repeat})")
+                print(f"recording cost, {_mode(composed)}{_qualifiers(True, tree, trees)}: real-time factor "
+                      f"{with_rec:.1f}x recorded / {without:.1f}x not = {with_rec / without:.3f} "
+                      f"(mean of {args.repeat})")
     if len(trees) > 1:
         reference = list(trees)[1]
         for composed in modes:
             for record in records:
                 ours, theirs = factors[(THIS, composed, record)], factors[(reference, composed, record)]
                 pairs = ", ".join(f"{a / b:.2f}" for a, b in zip(ours, theirs))
-                print(f"{'composed' if composed else 'separate'}{'' if record else ', no recorder'}: this tree / "
+                print(f"{_mode(composed)}{'' if record else ', no recorder'}: this tree / "
                       f"{reference} = {statistics.median(ours) / statistics.median(theirs):.2f} (medians; "
                       f"run by run {pairs})")
         if args.repeat < 3:  # see README, Speed: one pair of the same commit gave 0.89
             print("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
                   "machine; use --repeat 3 or more)")
+
+
+def _mode(composed: bool) -> str:
+    return "composed" if composed else "separate"
+
+
+def _qualifiers(record: bool, tree: str, trees: Mapping[str, object]) -> str:
+    """', no recorder' and the tree's name where they tell runs apart."""
+    return ("" if record else ", no recorder") + ("" if len(trees) == 1 else f", {tree}")
 
 
 if __name__ == "__main__":
