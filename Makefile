@@ -20,6 +20,10 @@ XDIST = -n $(or $(PYTEST_WORKERS),$(1)) --dist loadfile
 # One BLAS/OpenMP thread per test process unless set: the xdist workers already fill the cores, and
 # OpenBLAS threads spinning against each other cost more than they gain (unit tier 32 s -> 26 s here).
 ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1}
+# Python may cache bytecode during the tests even where PYTHONDONTWRITEBYTECODE is set (as on this VM): each
+# xdist worker and node process imports the same modules, and pytest rewrites every test module's asserts
+# again unless it may keep the result (unit tier 27 s -> 25 s from the second run on).
+PYCACHE := unset PYTHONDONTWRITEBYTECODE
 
 .PHONY: env demo lint test test-fast lock clean system-deps torch
 
@@ -53,6 +57,7 @@ test: env torch system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
+	$(PYCACHE)
 	echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE"
 	python -m pytest tests $(call XDIST,$(shell echo $$(($(CORES) + 1)))) $(PYTEST_ARGS)
 
@@ -61,6 +66,7 @@ test-fast: env torch
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
+	$(PYCACHE)
 	python -m pytest tests -m unit $(call XDIST,$(CORES)) $(PYTEST_ARGS)
 
 # Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.
