@@ -4,7 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from wavedriver_sim.atomic_file import replace_atomically, write_text_atomic
+from wavedriver_sim.atomic_file import replace_atomically, save_figure_atomic, write_text_atomic
 from wavedriver_wfs.cache_dir import save_npz_atomic
 
 
@@ -40,3 +40,24 @@ def test_npz_entries_go_through_a_named_temporary(tmp_path, monkeypatch):
     with np.load(path) as f:
         np.testing.assert_array_equal(f["a"], [0.0, 1.0, 2.0])
     assert os.listdir(tmp_path) == ["entry.npz"]
+
+
+def test_a_figure_is_saved_in_its_suffix_format_and_a_failed_save_keeps_the_old_one(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    png, pdf = tmp_path / "plot.png", tmp_path / "plot.pdf"
+    save_figure_atomic(fig, png, dpi=50)
+    save_figure_atomic(fig, pdf)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert pdf.read_bytes()[:5] == b"%PDF-"
+    old = png.read_bytes()
+    with pytest.raises(TypeError):  # the PNG writer fails after its first bytes (in place: a 124-byte PNG stub)
+        save_figure_atomic(fig, png, dpi=50, pil_kwargs={"compress_level": "not a level"})
+    plt.close(fig)
+    assert png.read_bytes() == old
+    assert sorted(os.listdir(tmp_path)) == ["plot.pdf", "plot.png"]

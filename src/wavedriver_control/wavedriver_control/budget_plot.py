@@ -22,6 +22,7 @@ from wavedriver_control.budget import (
     rejection_tf,
     total_psd,
 )
+from wavedriver_sim.atomic_file import save_figure_atomic
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -158,4 +159,4 @@ def save_budget_figure(result: BudgetResult, path: str) -> None:
 
     fig = Figure(figsize=(16, 5.5), dpi=100)
     draw_budget(make_panels(fig), result)
-    fig.savefig(path)
+    save_figure_atomic(fig, path)

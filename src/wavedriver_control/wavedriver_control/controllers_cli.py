@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.errors import require
 
 
@@ -109,5 +109,5 @@ def plot(report: dict, curves: dict, path: str) -> None:
     ax.set_ylim(bottom=1e-4)
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)

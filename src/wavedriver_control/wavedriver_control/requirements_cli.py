@@ -9,6 +9,7 @@ import numpy as np
 
 from wavedriver_control import requirements_e2e
 from wavedriver_control.requirements import M1_LIMIT_TS_S, RequirementCurve, requirements_curve
+from wavedriver_sim.atomic_file import save_figure_atomic
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.errors import require
 
@@ -96,4 +97,4 @@ def save_requirements_figure(curve: RequirementCurve, path: str, f0_mark: float 
     ax.set_title(f"reaching {curve.target_pm:g} pm rms: WFE$_{{in}}$={curve.wfe_in_pm:g} pm, "
                  f"$\\alpha$={curve.alpha:g}, m$_V$={curve.mv:g}, $\\beta$={curve.beta:g}, "
                  f"T$_s$ at $\\tau$={curve.tau_search_s * 1e3:g} ms", fontsize=9)
-    fig.savefig(path)
+    save_figure_atomic(fig, path)

@@ -33,3 +33,10 @@ def replace_atomically(path: str | os.PathLike, write: Callable[[Path], object])
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """``path.write_text(text)`` (UTF-8), atomically."""
     replace_atomically(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def save_figure_atomic(fig, path: str | os.PathLike, **savefig_kwargs) -> None:
+    """``fig.savefig(path, **savefig_kwargs)`` (a matplotlib Figure), atomically; the format from the suffix."""
+    path = Path(path)
+    savefig_kwargs.setdefault("format", path.suffix.lstrip(".") or None)
+    replace_atomically(path, lambda tmp: fig.savefig(tmp, **savefig_kwargs))

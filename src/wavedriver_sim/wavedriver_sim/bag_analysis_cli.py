@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.bag_analysis import (
     TOPICS,
     Analysis,
@@ -147,7 +147,7 @@ def write_plots(result: Analysis, out: Path) -> list[Path]:
         axc.set_ylabel("integrated closed-loop WFE from f_min (pm rms per mode)")
         axc.legend(fontsize=7)
         paths.append(out / f"psd_{name}.png")
-        fig.savefig(paths[-1], dpi=110)
+        save_figure_atomic(fig, paths[-1], dpi=110)
         plt.close(fig)
 
     if result.loops:
@@ -164,7 +164,7 @@ def write_plots(result: Analysis, out: Path) -> list[Path]:
             ax.legend(fontsize=7, ncol=3)
         axes[-1, 0].set_xlabel("simulated time (s)")
         paths.append(out / "timeseries.png")
-        fig.savefig(paths[-1], dpi=110)
+        save_figure_atomic(fig, paths[-1], dpi=110)
         plt.close(fig)
 
     labels: list[str] = []
@@ -186,6 +186,6 @@ def write_plots(result: Analysis, out: Path) -> list[Path]:
         ax.set_ylabel("WFE, pm rms per mode")
         ax.legend(fontsize=8)
         paths.append(out / "summary.png")
-        fig.savefig(paths[-1], dpi=110)
+        save_figure_atomic(fig, paths[-1], dpi=110)
         plt.close(fig)
     return paths

@@ -32,6 +32,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any, Self
 
+from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.errors import InputError
 
 ROSBAG2_VERSION = 9
@@ -437,8 +438,7 @@ class BagWriter:
         self._write_metadata_record(writer)
         writer.finish()
         self._file.close()
-        (self.path / "metadata.yaml").write_text(
-            to_yaml({"rosbag2_bagfile_information": self.metadata()}) + "\n")
+        write_text_atomic(self.path / "metadata.yaml", to_yaml({"rosbag2_bagfile_information": self.metadata()}) + "\n")
 
     def _raise_background_error(self, exc: BaseException) -> None:
         raise BagWriteError(f"writing bag {self.path} failed: {getattr(exc, 'strerror', None) or exc}; "

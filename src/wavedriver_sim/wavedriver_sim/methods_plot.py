@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim import psd as P
+from wavedriver_sim.atomic_file import save_figure_atomic
 from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import require
 
@@ -70,6 +71,6 @@ def plot_methods_figure(noiseless, noisy, dt: float, path, *, mode: int = 0,
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
     return summary

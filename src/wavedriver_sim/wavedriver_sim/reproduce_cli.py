@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
 from wavedriver_sim.errors import require
@@ -135,7 +135,7 @@ def plot_ratios(rows: Sequence[Row], path: Path) -> None:
     axes[0].set_title("dots: first principles; diamonds: paper's convention")
     axes[1].set_title("magnitudes")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
             "studies": {res["study"]: {"wall_time_s": res["wall_time_s"], "commands": res["commands"]}
                         for res in results}}
     plot_ratios(rows, out / "ratios.png")
-    (out / "REPORT.md").write_text(report_markdown(rows, chosen, meta))
+    write_text_atomic(out / "REPORT.md", report_markdown(rows, chosen, meta))
     doc = {"rows": [r.to_json_dict() for r in rows], "mode": mode,
            "quick_notes": {s.name: s.quick_note for s in chosen}, **meta}
     write_text_atomic(out / "reproduce.json", json.dumps(doc, indent=1, allow_nan=False))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import io
 import json
 import math
 import sys
@@ -19,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.engine import add_engine_arguments, check_engine_arguments, engine_info, open_client, run_points
@@ -135,16 +136,17 @@ def write_results(doc: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
     keys = list(dict.fromkeys(k for p in doc["points"] for k in p["params"]))
-    with open(out / "results.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow([*keys, "seed", *CSV_FIXED])
-        for p in doc["points"]:
-            loop = science_loop(p.get("analysis")) or {}
-            m1 = ((p.get("analysis") or {}).get("loops") or {}).get("m1_metrology") or {}
-            writer.writerow([*(p["params"].get(k) for k in keys), p["seed"], p["status"], p["cached"], p["wall_s"],
-                             loop.get("closed_loop_wfe_pm"), loop.get("open_loop_wfe_pm"), loop.get("sigma_n_pm"),
-                             loop.get("meets_sigma10"), m1.get("closed_loop_wfe_pm"), p["error"], p["key"],
-                             json.dumps(p.get("analysis"))])
+    rows = io.StringIO(newline="")
+    writer = csv.writer(rows)
+    writer.writerow([*keys, "seed", *CSV_FIXED])
+    for p in doc["points"]:
+        loop = science_loop(p.get("analysis")) or {}
+        m1 = ((p.get("analysis") or {}).get("loops") or {}).get("m1_metrology") or {}
+        writer.writerow([*(p["params"].get(k) for k in keys), p["seed"], p["status"], p["cached"], p["wall_s"],
+                         loop.get("closed_loop_wfe_pm"), loop.get("open_loop_wfe_pm"), loop.get("sigma_n_pm"),
+                         loop.get("meets_sigma10"), m1.get("closed_loop_wfe_pm"), p["error"], p["key"],
+                         json.dumps(p.get("analysis"))])
+    write_text_atomic(out / "results.csv", rows.getvalue())
     if keys:
         plot_wfe(doc, keys, out / "wfe_vs_params.png")
 
@@ -189,7 +191,7 @@ def plot_wfe(doc: dict, keys: Sequence[str], path: Path) -> None:
         ax.set_ylabel("closed-loop WFE, pm rms per mode")
         ax.legend(fontsize=7)
     fig.suptitle("science-path closed-loop WFE (/telescope/residual) per sweep point", fontsize=10)
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
 
 

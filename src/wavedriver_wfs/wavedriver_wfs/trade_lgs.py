@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.conventions import SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
@@ -256,7 +256,7 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
     axp.set_title(f"PSDs at mV = {psd['mv']:g}")
     axp.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out_dir / "sigma_n_vs_mv.png", dpi=120)
+    save_figure_atomic(fig, out_dir / "sigma_n_vs_mv.png", dpi=120)
     files.append("sigma_n_vs_mv.png")
     plt.close(fig)
 
@@ -265,7 +265,7 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
         for ax, photometry in zip(axes, first["curves"]):
             _sigma_axes(ax, {k: v["curves"][photometry] for k, v in sweep.items()}, photometry)
         fig.tight_layout()
-        fig.savefig(out_dir / "sigma_n_vs_mv_by_photometry.png", dpi=120)
+        save_figure_atomic(fig, out_dir / "sigma_n_vs_mv_by_photometry.png", dpi=120)
         files.append("sigma_n_vs_mv_by_photometry.png")
         plt.close(fig)
 
@@ -279,7 +279,7 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
     ax.set_title("PCWFS chop amplitude, EAC1-like, mV = -5")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "pcwfs_chop_scan.png", dpi=120)
+    save_figure_atomic(fig, out_dir / "pcwfs_chop_scan.png", dpi=120)
     files.append("pcwfs_chop_scan.png")
     plt.close(fig)
 
@@ -293,7 +293,7 @@ def _plots(out_dir: Path, sweep: dict, scan: dict, panels) -> list[str]:
         row[1].set_title(f"{pupil}-like ZWFS image - reference, mV = 3 (photons)")
         fig.colorbar(im, ax=row[1])
     fig.tight_layout()
-    fig.savefig(out_dir / "phases_and_images.png", dpi=120)
+    save_figure_atomic(fig, out_dir / "phases_and_images.png", dpi=120)
     files.append("phases_and_images.png")
     plt.close(fig)
     return files

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import scipy.fft
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_sim.engine import serial_map
 from wavedriver_sim.errors import require
@@ -440,7 +440,7 @@ def image_figure(image_mv: float, seed: int, sensors: dict, runs: dict, disperse
     ax[2].set_ylabel("tip/tilt/focus mean PSD [pm$^2$/Hz]")
     ax[2].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomic(fig, path, dpi=120)
     plt.close(fig)
     return info
 
@@ -495,7 +495,7 @@ def sweep_figure(sweep: dict, presets: dict, path: Path) -> None:
         ax[2].set_ylabel(f"linearised sigma_n at mV = {sens['mv']:g} [pm]")
         ax[2].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
 
 
