@@ -22,7 +22,8 @@ XDIST = -n $(or $(PYTEST_WORKERS),$(1)) --dist loadfile
 ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1}
 # Python may cache bytecode during the tests even where PYTHONDONTWRITEBYTECODE is set (as on this VM): each
 # xdist worker and node process imports the same modules, and pytest rewrites every test module's asserts
-# again unless it may keep the result (unit tier 27 s -> 25 s from the second run on).
+# again unless it may keep the result (unit tier, three interleaved pairs: 27.2/28.8/28.7 s without cached
+# bytecode, 27.0/27.8/26.3 s with it).
 PYCACHE := unset PYTHONDONTWRITEBYTECODE
 
 .PHONY: env demo lint test test-fast lock clean system-deps torch
