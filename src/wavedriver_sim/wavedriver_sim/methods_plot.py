@@ -6,7 +6,6 @@ Inputs in m and s; the figure is labelled in pm (pm rms, pm^2/Hz).  Uses the Agg
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -69,8 +68,6 @@ def plot_methods_figure(noiseless, noisy, dt: float, path, *, mode: int = 0,
                    f"$\\sigma_n$ = {summary.sigma_n_m * PM:.1f} pm rms", fontsize=10)
     ax_f.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_figure_atomic(fig, path, dpi=120)
+    save_figure_atomic(fig, path, dpi=120)  # creates the directory
     plt.close(fig)
     return summary
