@@ -238,28 +238,6 @@ def _first_axis_reduce(cross: np.ndarray, values: np.ndarray, fill: float) -> np
     return out
 
 
-def nyquist_margins(h_ol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Phase margin (deg) and real-axis crossing Re H_ol read off sampled Nyquist curves.
-
-    ``h_ol`` has shape (..., n_freq). Returns arrays of shape (...): the smallest
-    180 - |arg H_ol| at unit-circle crossings (180 if none), and the smallest Re H_ol at
-    sign changes of Im H_ol (Re H_ol at the last frequency if none). Unrounded; see the module docstring.
-    """
-    h = np.asarray(h_ol)
-    lead = h.shape[:-1]
-    h2 = h.reshape(-1, h.shape[-1])
-    hr, hi = h2.real, h2.imag
-    mag_sign = np.sign(hr * hr + hi * hi - 1.0)
-    unit_cross = mag_sign[:, :-1] != mag_sign[:, 1:]
-    rows, cols = np.nonzero(unit_cross)
-    pm = np.full(h2.shape[0], 180.0)
-    np.minimum.at(pm, rows, 180.0 - np.abs(np.degrees(np.angle(h2[rows, cols]))))
-    im_sign = np.sign(hi)
-    real_cross = _first_axis_reduce(im_sign[:, :-1] != im_sign[:, 1:], hr[:, :-1], math.inf)
-    real_cross = np.where(np.isinf(real_cross), hr[:, -1], real_cross)
-    return pm.reshape(lead), real_cross.reshape(lead)
-
-
 def gain_margin_from_crossing(real_cross) -> np.ndarray:
     """Delta g = -1 / Re(crossing) (reference convention)."""
     with np.errstate(divide="ignore"):

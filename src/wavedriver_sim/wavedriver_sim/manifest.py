@@ -110,9 +110,6 @@ class Manifest:
         running = {n.name for n in self.active_nodes(rates)} | {EXTERNAL}
         return [t for t in self.topics if t.when.holds(rates, params) and set(t.producers) & running]
 
-    def published_by(self, node: str, rates: Rates, params) -> list[TopicEntry]:
-        return [t for t in self.active_topics(rates, params) if node in t.producers]
-
     def consumed_by(self, node: str, rates: Rates, params) -> list[TopicEntry]:
         return [t for t in self.active_topics(rates, params) if node in t.consumers]
 

@@ -112,10 +112,6 @@ class Scenario:
     nodes: dict[str, dict[str, Any]]
     rates: Rates
 
-    def as_param_file(self) -> dict[str, Any]:
-        """ROS 2 parameter-file dict (what the nodes are started with)."""
-        return {node: {"ros__parameters": values} for node, values in self.nodes.items()}
-
 
 def load_scenario(path: Path | str | None, tables: Mapping[str, Sequence[Param]],
                   overrides: Sequence[str] = (), duration_s: float | None = None) -> Scenario:

@@ -58,11 +58,6 @@ class Pupil:
         """Collecting area in m^2 (sum of the illuminated pixel areas)."""
         return float(np.sum(self.aperture * self.grid.weights))
 
-    @property
-    def circle_area_fraction(self) -> float:
-        """Collecting area over the area of the circumscribed D-diameter disc."""
-        return self.area / (np.pi * self.diameter**2 / 4)
-
 
 @dataclass(frozen=True)
 class ModalBasis:
