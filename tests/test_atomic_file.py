@@ -43,13 +43,10 @@ def test_npz_entries_go_through_a_named_temporary(tmp_path, monkeypatch):
 
 
 def test_a_figure_is_saved_in_its_suffix_format_and_a_failed_save_keeps_the_old_one(tmp_path):
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no backend or figure state shared with other tests
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots()
-    ax.plot([0, 1], [1, 0])
+    fig = Figure()
+    fig.add_subplot().plot([0, 1], [1, 0])
     png, pdf = tmp_path / "plot.png", tmp_path / "plot.pdf"
     save_figure_atomic(fig, png, dpi=50)
     save_figure_atomic(fig, pdf)
@@ -58,6 +55,5 @@ def test_a_figure_is_saved_in_its_suffix_format_and_a_failed_save_keeps_the_old_
     old = png.read_bytes()
     with pytest.raises(TypeError):  # the PNG writer fails after its first bytes (in place: a 124-byte PNG stub)
         save_figure_atomic(fig, png, dpi=50, pil_kwargs={"compress_level": "not a level"})
-    plt.close(fig)
     assert png.read_bytes() == old
     assert sorted(os.listdir(tmp_path)) == ["plot.pdf", "plot.png"]
