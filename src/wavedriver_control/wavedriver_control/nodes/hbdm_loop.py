@@ -17,12 +17,13 @@ correction (the LGS sees the M1 loop's residual), which the M1 loop sets indepen
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
-from wavedriver_msgs.msg import ActuatorCommand, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (
     IDENTIFY_FRAMES,
+    ActuatorCommand,
     LoopController,
     TelemetryWindow,
     command_msg,
@@ -30,6 +31,7 @@ from wavedriver_control.nodes.loop_common import (
     loop_timing,
     runtime_gains,
 )
+from wavedriver_sim import wire
 from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every
@@ -59,8 +61,8 @@ class HbdmLoop(GraphNode):
                                   gain=p["ttf_gain"], leak=p["ttf_leak"], identify_frames=p["identify_frames"],
                                   nn_weights=p["ttf_nn_weights"], logger=log, name=f"{self.NAME} tip/tilt/focus")
         self.ttf_command = np.zeros(N_TTF)
-        self.lgs: dict[int, WfsMeasurement] = {}
-        self.pl: dict[int, WfsMeasurement] = {}
+        self.lgs: dict[int, Any] = {}  # frame -> lgs_wfs/measurement (WfsMeasurement)
+        self.pl: dict[int, Any] = {}  # PL frame -> pl_wfs/measurement
         self.next_frame = 0
         self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
@@ -72,11 +74,11 @@ class HbdmLoop(GraphNode):
     def on_runtime_parameters(self, values: dict) -> None:
         runtime_gains(values, {"": self.seg, "ttf_": self.ttf})
 
-    def _on_lgs(self, msg: WfsMeasurement) -> None:
+    def _on_lgs(self, msg) -> None:
         self.lgs[msg.frame] = msg
         self._try_step()
 
-    def _on_pl(self, msg: WfsMeasurement) -> None:
+    def _on_pl(self, msg) -> None:
         if self.ttf_from_pl:
             self.pl[msg.frame] = msg
             self._try_step()
@@ -89,21 +91,20 @@ class HbdmLoop(GraphNode):
             if self.ttf_from_pl and pl_frame is not None and pl_frame not in self.pl:
                 return
             lgs_msg = self.lgs.pop(k)
-            lgs, clean = np.asarray(lgs_msg.coefficients), np.asarray(lgs_msg.noiseless_coefficients)
+            lgs, clean = lgs_msg.coefficients, lgs_msg.noiseless_coefficients
             clean = clean if clean.size == lgs.size else None
             seg_command = self.seg.observe(lgs[:self.n_seg], None if clean is None else clean[:self.n_seg])
             if not self.ttf_from_pl:
                 self.ttf_command = self.ttf.observe(lgs[self.n_seg:], None if clean is None else clean[self.n_seg:])
             elif pl_frame is not None:
                 pl = self.pl.pop(pl_frame)
-                self.ttf_command = self.ttf.observe(np.asarray(pl.coefficients),
-                                                    np.asarray(pl.noiseless_coefficients))
+                self.ttf_command = self.ttf.observe(pl.coefficients, pl.noiseless_coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
             stamp = divmod(round((k + 1) * 1e9 / self.rate_hz), 1_000_000_000)
-            self.pub_cmd.publish(command_msg(stamp, ActuatorCommand.HBDM, k, self.basis, command))
+            self.pub_cmd.publish(wire.encode(command_msg(stamp, ActuatorCommand.HBDM, k, self.basis, command)))
             telemetry = self.telemetry.add(stamp, k, lgs, command)
             if telemetry is not None:
-                self.pub_tel.publish(telemetry)
+                self.pub_tel.publish(wire.encode(telemetry))
             self.next_frame += 1
 
 

@@ -12,16 +12,20 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from wavedriver_msgs.msg import ActuatorCommand, LoopTelemetry
 
 from wavedriver_control.controllers import KINDS
 from wavedriver_control.loop_controller import LoopController, load_nn, loop_timing
 from wavedriver_control.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS
+from wavedriver_sim import wire
 from wavedriver_sim.errors import InputError, require
-from wavedriver_sim.nodes.ros_common import float64_field
 from wavedriver_sim.params import Param
 
-__all__ = ["IDENTIFY_FRAMES", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
+ActuatorCommand = wire.message("wavedriver_msgs/msg/ActuatorCommand")
+LoopTelemetry = wire.message("wavedriver_msgs/msg/LoopTelemetry")
+Header = wire.message("std_msgs/msg/Header")
+Time = wire.message("builtin_interfaces/msg/Time")
+
+__all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
            "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_of"]
 
 
@@ -71,10 +75,14 @@ def stamp_of(msg) -> tuple[int, int]:
     return msg.header.stamp.sec, msg.header.stamp.nanosec
 
 
-def command_msg(stamp, actuator: int, frame: int, basis: str, command: np.ndarray) -> ActuatorCommand:
-    msg = ActuatorCommand(actuator=actuator, frame=frame, basis=basis, first_mode=0, command=float64_field(command))
-    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
-    return msg
+def _header(stamp: tuple[int, int]):
+    return Header(stamp=Time(sec=stamp[0], nanosec=stamp[1]), frame_id="")
+
+
+def command_msg(stamp: tuple[int, int], actuator: int, frame: int, basis: str, command: np.ndarray):
+    """An ActuatorCommand stamped ``stamp`` (s, ns) of simulated time."""
+    return ActuatorCommand(header=_header(stamp), actuator=actuator, frame=frame, basis=basis, first_mode=0,
+                           command=wire.float64s(command))
 
 
 class TelemetryWindow:
@@ -90,8 +98,8 @@ class TelemetryWindow:
     def _reset(self) -> None:
         self._n, self._measured_sq, self._command_sq = 0, 0.0, 0.0
 
-    def add(self, stamp, frame: int, measured: np.ndarray, command: np.ndarray) -> LoopTelemetry | None:
-        """Account loop frame ``frame``; the message when it closes a window, else None."""
+    def add(self, stamp, frame: int, measured: np.ndarray, command: np.ndarray):
+        """Account loop frame ``frame``; the LoopTelemetry message when it closes a window, else None."""
         self._n += 1
         self._measured_sq += float(measured @ measured)
         self._command_sq += float(command @ command)
@@ -102,11 +110,11 @@ class TelemetryWindow:
             g, lk = controller.telemetry_gains()
             gain += g
             leak += lk
-        msg = LoopTelemetry(loop_id=self.loop_id, controller_type=self.controllers[0].kind, frame=frame,
-                            n_frames=self._n, rate_hz=self.rate_hz, gain=gain, leak=leak,
+        msg = LoopTelemetry(header=_header(stamp), loop_id=self.loop_id, controller_type=self.controllers[0].kind,
+                            frame=frame, n_frames=self._n, rate_hz=self.rate_hz,
+                            gain=wire.float64s(gain), leak=wire.float64s(leak),
                             measured_rms=float(np.sqrt(self._measured_sq / self._n)),
                             command_rms=float(np.sqrt(self._command_sq / self._n)))
-        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
         self._reset()
         return msg
 

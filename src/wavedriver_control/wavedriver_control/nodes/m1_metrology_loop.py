@@ -13,10 +13,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from wavedriver_msgs.msg import ActuatorCommand, ModalCoefficients, WfsMeasurement
 
 from wavedriver_control.nodes.loop_common import (
     IDENTIFY_FRAMES,
+    ActuatorCommand,
     LoopController,
     TelemetryWindow,
     command_msg,
@@ -25,11 +25,13 @@ from wavedriver_control.nodes.loop_common import (
     runtime_gains,
     stamp_of,
 )
-from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run
+from wavedriver_sim import wire
+from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 
 SEED_OFFSET = 101  # this node's random stream: seed + SEED_OFFSET
+WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class M1MetrologyLoop(GraphNode):
@@ -60,21 +62,23 @@ class M1MetrologyLoop(GraphNode):
     def on_runtime_parameters(self, values: dict) -> None:
         runtime_gains(values, {"": self.controller})
 
-    def _on_error(self, msg: ModalCoefficients) -> None:
-        truth = np.asarray(msg.coefficients)
+    def _on_error(self, msg) -> None:
+        """``msg``: the telescope's m1_error (ModalCoefficients)."""
+        truth = msg.coefficients
         measured = truth + self.noise_m * self.rng.standard_normal(truth.size) if self.noise_m else truth
         command = self.controller.observe(measured)
         stamp = stamp_of(msg)
-        self.pub_cmd.publish(command_msg(stamp, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command))
-        meas = WfsMeasurement(sensor_id="m1_metrology", wfs_type="laser_metrology", frame=msg.frame, basis=msg.basis,
-                              first_mode=msg.first_mode, coefficients=float64_field(measured),
-                              noiseless_coefficients=float64_field(truth), photons_per_frame=0.0,
+        cmd = command_msg(stamp, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command)
+        self.pub_cmd.publish(wire.encode(cmd))
+        meas = WfsMeasurement(header=msg.header, sensor_id="m1_metrology", wfs_type="laser_metrology",
+                              frame=msg.frame, basis=msg.basis, first_mode=msg.first_mode,
+                              coefficients=wire.float64s(measured), noiseless_coefficients=wire.float64s(truth),
+                              photons_per_frame=0.0,
                               exposure_time=1.0 / self.rate_hz, photon_noise=False)
-        meas.header = msg.header
-        self.pub_meas.publish(meas)
+        self.pub_meas.publish(wire.encode(meas))
         telemetry = self.telemetry.add(stamp, msg.frame, measured, command)
         if telemetry is not None:
-            self.pub_tel.publish(telemetry)
+            self.pub_tel.publish(wire.encode(telemetry))
 
 
 def main(argv=None) -> int:

@@ -12,11 +12,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from geometry_msgs.msg import Vector3
-from wavedriver_msgs.msg import LgsState
 
+from wavedriver_sim import wire
 from wavedriver_sim.bag_io import cdr_leading_stamp_ns
-from wavedriver_sim.nodes.ros_common import GraphNode, float64_field, run, set_stamp
+from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_frames
@@ -37,9 +36,11 @@ TABLE = (
     Param("lookahead_frames", 10, "states published ahead of the telescope's next M1 frame", 1, 400),
 )
 SEED_OFFSET = 401
+LgsState = wire.message("wavedriver_msgs/msg/LgsState")
+Vector3 = wire.message("geometry_msgs/msg/Vector3")
 
 
-def _vec(v) -> Vector3:
+def _vec(v):
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
@@ -76,14 +77,13 @@ class LgsSpacecraftNode(GraphNode):
     def _publish_until(self, last: int) -> None:
         while self.next_frame <= min(last, self.n_frames - 1):
             k, s = self.next_frame, self.model.step(self.dt)
-            msg = LgsState(frame=k, position=_vec(s.offset_m), velocity=_vec(s.velocity_m_s),
-                           range=s.range_m, apparent_magnitude=float(s.lgs_magnitude),
-                           photon_flux=float(photons_per_frame(s.lgs_magnitude, exposure_s=1.0,
-                                                               throughput=self.throughput)),
-                           tip_tilt_focus=float64_field(s.zernike_m))
-            set_stamp(msg, round((k + 1) * 1e9 / self.base_rate_hz))
-            msg.header.frame_id = "pupil"
-            self.pub.publish(msg)
+            msg = LgsState(header=wire.header(round((k + 1) * 1e9 / self.base_rate_hz), "pupil"), frame=k,
+                           position=_vec(s.offset_m), velocity=_vec(s.velocity_m_s),
+                           range=s.range_m, photon_flux=float(photons_per_frame(s.lgs_magnitude, exposure_s=1.0,
+                                                                                throughput=self.throughput)),
+                           apparent_magnitude=float(s.lgs_magnitude),
+                           tip_tilt_focus=wire.float64s(s.zernike_m))
+            self.pub.publish(wire.encode(msg))
             self.next_frame += 1
 
 

@@ -23,10 +23,8 @@ from operator import itemgetter
 from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.serialization import deserialize_message
-from wavedriver_msgs.msg import RunStatus, Scenario
 
-from wavedriver_sim import bag_io
+from wavedriver_sim import bag_io, wire
 from wavedriver_sim.bag_writer import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.manifest import expected_count
@@ -36,13 +34,13 @@ from wavedriver_sim.nodes.ros_common import (
     STOP,
     GraphNode,
     run,
-    set_stamp,
     steady_clock,
 )
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_frames
 
 AUTO = "auto"
+RunStatus = wire.message("wavedriver_msgs/msg/RunStatus")
 DRAIN_PERIOD_S = 0.02  # steady time between two takes of everything the subscriptions hold
 TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
@@ -138,10 +136,10 @@ class RecorderNode(GraphNode):
             if source.topic == "scenario" and count == 1:
                 self._store_scenario(data)
             elif source.topic == "run_status":
-                self._on_status(deserialize_message(data, RunStatus))
+                self._on_status(wire.decode(data, RunStatus.__msgtype__))
 
     def _store_scenario(self, data: bytes) -> None:
-        msg = deserialize_message(data, Scenario)
+        msg = wire.decode(data, "wavedriver_msgs/msg/Scenario")
         self.writer.set_custom_data(bag_io.SCENARIO_KEY, msg.parameters_json)
 
     def _incompatible_for(self, topic: str):
@@ -151,7 +149,7 @@ class RecorderNode(GraphNode):
         return report
 
     # --- the end of the run ----------------------------------------------------------------
-    def _on_status(self, msg: RunStatus) -> None:
+    def _on_status(self, msg) -> None:
         if msg.node.rsplit("/", 1)[-1] != self.get_name() and msg.state == RunStatus.COMPLETE \
                 and self.telescope_done_at is None:
             self.telescope_done_at = time.monotonic()
@@ -174,9 +172,9 @@ class RecorderNode(GraphNode):
             self.get_logger().error(message)
         self.close()
         self.completed = True
-        status = RunStatus(node=self.get_fully_qualified_name(), state=state, message=message)
-        set_stamp(status, self.get_clock().now().nanoseconds)
-        self.pub_status.publish(status)
+        status = RunStatus(header=wire.header(self.get_clock().now().nanoseconds), node=self.get_fully_qualified_name(),
+                           state=state, frame=0, n_frames=0, duration=0.0, message=message)
+        self.pub_status.publish(wire.encode(status))
 
     def close(self) -> None:
         """Write what the subscriptions hold and close the bag (idempotent)."""

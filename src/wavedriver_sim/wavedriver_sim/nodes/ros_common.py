@@ -9,8 +9,8 @@ void) and starts the node; deactivate, cleanup and shutdown close everything.  A
 """
 from __future__ import annotations
 
-import array
 import contextlib
+import functools
 import gc
 import importlib
 import os
@@ -20,7 +20,6 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -42,7 +41,7 @@ from rclpy.qos import (
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from wavedriver_sim import dds_env
+from wavedriver_sim import dds_env, wire
 from wavedriver_sim import manifest as graph_manifest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
@@ -146,14 +145,8 @@ def await_acknowledgements(publishers: Sequence[Publisher], timeout_s: float) ->
     return late
 
 
-def float64_field(values) -> array.array:
-    """A float64[] message field from an array-like: the array.array rclpy keeps as is (no per-item copy)."""
-    return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
-
-
-def set_stamp(msg, stamp_ns: int) -> None:
-    """Set ``msg.header.stamp`` to ``stamp_ns`` nanoseconds of simulated time."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+def _decoded(callback: Callable, msgtype: str, data: bytes) -> None:
+    callback(wire.decode(data, msgtype))
 
 
 def steady_clock() -> Clock:
@@ -296,9 +289,12 @@ class GraphNode(time_source.ClockOnDemand, LifecycleNode):
         return pub
 
     def subscribe(self, name: str, callback: Callable, raw: bool = False):
-        """Subscription to manifest topic ``name``; ``raw`` hands the callback the CDR bytes."""
+        """Subscription to manifest topic ``name``: the callback gets its :mod:`~wavedriver_sim.wire` message,
+        or with ``raw`` the CDR bytes."""
         topic = self.manifest.topic(name)
-        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, QOS[topic.qos], raw=raw)
+        if not raw:
+            callback = functools.partial(_decoded, callback, topic.msgtype)
+        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, QOS[topic.qos], raw=True)
         self._endpoints.append((sub, 1))
         return sub
 

@@ -16,15 +16,19 @@ import sys
 import time
 
 import numpy as np
-from rosgraph_msgs.msg import Clock as ClockMsg
-from wavedriver_msgs.msg import ModalCoefficients, RunStatus, Scenario
 
-from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run, set_stamp, steady_clock
+from wavedriver_sim import wire
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, run, steady_clock
 from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes
 from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel, basis_names
 
 NGS_BASIS = "zernike_noll"  # coefficients of Noll 2, 3, 4 (first_mode 2)
+Clock = wire.message("rosgraph_msgs/msg/Clock")
+Time = wire.message("builtin_interfaces/msg/Time")
+ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
+RunStatus = wire.message("wavedriver_msgs/msg/RunStatus")
+Scenario = wire.message("wavedriver_msgs/msg/Scenario")
 STATUS_EVERY_S = 1.0  # simulated time between RUNNING statuses
 
 
@@ -82,8 +86,8 @@ class TelescopeNode(GraphNode):
                     "base_rate_hz": r.base_rate_hz, "m1_ratio": r.m1_ratio, "pl_ratio": r.pl_ratio,
                     "hbdm": r.hbdm, "n_frames": self.model.n_frames, "pupil_basis": self.pupil_basis,
                     "segment_basis": self.segment_basis}
-        msg = Scenario(name=self.p["scenario_name"], parameters_json=json.dumps(scenario))
-        self.pub_scenario.publish(msg)
+        msg = Scenario(header=wire.header(0), name=self.p["scenario_name"], parameters_json=json.dumps(scenario))
+        self.pub_scenario.publish(wire.encode(msg))
         self._status(RunStatus.STARTING, f"running {self.model.n_frames} frames at {r.base_rate_hz:g} Hz")
         self.get_logger().info(f"graph wired; running {self.model.n_frames} frames at {r.base_rate_hz:g} Hz")
         self._start_timer = self.create_timer(0.0, self._start, clock=steady_clock())
@@ -97,11 +101,11 @@ class TelescopeNode(GraphNode):
     # --- lockstep ------------------------------------------------------------------------
     def _status(self, state: int, message: str = "") -> None:
         frame = self.model.frame
-        msg = RunStatus(node=self.get_fully_qualified_name(), state=state, frame=frame,
+        msg = RunStatus(header=wire.header(round(frame * 1e9 / self.rates.base_rate_hz)),
+                        node=self.get_fully_qualified_name(), state=state, frame=frame,
                         n_frames=self.model.n_frames, duration=self.model.n_frames / self.rates.base_rate_hz,
                         message=message)
-        set_stamp(msg, round(frame * 1e9 / self.rates.base_rate_hz))
-        self.pub_status.publish(msg)
+        self.pub_status.publish(wire.encode(msg))
 
     def _watchdog(self) -> None:
         if not self.started or self.finished:
@@ -130,17 +134,14 @@ class TelescopeNode(GraphNode):
         if out.ngs_frame is not None:
             self.pub_ngs.publish(self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
         self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
-        clock = ClockMsg()
-        clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
-        self.pub_clock.publish(clock)
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        self.pub_clock.publish(wire.encode(Clock(clock=Time(sec=sec, nanosec=nanosec))))
         self.last_progress = time.monotonic()
 
-    def _modal(self, frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0
-               ) -> ModalCoefficients:
-        msg = ModalCoefficients(frame=frame, basis=basis, first_mode=first_mode, coefficients=float64_field(coeffs))
-        set_stamp(msg, stamp_ns)
-        msg.header.frame_id = "pupil"
-        return msg
+    @staticmethod
+    def _modal(frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0) -> bytes:
+        return wire.encode(ModalCoefficients(header=wire.header(stamp_ns, "pupil"), frame=frame, basis=basis,
+                                             first_mode=first_mode, coefficients=wire.float64s(coeffs)))
 
     def _on_command(self, topic: str, msg) -> None:
         if self.finished:
@@ -149,7 +150,7 @@ class TelescopeNode(GraphNode):
         if key not in self.waiting:
             self._fail(f"unexpected {topic} for frame {msg.frame}; waiting for {sorted(self.waiting)}")
             return
-        self.commands[topic][1](msg.frame, np.asarray(msg.command))
+        self.commands[topic][1](msg.frame, msg.command)
         del self.waiting[key]
         if not self.waiting:
             if self.model.frame >= self.next_status_frame:

@@ -10,13 +10,13 @@ both the noisy and the noiseless reconstructions are published for sigma_n.
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
-from sensor_msgs.msg import Image
-from wavedriver_msgs.msg import LgsState, ModalCoefficients, WfsMeasurement
 
+from wavedriver_sim import wire
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_sim.scenario import n_segment_modes
@@ -31,6 +31,8 @@ TABLE = (
     Param("publish_image", False, "also publish the segment sensor's detector image (counts) on lgs_wfs/image"),
 )
 SEED_OFFSET = 201
+Image = wire.message("sensor_msgs/msg/Image")
+WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class LgsWfsNode(GraphNode):
@@ -52,8 +54,8 @@ class LgsWfsNode(GraphNode):
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
         self.fixed_photons = None if p["use_spacecraft_flux"] else photons_per_frame(
             p["lgs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
-        self.residuals: dict[int, ModalCoefficients] = {}
-        self.states: dict[int, LgsState] = {}
+        self.residuals: dict[int, Any] = {}  # frame -> telescope/residual (ModalCoefficients)
+        self.states: dict[int, Any] = {}  # frame -> lgs/state (LgsState)
         self.pub = self.publisher("lgs_wfs/measurement")
         self.pub_image = self.publisher("lgs_wfs/image") if p["publish_image"] else None
         self.subscribe("telescope/residual", self._on_residual)
@@ -72,15 +74,15 @@ class LgsWfsNode(GraphNode):
         self.get_logger().info(f"{what}: {'from the calibration cache' if cached else 'calibrated and cached'}")
         return sensor
 
-    def _on_residual(self, msg: ModalCoefficients) -> None:
+    def _on_residual(self, msg) -> None:
         self.residuals[msg.frame] = msg
         self._try(msg.frame)
 
-    def _on_state(self, msg: LgsState) -> None:
+    def _on_state(self, msg) -> None:
         self.states[msg.frame] = msg
         self._try(msg.frame)
 
-    def _photons(self, state: LgsState) -> float:
+    def _photons(self, state) -> float:
         if self.fixed_photons is None:
             return state.photon_flux * self.exposure_s
         return self.fixed_photons
@@ -89,30 +91,29 @@ class LgsWfsNode(GraphNode):
         if frame not in self.residuals or frame not in self.states:
             return
         res, state = self.residuals.pop(frame), self.states.pop(frame)
-        truth = np.asarray(res.coefficients)
-        lgs_ttf = truth[self.n_seg:] + np.asarray(state.tip_tilt_focus)
+        truth = res.coefficients
+        lgs_ttf = truth[self.n_seg:] + state.tip_tilt_focus
         photons = self._photons(state)
         seg_noisy, seg_clean, counts = self.segments.measure(truth[:self.n_seg], photons, self.rng,
                                                              return_counts=True)
         ttf_noisy, ttf_clean = self.ttf.measure(lgs_ttf, photons, self.rng)
-        msg = WfsMeasurement(sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=frame, basis=res.basis, first_mode=0,
-                             coefficients=float64_field(np.concatenate((seg_noisy, ttf_noisy))),
-                             noiseless_coefficients=float64_field(np.concatenate((seg_clean, ttf_clean))),
+        msg = WfsMeasurement(header=res.header, sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=frame,
+                             basis=res.basis, first_mode=0,
+                             coefficients=wire.float64s(np.concatenate((seg_noisy, ttf_noisy))),
+                             noiseless_coefficients=wire.float64s(np.concatenate((seg_clean, ttf_clean))),
                              photons_per_frame=float(photons), exposure_time=self.exposure_s,
                              photon_noise=self.rng is not None)
-        msg.header = res.header
-        self.pub.publish(msg)
+        self.pub.publish(wire.encode(msg))
         if self.pub_image is not None:
             self.pub_image.publish(self._image(counts, res.header))
 
-    def _image(self, counts: np.ndarray, header) -> Image:
+    def _image(self, counts: np.ndarray, header) -> bytes:
         """Detector counts as a 32FC1 image (the sensor's panels side by side)."""
         panels = self.segments.sensor.image_panels(counts)
         frame = np.hstack([np.asarray(p, dtype=np.float32) for p in panels])
-        img = Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
-                    is_bigendian=0, step=4 * frame.shape[1])
-        img.data = frame.tobytes()
-        return img
+        return wire.encode(Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
+                                 is_bigendian=0, step=4 * frame.shape[1],
+                                 data=np.frombuffer(frame.tobytes(), dtype=np.uint8)))
 
 
 def main(argv=None) -> int:

@@ -10,9 +10,9 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from wavedriver_msgs.msg import ModalCoefficients, WfsMeasurement
 
-from wavedriver_sim.nodes.ros_common import STOP, GraphNode, float64_field, run
+from wavedriver_sim import wire
+from wavedriver_sim.nodes.ros_common import STOP, GraphNode, run
 from wavedriver_sim.params import Param
 from wavedriver_sim.photometry import photons_per_frame
 from wavedriver_wfs.lantern import FLUX_MODES, PAPER_F_NUMBER, PRESETS
@@ -30,6 +30,7 @@ TABLE = (
     Param("photon_noise", True, "apply Poisson noise"),
 )
 SEED_OFFSET = 301
+WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class PlWfsNode(GraphNode):
@@ -59,14 +60,14 @@ class PlWfsNode(GraphNode):
         self.pub = self.publisher("pl_wfs/measurement")
         self.subscribe("telescope/ngs_residual", self._on_residual)
 
-    def _on_residual(self, msg: ModalCoefficients) -> None:
-        noisy, clean = self.sensor.measure(np.asarray(msg.coefficients), self.photons, self.rng)
-        out = WfsMeasurement(sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=msg.frame, basis=msg.basis,
-                             first_mode=msg.first_mode, coefficients=float64_field(noisy),
-                             noiseless_coefficients=float64_field(clean), photons_per_frame=float(self.photons),
+    def _on_residual(self, msg) -> None:
+        """``msg``: the telescope's ngs_residual (ModalCoefficients)."""
+        noisy, clean = self.sensor.measure(msg.coefficients, self.photons, self.rng)
+        out = WfsMeasurement(header=msg.header, sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=msg.frame,
+                             basis=msg.basis, first_mode=msg.first_mode, coefficients=wire.float64s(noisy),
+                             noiseless_coefficients=wire.float64s(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
-        out.header = msg.header
-        self.pub.publish(out)
+        self.pub.publish(wire.encode(out))
 
 
 def main(argv=None) -> int:

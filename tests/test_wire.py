@@ -1,0 +1,63 @@
+"""The nodes' messages (rosbags dataclasses sent as CDR bytes) against rclpy's own serialization."""
+from __future__ import annotations
+
+import array
+import itertools
+
+import numpy as np
+import pytest
+
+from wavedriver_sim import manifest, wire
+
+
+@pytest.mark.unit
+def test_float64s_makes_any_real_array_a_float64_field():
+    """The encoder writes an array's bytes as they are, so an int or float32 array must become float64 first."""
+    ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
+    for values in ([1, 2, 3], np.arange(1, 4), np.arange(1, 4, dtype=np.float32), np.arange(1.0, 7.0)[::2] / 1):
+        msg = ModalCoefficients(header=wire.header(1_500_000_000, "pupil"), frame=7, basis="b", first_mode=2,
+                                coefficients=wire.float64s(values))
+        out = wire.decode(wire.encode(msg), msg.__msgtype__)
+        assert out.coefficients.dtype == np.float64
+        np.testing.assert_array_equal(out.coefficients, np.asarray(values, dtype=float))
+        assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (1, 500_000_000, "pupil")
+        assert (out.frame, out.basis, out.first_mode) == (7, "b", 2)
+
+
+def _fill(msg, counter) -> None:
+    """Give every field of rclpy message ``msg`` a distinct non-default value (recursively)."""
+    for name, kind in msg.get_fields_and_field_types().items():
+        n = next(counter)
+        if kind == "sequence<double>":
+            setattr(msg, name, array.array("d", [n + 0.25, -n * 1e-12, 3.0e8]))
+        elif kind == "sequence<uint8>":
+            setattr(msg, name, bytes(range(n % 7, n % 7 + 5)))
+        elif kind in ("double", "float"):
+            setattr(msg, name, n + 0.5)
+        elif kind == "boolean":
+            setattr(msg, name, True)
+        elif kind == "string":
+            setattr(msg, name, f"text {n}")
+        elif kind.startswith(("uint", "int", "octet")) and "<" not in kind:
+            setattr(msg, name, n)
+        elif "/" in kind:
+            _fill(getattr(msg, name), counter)
+        else:
+            raise AssertionError(f"no filler for {name}: {kind}")
+
+
+def test_every_graph_message_reads_the_same_in_rclpy_and_in_wire():
+    """For every type on the manifest's topics: rclpy's bytes decode with :mod:`wire`, and wire's bytes
+    deserialize in rclpy to the message rclpy started from."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from wavedriver_sim.nodes.ros_common import message_class
+
+    types = sorted({t.msgtype for t in manifest.load().topics})
+    assert "wavedriver_msgs/msg/WfsMeasurement" in types and "rosgraph_msgs/msg/Clock" in types
+    for msgtype in types:
+        cls = message_class(msgtype)
+        original = cls()
+        _fill(original, itertools.count(3))
+        decoded = wire.decode(serialize_message(original), msgtype)
+        assert deserialize_message(wire.encode(decoded), cls) == original, msgtype
