@@ -1,12 +1,18 @@
-"""The launcher's lifecycle manager: a stop signal that lands inside rclpy still stops the launcher."""
+"""The launcher's lifecycle manager: a stop signal inside rclpy still stops it; a lost reply does not hang it."""
 from __future__ import annotations
+
+import threading
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from lifecycle_msgs.msg import State, Transition  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn  # noqa: E402
+
 from conftest import fresh_ros_env  # noqa: E402
-from wavedriver_sim.nodes.lifecycle_manager import LifecycleManager  # noqa: E402
+from wavedriver_sim.nodes.lifecycle_manager import GraphFailure, LifecycleManager  # noqa: E402
 
 
 def test_a_stop_signal_inside_rclpy_becomes_the_launchers_keyboard_interrupt(monkeypatch):
@@ -34,3 +40,43 @@ def test_a_stop_signal_inside_rclpy_becomes_the_launchers_keyboard_interrupt(mon
         mgr.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+class ReplyLosingNode(LifecycleNode):
+    """A lifecycle node whose change_state replies never leave it (as when Fast DDS drops them)."""
+
+    def __init__(self, name: str, configure_succeeds: bool):
+        super().__init__(name)
+        self.configure_succeeds = configure_succeeds
+        self._service_change_state.send_response = lambda response, header: None
+
+    def on_configure(self, state):
+        return TransitionCallbackReturn.SUCCESS if self.configure_succeeds else TransitionCallbackReturn.FAILURE
+
+
+@pytest.mark.parametrize("succeeds", [True, False], ids=["configured", "refused"])
+def test_a_lost_transition_reply_is_answered_by_the_nodes_state(succeeds):
+    """No reply to configure: the manager asks get_state, and goes on if the node is inactive, or names it if
+    it is still unconfigured; either way well before the transition's timeout."""
+    rclpy.init(domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
+    node = ReplyLosingNode("loses_replies", succeeds)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    mgr = LifecycleManager(["/loses_replies"])
+    try:
+        mgr.wait_for_services(20.0)
+        if succeeds:
+            mgr.transition(mgr.nodes, Transition.TRANSITION_CONFIGURE, 20.0)
+            assert node._state_machine.current_state[0] == State.PRIMARY_STATE_INACTIVE
+        else:
+            with pytest.raises(GraphFailure, match="configure of /loses_replies: its reply was lost and the node "
+                                                   "is still unconfigured"):
+                mgr.transition(mgr.nodes, Transition.TRANSITION_CONFIGURE, 20.0)
+    finally:
+        mgr.destroy_node()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+        spinner.join(5.0)

@@ -4,14 +4,20 @@ Configure every node (in parallel), activate them in the manifest's order (the t
 starts frame 0, last), follow ``run_status`` until the telescope and the recorder report COMPLETE
 (or one reports FAILED), then deactivate, clean up and shut down every node.  Steady-time
 timeouts; ``poll`` is called between spins so the launcher can watch its processes.
+
+A service reply can be lost: Fast DDS drops it when the server has not yet matched the client's
+reply reader 100 ms after the request (rmw_fastrtps "client will not receive response"), which
+happens while seven processes discover each other on a loaded machine.  So a transition that
+gets no reply within ``STATE_POLL_S`` is followed by ``get_state`` requests (idempotent, repeated
+until one is answered): a node in the transition's goal state has made it.
 """
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
 
-from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
@@ -20,9 +26,18 @@ from wavedriver_msgs.msg import RunStatus
 from wavedriver_sim.nodes.ros_common import QOS, keep_all
 
 SPIN_S = 0.1
+STATE_POLL_S = 2.0  # steady time a transition waits for its reply before asking the node's state (and between asks)
 TRANSITION_NAMES = {Transition.TRANSITION_CONFIGURE: "configure", Transition.TRANSITION_ACTIVATE: "activate",
                     Transition.TRANSITION_DEACTIVATE: "deactivate", Transition.TRANSITION_CLEANUP: "cleanup",
                     Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: "shutdown"}
+# transition -> (the primary state it starts from, the one it ends in when it succeeds)
+TRANSITION_STATES = {
+    Transition.TRANSITION_CONFIGURE: (State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_INACTIVE),
+    Transition.TRANSITION_ACTIVATE: (State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE),
+    Transition.TRANSITION_DEACTIVATE: (State.PRIMARY_STATE_ACTIVE, State.PRIMARY_STATE_INACTIVE),
+    Transition.TRANSITION_CLEANUP: (State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_UNCONFIGURED),
+    Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: (State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_FINALIZED),
+}
 
 
 class GraphFailure(RuntimeError):
@@ -37,6 +52,7 @@ class LifecycleManager(Node):
         self.nodes = list(nodes)
         self.poll = poll
         self.change = {n: self.create_client(ChangeState, f"{n}/change_state") for n in self.nodes}
+        self.get_state = {n: self.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         self.status: dict[str, RunStatus] = {}
         self.create_subscription(RunStatus, "run_status", self._on_status, keep_all(QOS["latched"]))
         self.executor_ = SingleThreadedExecutor()
@@ -60,12 +76,12 @@ class LifecycleManager(Node):
                 raise GraphFailure(f"{what}: not done within {timeout_s:g} s")
 
     def wait_for_services(self, timeout_s: float) -> None:
-        def ready() -> bool:
-            return all(c.service_is_ready() for c in self.change.values())
+        def ready(node: str) -> bool:
+            return self.change[node].service_is_ready() and self.get_state[node].service_is_ready()
         try:
-            self.spin_until(ready, timeout_s, "lifecycle services")
+            self.spin_until(lambda: all(ready(n) for n in self.nodes), timeout_s, "lifecycle services")
         except GraphFailure:
-            missing = [n for n in self.nodes if not self.change[n].service_is_ready()]
+            missing = [n for n in self.nodes if not ready(n)]
             raise GraphFailure(f"no lifecycle services from {', '.join(missing)} within {timeout_s:g} s") from None
 
     def transition(self, nodes: Sequence[str], transition: int, timeout_s: float,
@@ -75,13 +91,44 @@ class LifecycleManager(Node):
         ``gone(node)``: the node's process has exited, which answers a shutdown as well as the reply
         (a process that exits right after its shutdown may take the reply with it).
         """
-        futures: dict[str, Future] = {}
-        for n in nodes:
-            futures[n] = self.change[n].call_async(ChangeState.Request(transition=Transition(id=transition)))
         name = TRANSITION_NAMES.get(transition, str(transition))
-        self.spin_until(lambda: all(f.done() or gone(n) for n, f in futures.items()), timeout_s,
-                        f"{name} of {', '.join(nodes)}")
-        refused = [n for n, f in futures.items() if f.done() and not f.result().success]
+        start, goal = TRANSITION_STATES[transition]
+        futures = {n: self.change[n].call_async(ChangeState.Request(transition=Transition(id=transition)))
+                   for n in nodes}
+        asked: dict[str, list[Future]] = {n: [] for n in nodes}  # get_state requests not answered yet
+        next_ask = time.monotonic() + STATE_POLL_S
+        succeeded: dict[str, bool] = {}
+
+        def settled(n: str) -> bool:
+            if n in succeeded:
+                return True
+            if futures[n].done():
+                succeeded[n] = futures[n].result().success
+            elif gone(n):
+                succeeded[n] = True
+            for answer in [f for f in asked[n] if f.done()]:
+                state = answer.result().current_state
+                if n in succeeded or state.id not in (start, goal):
+                    continue  # still in the transition (its state answered once the node is free)
+                if state.id == start:
+                    raise GraphFailure(f"{name} of {n}: its reply was lost and the node is still {state.label} "
+                                       "(the transition failed; see its log)")
+                self.get_logger().warning(f"{name} of {n}: its reply was lost; the node reports {state.label}")
+                succeeded[n] = True
+            asked[n] = [f for f in asked[n] if not f.done()]
+            return n in succeeded
+
+        def all_settled() -> bool:
+            nonlocal next_ask
+            waiting = [n for n in nodes if not settled(n)]
+            if waiting and time.monotonic() > next_ask:
+                for n in waiting:
+                    asked[n].append(self.get_state[n].call_async(GetState.Request()))
+                next_ask = time.monotonic() + STATE_POLL_S
+            return not waiting
+
+        self.spin_until(all_settled, timeout_s, f"{name} of {', '.join(nodes)}")
+        refused = [n for n in nodes if not succeeded[n]]
         if refused:
             raise GraphFailure(f"{name} failed on {', '.join(refused)} (see its log)")
 
