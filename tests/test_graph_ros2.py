@@ -53,12 +53,20 @@ class Probe:
             assert time.monotonic() < deadline, "probe: timed out"
             self.executor.spin_once(timeout_sec=0.05)
 
-    def call(self, srv_type, name: str, request):
+    def call(self, srv_type, name: str, request, resend_s: float = 2.0):
+        """The reply to ``request``, an idempotent one: it is sent again every ``resend_s`` without a reply, as
+        Fast DDS drops a reply while the server has not matched a new client's reply reader."""
         client = self.node.create_client(srv_type, name)
         assert client.wait_for_service(timeout_sec=30), name
-        future = client.call_async(request)
-        self.spin_until(future.done)
-        return future.result()
+        futures: list = []
+        deadline = time.monotonic() + 60.0
+        while not any(f.done() for f in futures):
+            assert time.monotonic() < deadline, f"probe: no reply from {name}"
+            futures.append(client.call_async(request))
+            resend_at = time.monotonic() + resend_s
+            while not any(f.done() for f in futures) and time.monotonic() < resend_at:
+                self.executor.spin_once(timeout_sec=0.05)
+        return next(f for f in futures if f.done()).result()
 
     def close(self) -> None:
         self.node.destroy_node()
