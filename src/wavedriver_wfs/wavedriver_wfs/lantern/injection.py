@@ -50,7 +50,7 @@ def focal_grid(tm: TransferMatrix, injection: Injection, oversampling: float = 4
 
 def focal_modes(tm: TransferMatrix, grid) -> np.ndarray:
     """(n_modes, n_focal) MM-end mode fields on ``grid``, unit power sum(|M|^2 w) = 1."""
-    fields = np.stack([tm.multimode_fibre.field(m, grid.x, grid.y) for m in tm.modes])
+    fields = tm.multimode_fibre.fields(list(tm.modes), grid.x, grid.y)
     return fields / np.sqrt(np.sum(fields**2 * grid.weights, axis=1))[:, None]
 
 

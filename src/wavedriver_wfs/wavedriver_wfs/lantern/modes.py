@@ -108,21 +108,33 @@ class StepIndexFibre:
 
     def field(self, mode: LPMode, x: np.ndarray, y: np.ndarray, centre=(0.0, 0.0)) -> np.ndarray:
         """Real, unnormalised mode field at points (x, y) (m), continuous at the core boundary."""
+        return self.fields([mode], x, y, centre)[0]
+
+    def fields(self, modes: list[LPMode], x: np.ndarray, y: np.ndarray, centre=(0.0, 0.0)) -> np.ndarray:
+        """(n_modes, *x.shape) :meth:`field` of each of ``modes``; the two orientations of an LP_lm share
+        one radial profile, computed once."""
         dx = np.asarray(x) - centre[0]
         dy = np.asarray(y) - centre[1]
         r = np.hypot(dx, dy) / self.core_radius
         phi = np.arctan2(dy, dx)
         inside = r < 1.0
-        radial = np.empty_like(r)
-        radial[inside] = jv(mode.l, mode.u * r[inside]) / jv(mode.l, mode.u)
-        ro = r[~inside]
-        radial[~inside] = kve(mode.l, mode.w * ro) * np.exp(-mode.w * (ro - 1.0)) / kve(mode.l, mode.w)
-        angular = np.cos(mode.l * phi) if mode.parity > 0 else np.sin(mode.l * phi)
-        return radial * angular
+        r_in, r_out = r[inside], r[~inside]
+        radials: dict[tuple[int, float, float], np.ndarray] = {}
+        out = np.empty((len(modes),) + r.shape)
+        for i, mode in enumerate(modes):
+            key = (mode.l, mode.u, mode.w)
+            if key not in radials:
+                radial = np.empty_like(r)
+                radial[inside] = jv(mode.l, mode.u * r_in) / jv(mode.l, mode.u)
+                radial[~inside] = kve(mode.l, mode.w * r_out) * np.exp(-mode.w * (r_out - 1.0)) / kve(mode.l, mode.w)
+                radials[key] = radial
+            angular = np.cos(mode.l * phi) if mode.parity > 0 else np.sin(mode.l * phi)
+            out[i] = radials[key] * angular
+        return out
 
 
 def sampled_modes(fibre: StepIndexFibre, modes: list[LPMode], x, y, weights, centre=(0.0, 0.0)) -> np.ndarray:
     """(n_modes, *x.shape) real mode fields normalised to unit power sum(|M|^2 * weights) = 1 on the samples."""
-    out = np.stack([fibre.field(md, x, y, centre) for md in modes])
+    out = fibre.fields(modes, x, y, centre)
     norms = np.sqrt(np.sum(out**2 * weights, axis=tuple(range(1, out.ndim))))
     return out / norms.reshape((-1,) + (1,) * (out.ndim - 1))
