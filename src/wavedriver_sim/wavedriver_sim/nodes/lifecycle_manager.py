@@ -5,11 +5,10 @@ starts frame 0, last), follow ``run_status`` until the telescope and the recorde
 (or one reports FAILED), then deactivate, clean up and shut down every node.  Steady-time
 timeouts; ``poll`` is called between spins so the launcher can watch its processes.
 
-A service reply can be lost: Fast DDS drops it when the server has not yet matched the client's
-reply reader 100 ms after the request (rmw_fastrtps "client will not receive response"), which
-happens while seven processes discover each other on a loaded machine.  So a transition that
-gets no reply within ``STATE_POLL_S`` is followed by ``get_state`` requests (idempotent, repeated
-until one is answered): a node in the transition's goal state has made it.
+A service reply can be lost: rmw_fastrtps drops it when the server has not yet matched the
+client's reply reader ("client will not receive response").  So a transition that gets no reply
+within ``STATE_POLL_S`` is followed by ``get_state`` requests (idempotent, repeated until one is
+answered): a node in the transition's goal state has made it, one still in its start state failed.
 """
 from __future__ import annotations
 
