@@ -3,8 +3,9 @@
 The nodes build their messages with :func:`message` and publish :func:`encode`'s bytes (rclpy
 publishes bytes as they are); their subscriptions take the CDR bytes and :func:`decode` them.
 This skips rclpy's per-field conversion between its Python messages and C structs (README,
-Speed).  The bytes are standard CDR, so any ROS 2 client reads them as the usual types.  float64[] fields decode to read-only numpy views; set them
-with :func:`float64s`, as the encoder writes an array's bytes whatever its dtype.
+Speed).  The bytes are standard CDR, so any ROS 2 client reads them as the usual types.
+float64[] fields decode to read-only numpy views; set them with :func:`float64s`, as the encoder
+writes an array's bytes whatever its dtype.
 """
 from __future__ import annotations
 
