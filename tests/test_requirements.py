@@ -51,6 +51,17 @@ def test_ts_scan_finds_a_passing_island_beyond_a_failing_gap(monkeypatch):
     assert p.tau_s == pytest.approx(2e-3, rel=0.011)
 
 
+def test_a_curve_sharing_its_coarse_loop_grids_equals_its_points_computed_alone():
+    """The loop grid does not depend on f0: a curve reusing it across points gives each point exactly."""
+    f0s = [0.1, 0.5, 1.0, 3.0]
+    curve = rq.requirements_curve(f0s, ts_per_decade=10)
+    alone = [rq.requirement_point(BRIGHT.replace(f0=f0), ts_per_decade=10) for f0 in f0s]
+    assert curve.points == alone and sum(p.ts_s is not None for p in alone) >= 3
+    from wavedriver_control.budget import evaluate_grid, loop_grid
+    with pytest.raises(InputError, match="loop grid of ts=0.01"):
+        evaluate_grid(BudgetParams(ts=0.02), loop=loop_grid(0.01, 1.5e-3))
+
+
 def test_unreachable_target_reports_none():
     p = rq.requirement_point(BudgetParams(f0=2.0, mv=5.0), 10.0)
     assert p.ts_s is None and p.tau_s is None and p.frame_rate_hz is None

@@ -390,8 +390,23 @@ def trapezoid_weights(x: np.ndarray) -> np.ndarray:
     return w
 
 
-def evaluate_grid(params: BudgetParams, gains: np.ndarray = GAINS, leaks: np.ndarray = LEAKS) -> GridEvaluation:
-    """Vectorised evaluation of all (gain, leak) pairs: WFE, Nyquist readings and grid verdict.
+@dataclass(frozen=True)
+class LoopGrid:
+    """What a grid evaluation takes from (ts, tau) and the gain x leak grid alone, not from the spectra.
+
+    inv_den: (n_gain, n_leak, n_f) 1 / |1 + H_ol|^2 on ``frequencies(ts)``; the rest as in GridEvaluation.
+    """
+
+    ts: float
+    tau: float
+    inv_den: np.ndarray
+    phase_margin_deg: np.ndarray
+    real_crossing: np.ndarray
+    stable: np.ndarray
+
+
+def loop_grid(ts: float, tau: float, gains: np.ndarray = GAINS, leaks: np.ndarray = LEAKS) -> LoopGrid:
+    """The loop's side of :func:`evaluate_grid` for every (gain, leak) pair at frame period ``ts``, latency ``tau``.
 
     Uses H_ol = g q_l with q_l = H_wfs H_lag H_zoh / (1 - l exp(-Ts s)) and g > 0: arg H_ol and the
     sign of Im H_ol do not depend on g, so the real-axis crossings are read once per leak, and
@@ -400,25 +415,39 @@ def evaluate_grid(params: BudgetParams, gains: np.ndarray = GAINS, leaks: np.nda
     gains = np.asarray(gains, dtype=float)
     leaks = np.asarray(leaks, dtype=float)
     require(bool(np.all(gains > 0)), "gains must be > 0")
-    f, p_in, p_n = total_psd(params)
-    plant, z1 = _plant(f, params.ts, params.tau)
+    plant, z1 = _plant(frequencies(ts), ts, tau)
     q = plant / (1.0 - leaks[:, None] * z1)                       # (n_leak, n_f)
     qr, qi = q.real, q.imag
     q2 = qr * qr + qi * qi
-    # output WFE: 1 / |1 + g q|^2 = 1 / (1 + 2 g Re q + g^2 |q|^2), in place over (n_gain, n_leak, n_f)
+    # 1 / |1 + g q|^2 = 1 / (1 + 2 g Re q + g^2 |q|^2), in place over (n_gain, n_leak, n_f)
     g = gains[:, None, None]
     den = g * (2.0 * qr)
     den += 1.0
     den += (g * g) * q2
     np.reciprocal(den, out=den)
-    wfe = np.sqrt(den @ ((p_in + p_n) * trapezoid_weights(f)))
     pm = _phase_margins(q, q2, gains)
     # real-axis crossing: indices depend on the leak only; min(g Re q) = g min(Re q) for g > 0
     im_sign = np.sign(qi)
     real_cross_q = _first_axis_reduce(im_sign[:, :-1] != im_sign[:, 1:], qr[:, :-1], math.inf)
     real_cross_q = np.where(np.isinf(real_cross_q), qr[:, -1], real_cross_q)
     real_cross = gains[:, None] * real_cross_q[None, :]
-    return GridEvaluation(wfe, pm, real_cross, grid_rule_stable(pm, real_cross))
+    return LoopGrid(float(ts), float(tau), den, pm, real_cross, grid_rule_stable(pm, real_cross))
+
+
+def evaluate_grid(params: BudgetParams, gains: np.ndarray = GAINS, leaks: np.ndarray = LEAKS,
+                  loop: LoopGrid | None = None) -> GridEvaluation:
+    """Vectorised evaluation of all (gain, leak) pairs: WFE, Nyquist readings and grid verdict.
+
+    ``loop``: :func:`loop_grid` of ``params.ts``, ``params.tau`` and these gains and leaks, when the
+    caller already has it (it does not depend on the spectra); computed here otherwise.
+    """
+    if loop is None:
+        loop = loop_grid(params.ts, params.tau, gains, leaks)
+    require(loop.ts == params.ts and loop.tau == params.tau,
+            f"loop grid of ts={loop.ts}, tau={loop.tau} given for ts={params.ts}, tau={params.tau}")
+    f, p_in, p_n = total_psd(params)
+    wfe = np.sqrt(loop.inv_den @ ((p_in + p_n) * trapezoid_weights(f)))
+    return GridEvaluation(wfe, loop.phase_margin_deg, loop.real_crossing, loop.stable)
 
 
 def _phase_margins(q: np.ndarray, q2: np.ndarray, gains: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from wavedriver_control.budget import BudgetParams, evaluate_grid
+from wavedriver_control.budget import BudgetParams, LoopGrid, evaluate_grid, loop_grid
 from wavedriver_sim.conventions import SIGMA_10_PM
 from wavedriver_sim.errors import require
 
@@ -39,9 +39,17 @@ TAU_PER_DECADE = 3
 REL_TOL = 0.01
 
 
-def best_output_wfe_pm(params: BudgetParams) -> float:
-    """Grid-optimal output WFE (pm rms); +inf when no pair is stable."""
-    ev = evaluate_grid(params)
+def best_output_wfe_pm(params: BudgetParams, loops: dict[tuple[float, float], LoopGrid] | None = None) -> float:
+    """Grid-optimal output WFE (pm rms); +inf when no pair is stable.
+
+    ``loops``: (ts, tau) -> :func:`~wavedriver_control.budget.loop_grid`, used and filled (the loop grid
+    does not depend on the spectra, so points of other f0 share it).
+    """
+    loop = None
+    if loops is not None:
+        key = (params.ts, params.tau)
+        loop = loops[key] if key in loops else loops.setdefault(key, loop_grid(params.ts, params.tau))
+    ev = evaluate_grid(params, loop=loop)
     return float(np.min(ev.wfe_pm[ev.stable])) if np.any(ev.stable) else np.inf
 
 
@@ -74,15 +82,20 @@ def _bisect_log(ok, good: float, bad: float, rel_tol: float = REL_TOL) -> float:
 
 
 def requirement_point(base: BudgetParams, target_pm: float = SIGMA_10_PM, tau_search: float = 1.5e-3,
-                      ts_per_decade: int = 20) -> RequirementPoint:
-    """Slowest Ts and then largest tau reaching ``target_pm`` for ``base`` (its ts and tau are ignored)."""
-    def wfe(ts: float, tau: float) -> float:
-        return best_output_wfe_pm(base.replace(ts=float(ts), tau=float(tau)))
+                      ts_per_decade: int = 20, coarse_loops: dict | None = None) -> RequirementPoint:
+    """Slowest Ts and then largest tau reaching ``target_pm`` for ``base`` (its ts and tau are ignored).
+
+    ``coarse_loops``: the loop grids of the coarse Ts scan, shared by the points of one curve (see
+    :func:`best_output_wfe_pm`); about 3 MB each.
+    """
+    def wfe(ts: float, tau: float, loops: dict | None = None) -> float:
+        params = base.replace(ts=float(ts), tau=float(tau))
+        return best_output_wfe_pm(params) if loops is None else best_output_wfe_pm(params, loops)
 
     fine = _log_list(TS_MIN_S, TS_MAX_S, ts_per_decade)
     step = max(1, ts_per_decade // COARSE_PER_DECADE)
     coarse_idx = np.arange(0, fine.size, step)
-    passing = [int(i) for i in coarse_idx if wfe(fine[i], tau_search) <= target_pm]
+    passing = [int(i) for i in coarse_idx if wfe(fine[i], tau_search, coarse_loops) <= target_pm]
     if not passing:
         return RequirementPoint(base.f0, None, None, None, None)
     i0 = passing[-1]
@@ -138,9 +151,10 @@ def requirements_curve(f0s, wfe_in_pm: float = 100.0, alpha: float = -2.0, mv: f
     require(0 <= tau_search <= TAU_MAX_S, f"tau_search must be in [0, {TAU_MAX_S}] s, got {tau_search!r}")
     require(1 <= ts_per_decade <= 200, f"ts_per_decade must be in [1, 200], got {ts_per_decade!r}")
     points = []
+    coarse_loops: dict = {}
     for i, f0 in enumerate(f0s):
         base = BudgetParams(wfe_in_pm=wfe_in_pm, f0=float(f0), alpha=alpha, mv=mv, beta=beta)
-        points.append(requirement_point(base, target_pm, tau_search, ts_per_decade))
+        points.append(requirement_point(base, target_pm, tau_search, ts_per_decade, coarse_loops))
         if progress is not None:
             progress(i + 1, f0s.size)
     return RequirementCurve(points, wfe_in_pm, alpha, mv, beta, target_pm, tau_search, ts_per_decade)
