@@ -48,7 +48,9 @@ def best_output_wfe_pm(params: BudgetParams, loops: dict[tuple[float, float], Lo
     loop = None
     if loops is not None:
         key = (params.ts, params.tau)
-        loop = loops[key] if key in loops else loops.setdefault(key, loop_grid(params.ts, params.tau))
+        if key not in loops:
+            loops[key] = loop_grid(params.ts, params.tau)
+        loop = loops[key]
     ev = evaluate_grid(params, loop=loop)
     return float(np.min(ev.wfe_pm[ev.stable])) if np.any(ev.stable) else np.inf
 
