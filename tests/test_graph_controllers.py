@@ -189,7 +189,7 @@ def test_telemetry_window_summarises_the_frames_it_closes():
     ctrl = LoopController("integrator", 2, loop_timing(TS, TAU), gain=0.5, leak=0.99, identify_frames=IDENTIFY)
     window = TelemetryWindow("hbdm", [ctrl], 100.0, every=3)
     measured = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])  # quadrature sums 25, 0, 1, 4
-    out = [window.add((0, k), k, m, 2 * m) for k, m in enumerate(measured)]
+    out = [window.add(k, k, m, 2 * m) for k, m in enumerate(measured)]
     assert out[0] is None and out[1] is None and out[3] is None
     msg = out[2]
     assert (msg.frame, msg.n_frames, msg.loop_id, msg.rate_hz) == (2, 3, "hbdm", 100.0)

@@ -41,7 +41,7 @@ def test_f0_below_0p25hz_allows_ts_0p1_tau_1p5ms():
 
 def test_ts_scan_finds_a_passing_island_beyond_a_failing_gap(monkeypatch):
     # synthetic non-monotonic WFE(Ts): passes below 5 ms and again in 30-40 ms, fails elsewhere
-    def fake(params):
+    def fake(params, loops=None):
         ok = params.ts < 5e-3 or 0.03 <= params.ts <= 0.04
         return 5.0 if ok and params.tau <= 2e-3 else 50.0
 

@@ -91,8 +91,7 @@ def requirement_point(base: BudgetParams, target_pm: float = SIGMA_10_PM, tau_se
     :func:`best_output_wfe_pm`); about 3 MB each.
     """
     def wfe(ts: float, tau: float, loops: dict | None = None) -> float:
-        params = base.replace(ts=float(ts), tau=float(tau))
-        return best_output_wfe_pm(params) if loops is None else best_output_wfe_pm(params, loops)
+        return best_output_wfe_pm(base.replace(ts=float(ts), tau=float(tau)), loops)
 
     fine = _log_list(TS_MIN_S, TS_MAX_S, ts_per_decade)
     step = max(1, ts_per_decade // COARSE_PER_DECADE)

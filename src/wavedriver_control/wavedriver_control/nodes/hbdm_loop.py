@@ -100,9 +100,9 @@ class HbdmLoop(GraphNode):
                 pl = self.pl.pop(pl_frame)
                 self.ttf_command = self.ttf.observe(pl.coefficients, pl.noiseless_coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
-            stamp = divmod(round((k + 1) * 1e9 / self.rate_hz), 1_000_000_000)
-            self.pub_cmd.publish(wire.encode(command_msg(stamp, ActuatorCommand.HBDM, k, self.basis, command)))
-            telemetry = self.telemetry.add(stamp, k, lgs, command)
+            stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
+            self.pub_cmd.publish(wire.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
+            telemetry = self.telemetry.add(stamp_ns, k, lgs, command)
             if telemetry is not None:
                 self.pub_tel.publish(wire.encode(telemetry))
             self.next_frame += 1

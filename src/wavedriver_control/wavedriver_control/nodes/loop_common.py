@@ -22,11 +22,9 @@ from wavedriver_sim.params import Param
 
 ActuatorCommand = wire.message("wavedriver_msgs/msg/ActuatorCommand")
 LoopTelemetry = wire.message("wavedriver_msgs/msg/LoopTelemetry")
-Header = wire.message("std_msgs/msg/Header")
-Time = wire.message("builtin_interfaces/msg/Time")
 
 __all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
-           "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_of"]
+           "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_ns_of"]
 
 
 class FileParam(Param):
@@ -71,17 +69,14 @@ IDENTIFY_FRAMES = Param("identify_frames", 300, "LQG: frames of integrator telem
                         20, 1_000_000)
 
 
-def stamp_of(msg) -> tuple[int, int]:
-    return msg.header.stamp.sec, msg.header.stamp.nanosec
+def stamp_ns_of(msg) -> int:
+    """The header stamp of ``msg``, ns of simulated time."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def _header(stamp: tuple[int, int]):
-    return Header(stamp=Time(sec=stamp[0], nanosec=stamp[1]), frame_id="")
-
-
-def command_msg(stamp: tuple[int, int], actuator: int, frame: int, basis: str, command: np.ndarray):
-    """An ActuatorCommand stamped ``stamp`` (s, ns) of simulated time."""
-    return ActuatorCommand(header=_header(stamp), actuator=actuator, frame=frame, basis=basis, first_mode=0,
+def command_msg(stamp_ns: int, actuator: int, frame: int, basis: str, command: np.ndarray):
+    """An ActuatorCommand stamped ``stamp_ns`` ns of simulated time."""
+    return ActuatorCommand(header=wire.header(stamp_ns), actuator=actuator, frame=frame, basis=basis, first_mode=0,
                            command=wire.float64s(command))
 
 
@@ -98,8 +93,9 @@ class TelemetryWindow:
     def _reset(self) -> None:
         self._n, self._measured_sq, self._command_sq = 0, 0.0, 0.0
 
-    def add(self, stamp, frame: int, measured: np.ndarray, command: np.ndarray):
-        """Account loop frame ``frame``; the LoopTelemetry message when it closes a window, else None."""
+    def add(self, stamp_ns: int, frame: int, measured: np.ndarray, command: np.ndarray):
+        """Account loop frame ``frame`` (ending at ``stamp_ns`` ns of simulated time); the LoopTelemetry
+        message when it closes a window, else None."""
         self._n += 1
         self._measured_sq += float(measured @ measured)
         self._command_sq += float(command @ command)
@@ -110,8 +106,9 @@ class TelemetryWindow:
             g, lk = controller.telemetry_gains()
             gain += g
             leak += lk
-        msg = LoopTelemetry(header=_header(stamp), loop_id=self.loop_id, controller_type=self.controllers[0].kind,
-                            frame=frame, n_frames=self._n, rate_hz=self.rate_hz,
+        msg = LoopTelemetry(header=wire.header(stamp_ns), loop_id=self.loop_id,
+                            controller_type=self.controllers[0].kind, frame=frame, n_frames=self._n,
+                            rate_hz=self.rate_hz,
                             gain=wire.float64s(gain), leak=wire.float64s(leak),
                             measured_rms=float(np.sqrt(self._measured_sq / self._n)),
                             command_rms=float(np.sqrt(self._command_sq / self._n)))

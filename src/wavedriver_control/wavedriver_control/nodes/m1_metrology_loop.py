@@ -23,7 +23,7 @@ from wavedriver_control.nodes.loop_common import (
     controller_params,
     loop_timing,
     runtime_gains,
-    stamp_of,
+    stamp_ns_of,
 )
 from wavedriver_sim import wire
 from wavedriver_sim.nodes.ros_common import GraphNode, run
@@ -67,8 +67,8 @@ class M1MetrologyLoop(GraphNode):
         truth = msg.coefficients
         measured = truth + self.noise_m * self.rng.standard_normal(truth.size) if self.noise_m else truth
         command = self.controller.observe(measured)
-        stamp = stamp_of(msg)
-        cmd = command_msg(stamp, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command)
+        stamp_ns = stamp_ns_of(msg)
+        cmd = command_msg(stamp_ns, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command)
         self.pub_cmd.publish(wire.encode(cmd))
         meas = WfsMeasurement(header=msg.header, sensor_id="m1_metrology", wfs_type="laser_metrology",
                               frame=msg.frame, basis=msg.basis, first_mode=msg.first_mode,
@@ -76,7 +76,7 @@ class M1MetrologyLoop(GraphNode):
                               photons_per_frame=0.0,
                               exposure_time=1.0 / self.rate_hz, photon_noise=False)
         self.pub_meas.publish(wire.encode(meas))
-        telemetry = self.telemetry.add(stamp, msg.frame, measured, command)
+        telemetry = self.telemetry.add(stamp_ns, msg.frame, measured, command)
         if telemetry is not None:
             self.pub_tel.publish(wire.encode(telemetry))
 

@@ -113,7 +113,7 @@ class LgsWfsNode(GraphNode):
         frame = np.hstack([np.asarray(p, dtype=np.float32) for p in panels])
         return wire.encode(Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
                                  is_bigendian=0, step=4 * frame.shape[1],
-                                 data=np.frombuffer(frame.tobytes(), dtype=np.uint8)))
+                                 data=frame.reshape(-1).view(np.uint8)))
 
 
 def main(argv=None) -> int:
