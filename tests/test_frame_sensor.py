@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from wavedriver_wfs.frame_sensor import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
+from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS
 from wavedriver_wfs.noise_study import linear_theory_sigma
 from wavedriver_wfs.sensor import make_sensor
 from wavedriver_wfs.sensor_base import image_response
@@ -56,10 +57,11 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
 
 @pytest.mark.parametrize("kind,pupil,modes,pixels", [("zwfs", "eac1", "segments", 24), ("pl-achromatic", "circular",
                                                                                            "ttf", None)])
-def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels):
+def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels, tmp_path):
     """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise and
-    3e-6 of the signal."""
-    sensor = make_sensor(kind, pupil, modes, pixels)
+    3e-6 of the signal.  The lantern's BPM runs on the coarse test numerics, in the test's own cache."""
+    lantern = {"numerics": COARSE_NUMERICS, "cache_dir": tmp_path} if kind.startswith("pl-") else {}
+    sensor = make_sensor(kind, pupil, modes, pixels, **lantern)
     frame = FrameSensor.from_sensor(sensor)
     rng = np.random.default_rng(5)
     a = 50e-12 * rng.standard_normal(frame.n_modes)
