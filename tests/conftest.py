@@ -101,7 +101,7 @@ def module_uses_ros(path: Path) -> bool:
     for i, tok in enumerate(tokens):
         if tok.type == tokenize.NAME and tok.string in ROS_NAMES:
             return True
-        if tok.type == tokenize.STRING:
+        if tok.type == tokenize.STRING and "rclpy" in tok.string:
             try:
                 value = ast.literal_eval(tok.string)
             except (ValueError, SyntaxError):  # f-strings: not literals

@@ -57,10 +57,11 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
 
 @pytest.mark.parametrize("kind,pupil,modes,pixels", [("zwfs", "eac1", "segments", 24), ("pl-achromatic", "circular",
                                                                                            "ttf", None)])
-def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels, tmp_path):
+def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels,
+                                                                              lantern_cache):
     """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise and
-    3e-6 of the signal.  The lantern's BPM runs on the coarse test numerics, in the test's own cache."""
-    lantern = {"numerics": COARSE_NUMERICS, "cache_dir": tmp_path} if kind.startswith("pl-") else {}
+    3e-6 of the signal.  The lantern's BPM runs on the coarse test numerics, in the session's lantern cache."""
+    lantern = {"numerics": COARSE_NUMERICS, "cache_dir": lantern_cache} if kind.startswith("pl-") else {}
     sensor = make_sensor(kind, pupil, modes, pixels, **lantern)
     frame = FrameSensor.from_sensor(sensor)
     rng = np.random.default_rng(5)

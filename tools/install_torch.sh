@@ -4,7 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ "${1:-1}" = "1" ] || { echo "[setup] NN=0: PyTorch not installed; NN tests will be skipped" >&2; exit 0; }
-if .venv/bin/python -c 'import torch' 2>/dev/null; then exit 0; fi
+# Installed already: the pinned version's metadata is there (reading it takes 0.1 s; importing torch 1.8 s,
+# which every `make test-fast` paid).
+if .venv/bin/python -c 'import importlib.metadata as m, sys; sys.exit(m.version("torch").split("+")[0] != "2.13.0")' \
+    2>/dev/null; then exit 0; fi
 echo "[setup] installing optional PyTorch 2.13.0 (CPU) for the NN controllers" >&2
 if ! .venv/bin/pip install --disable-pip-version-check -q -c constraints.txt "torch==2.13.0" 2>&1 | grep -v "is ignored" >&2; then :; fi
 .venv/bin/python -c 'import torch' 2>/dev/null \
