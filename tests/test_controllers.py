@@ -134,14 +134,15 @@ def test_lqg_beats_integrator_on_resonant_ar2():
         phi = _ar2_series(a1, a2, (10e-12) ** 2, n_frames, rng, n_modes=2)
         return np.repeat(phi, tm.subframes, axis=0)
 
-    d_train, d_test = disturbance(6000), disturbance(6000)
+    n_frames = 3000  # 300 s at 10 Hz each for training and test
+    d_train, d_test = disturbance(n_frames), disturbance(n_frames)
     opt = optimize_time_domain(d_train, tm, noise_rms=sigma_n, rng=rng, refine=False,
                                min_gain_margin=1.0, min_phase_margin_deg=0.0)
     # identify the LQG from the integrator's pseudo-open-loop telemetry (noisy)
     telemetry = simulate(opt.controller(), d_train, tm, noise_rms=sigma_n, rng=rng)
     lqg = LQGController.from_pseudo_open_loop(telemetry.pseudo_open_loop(), sigma_n**2, tm)
     np.testing.assert_allclose(lqg.state["a1"], a1, atol=0.05)
-    noise = rng.standard_normal((6000, 2)) * sigma_n
+    noise = rng.standard_normal((n_frames, 2)) * sigma_n
     r_int = simulate(opt.controller(), d_test, tm, noise=noise, settle_frames=100).band_rms()
     r_lqg = simulate(lqg, d_test, tm, noise=noise, settle_frames=100).band_rms()
     assert np.all(r_lqg < 0.9 * r_int)

@@ -14,12 +14,12 @@ CHILD = textwrap.dedent("""
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(99))  # a Python handler cannot run while the GIL is held
     print("ready", flush=True)
     if sys.argv[1] == "blocks":
-        with exit_deadline(0.5, 7):
+        with exit_deadline(0.2, 7):
             ctypes.PyDLL(None).pause()  # libc pause() called without releasing the GIL: blocks for ever
     else:
-        with exit_deadline(0.5, 7):
+        with exit_deadline(0.2, 7):
             pass
-        time.sleep(1.0)  # past the deadline: a disarmed timer must not fire
+        time.sleep(0.6)  # three deadlines: a disarmed timer must not fire
         sys.exit(3)
 """)
 
