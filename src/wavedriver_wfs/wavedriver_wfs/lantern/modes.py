@@ -8,6 +8,7 @@ Lengths in metres; beta in rad/m.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -61,6 +62,12 @@ def solve_lp_order(v: float, l: int, n_samples: int = 4000) -> list[float]:
 
 def guided_modes(v: float) -> list[LPMode]:
     """Every guided LP mode orientation at V, sorted by decreasing propagation constant."""
+    return list(_guided_modes(float(v)))
+
+
+@functools.lru_cache(maxsize=256)
+def _guided_modes(v: float) -> tuple[LPMode, ...]:
+    """:func:`guided_modes`, solved once per V (a sensor build and its BPM ask for the same fibres again)."""
     modes = []
     l = 0
     while True:
@@ -73,7 +80,7 @@ def guided_modes(v: float) -> list[LPMode]:
                 modes.append(LPMode(l, m, parity, u, w))
         l += 1
     modes.sort(key=lambda md: (md.u, md.l, -md.parity))
-    return modes
+    return tuple(modes)
 
 
 def count_lp_families(modes: list[LPMode]) -> int:
@@ -112,24 +119,29 @@ class StepIndexFibre:
 
     def fields(self, modes: list[LPMode], x: np.ndarray, y: np.ndarray, centre=(0.0, 0.0)) -> np.ndarray:
         """(n_modes, *x.shape) :meth:`field` of each of ``modes``; the two orientations of an LP_lm share
-        one radial profile, computed once."""
+        one radial profile, computed at each distinct radius once (a grid centred on the fibre repeats
+        every radius up to 8 times), and the modes of one azimuthal order and parity one angular factor."""
         dx = np.asarray(x) - centre[0]
         dy = np.asarray(y) - centre[1]
         r = np.hypot(dx, dy) / self.core_radius
         phi = np.arctan2(dy, dx)
-        inside = r < 1.0
-        r_in, r_out = r[inside], r[~inside]
+        radii, at = np.unique(r, return_inverse=True)
+        inside = radii < 1.0
+        r_in, r_out = radii[inside], radii[~inside]
         radials: dict[tuple[int, float, float], np.ndarray] = {}
+        angulars: dict[tuple[int, int], np.ndarray] = {}
         out = np.empty((len(modes),) + r.shape)
         for i, mode in enumerate(modes):
             key = (mode.l, mode.u, mode.w)
             if key not in radials:
-                radial = np.empty_like(r)
+                radial = np.empty_like(radii)
                 radial[inside] = jv(mode.l, mode.u * r_in) / jv(mode.l, mode.u)
                 radial[~inside] = kve(mode.l, mode.w * r_out) * np.exp(-mode.w * (r_out - 1.0)) / kve(mode.l, mode.w)
-                radials[key] = radial
-            angular = np.cos(mode.l * phi) if mode.parity > 0 else np.sin(mode.l * phi)
-            out[i] = radials[key] * angular
+                radials[key] = radial[at].reshape(r.shape)
+            turn = (mode.l, mode.parity)
+            if turn not in angulars:
+                angulars[turn] = np.cos(mode.l * phi) if mode.parity > 0 else np.sin(mode.l * phi)
+            np.multiply(radials[key], angulars[turn], out=out[i])
         return out
 
 
