@@ -217,16 +217,17 @@ def simulate(
     commands = np.full((n_frames, n_modes), np.nan)
     limit = divergence_factor * max(float(np.max(np.abs(d))), float(np.max(np.abs(noise), initial=0.0)), 1e-30)
     diverged = False
+    add, isfinite, absolute = np.add.reduce, np.isfinite, np.abs  # ufunc methods: r.mean(axis=0) is add / n_sub
     for k in range(n_frames):
         r = frames[k] - w @ history
         residual[k] = r
-        m = r.mean(axis=0) + noise[k]
+        m = add(r, axis=0) / n_sub + noise[k]
         measurements[k] = m
         c = np.asarray(controller.observe(m), dtype=float)
         if c.shape != (n_modes,):
             raise InputError(f"controller returned a command of shape {c.shape}, expected ({n_modes},)")
         commands[k] = c
-        if not np.all(np.isfinite(c)) or np.max(np.abs(r)) > limit:
+        if not isfinite(c).all() or absolute(r).max() > limit:
             diverged = True
             break
         history[1:] = history[:-1]
