@@ -63,6 +63,12 @@ def _children_tmpdir(tmp_path_factory) -> None:
     os.environ["TMPDIR"] = str(tmp_path_factory.mktemp("children"))
 
 
+#: ``BPMNumerics`` fields of the lantern tests' coarse BPM (128 x 1.2 um grid, 12 um steps), one set so that
+#: their entries in ``lantern_cache`` are shared.  A dict: importing the lantern here would load hcipy in
+#: every pytest process.
+LANTERN_TEST_NUMERICS = {"grid_size": 128, "pixel": 1.2e-6, "step": 12e-6, "absorber_width": 8e-6}
+
+
 @pytest.fixture(scope="session")
 def lantern_cache(tmp_path_factory) -> Path:
     """One photonic-lantern transfer-matrix cache for the session's lantern tests, so a coarse BPM run that

@@ -4,8 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_wfs.frame_sensor import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
-from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS
+from wavedriver_wfs.lantern.transfer import BPMNumerics
 from wavedriver_wfs.noise_study import linear_theory_sigma
 from wavedriver_wfs.sensor import make_sensor
 from wavedriver_wfs.sensor_base import image_response
@@ -60,9 +61,9 @@ def test_coarse_detector_bins_a_finely_simulated_sensor():
 def test_single_precision_frame_path_matches_the_double_precision_reconstructor(kind, pupil, modes, pixels,
                                                                               lantern_cache):
     """The cached single-precision matrices change the reconstruction by < 1e-4 of the photon noise and
-    3e-6 of the signal.  The lantern's BPM runs on the coarse test numerics, in the session's lantern cache."""
-    lantern = {"numerics": COARSE_NUMERICS, "cache_dir": lantern_cache} if kind.startswith("pl-") else {}
-    sensor = make_sensor(kind, pupil, modes, pixels, **lantern)
+    3e-6 of the signal.  The lantern's BPM runs on the lantern tests' coarse numerics, in their cache."""
+    lantern = {"numerics": BPMNumerics(**LANTERN_TEST_NUMERICS), "cache_dir": lantern_cache}
+    sensor = make_sensor(kind, pupil, modes, pixels, **(lantern if kind.startswith("pl-") else {}))
     frame = FrameSensor.from_sensor(sensor)
     rng = np.random.default_rng(5)
     a = 50e-12 * rng.standard_normal(frame.n_modes)

@@ -6,6 +6,7 @@ import hcipy
 import numpy as np
 import pytest
 
+from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_sim.errors import InputError
 from wavedriver_wfs import sensor as registry
 from wavedriver_wfs.lantern import LanternGeometry, lantern_geometry, make_sensor
@@ -13,7 +14,7 @@ from wavedriver_wfs.lantern.injection import Injection, flat_pupil_field, focal_
 from wavedriver_wfs.lantern.transfer import BPMNumerics
 from wavedriver_wfs.sensor_base import WavefrontSensor
 
-COARSE = BPMNumerics(grid_size=128, pixel=1.2e-6, step=12e-6, absorber_width=8e-6)
+COARSE = BPMNumerics(**LANTERN_TEST_NUMERICS)
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.params import validate
 from wavedriver_wfs.lantern import FLUX_MODES, PRESETS, lantern_geometry, make_sensor
@@ -22,7 +23,7 @@ from wavedriver_wfs.trade_pl import (
     run_study,
 )
 
-COARSE = BPMNumerics(grid_size=128, pixel=1.2e-6, step=12e-6, absorber_width=8e-6)
+COARSE = BPMNumerics(**LANTERN_TEST_NUMERICS)
 FINE = BPMNumerics(grid_size=160, pixel=0.96e-6, step=6e-6, absorber_width=8e-6)
 SHORT = (("taper_length", 1.5e-3),)
 
