@@ -131,8 +131,4 @@ def test_bad_kinds_and_nn_weights_are_refused(tmp_path):
         make("nn")
     with pytest.raises(InputError, match="nn_weights file not found"):
         load_nn(str(tmp_path / "missing.pt"), N_MODES)
-    pytest.importorskip("torch")
-    bad = tmp_path / "bad.pt"
-    bad.write_text("not a torch file")
-    with pytest.raises(InputError, match="not an NNController weights file"):
-        make("nn", nn_weights=str(bad))
+    # a file that is not NN weights: tests/test_nn_controllers.py (it needs torch)

@@ -7,6 +7,7 @@ import pytest
 
 from wavedriver_control.controllers import make_controller
 from wavedriver_control.controllers.integrator import LeakyIntegrator
+from wavedriver_control.loop_controller import LoopController
 from wavedriver_control.loop_sim import LoopTiming, simulate
 from wavedriver_sim.disturbances import generate_modal_series
 from wavedriver_sim.errors import InputError
@@ -53,6 +54,13 @@ def test_mode_mismatch_and_factory(nn):
     assert ctrl.kind == "nn" and ctrl.n_modes == 3
     with pytest.raises(InputError, match=r"shape \(3,\)"):
         ctrl.observe(np.zeros(2))
+
+
+def test_a_loop_controller_refuses_a_file_that_is_not_nn_weights(torch, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a torch file")
+    with pytest.raises(InputError, match="not an NNController weights file"):
+        LoopController("nn", 2, LoopTiming(), gain=0.5, leak=0.999, nn_weights=str(bad))
 
 
 def test_supervised_loss_falls_and_weights_round_trip(nn, tmp_path):
