@@ -212,8 +212,9 @@ def _without_timings(obj):
     return obj
 
 
+# a 1.5 mm taper: on an empty ~/.cache/wavedriver its beam propagations take seconds instead of about a minute
 TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "8", "--mv-step", "8",
-                 "--f-numbers", "5,6", "--coarse", "--lantern", "few-mode"]
+                 "--f-numbers", "5,6", "--coarse", "--lantern", "few-mode", "--taper-length-mm", "1.5"]
 
 
 @pytest.mark.parametrize("study", [TRADE_TINY, TRADE_PL_TINY], ids=["lgs-wfs", "pl"])
