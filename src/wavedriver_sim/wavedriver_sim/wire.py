@@ -31,11 +31,15 @@ def decode(data: bytes | memoryview, msgtype: str) -> Any:
     return typestore().deserialize_cdr(data, msgtype)
 
 
+def stamp(stamp_ns: int) -> Any:
+    """A builtin_interfaces/Time of ``stamp_ns`` ns."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return message("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
+
+
 def header(stamp_ns: int, frame_id: str = "") -> Any:
     """A std_msgs/Header stamped ``stamp_ns`` ns of simulated time."""
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return message("std_msgs/msg/Header")(stamp=message("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec),
-                                          frame_id=frame_id)
+    return message("std_msgs/msg/Header")(stamp=stamp(stamp_ns), frame_id=frame_id)
 
 
 def float64s(values) -> np.ndarray:

@@ -26,16 +26,14 @@ from wavedriver_sim.nodes.ros_common import QOS, keep_all
 
 SPIN_S = 0.1
 STATE_POLL_S = 2.0  # steady time a transition waits for its reply before asking the node's state (and between asks)
-TRANSITION_NAMES = {Transition.TRANSITION_CONFIGURE: "configure", Transition.TRANSITION_ACTIVATE: "activate",
-                    Transition.TRANSITION_DEACTIVATE: "deactivate", Transition.TRANSITION_CLEANUP: "cleanup",
-                    Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: "shutdown"}
-# transition -> (the primary state it starts from, the one it ends in when it succeeds)
-TRANSITION_STATES = {
-    Transition.TRANSITION_CONFIGURE: (State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_INACTIVE),
-    Transition.TRANSITION_ACTIVATE: (State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE),
-    Transition.TRANSITION_DEACTIVATE: (State.PRIMARY_STATE_ACTIVE, State.PRIMARY_STATE_INACTIVE),
-    Transition.TRANSITION_CLEANUP: (State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_UNCONFIGURED),
-    Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: (State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_FINALIZED),
+# transition -> (its name, the primary state it starts from, the one it ends in when it succeeds)
+TRANSITIONS = {
+    Transition.TRANSITION_CONFIGURE: ("configure", State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_INACTIVE),
+    Transition.TRANSITION_ACTIVATE: ("activate", State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE),
+    Transition.TRANSITION_DEACTIVATE: ("deactivate", State.PRIMARY_STATE_ACTIVE, State.PRIMARY_STATE_INACTIVE),
+    Transition.TRANSITION_CLEANUP: ("cleanup", State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_UNCONFIGURED),
+    Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: ("shutdown", State.PRIMARY_STATE_UNCONFIGURED,
+                                                  State.PRIMARY_STATE_FINALIZED),
 }
 
 
@@ -90,8 +88,7 @@ class LifecycleManager(Node):
         ``gone(node)``: the node's process has exited, which answers a shutdown as well as the reply
         (a process that exits right after its shutdown may take the reply with it).
         """
-        name = TRANSITION_NAMES.get(transition, str(transition))
-        start, goal = TRANSITION_STATES[transition]
+        name, start, goal = TRANSITIONS[transition]
         futures = {n: self.change[n].call_async(ChangeState.Request(transition=Transition(id=transition)))
                    for n in nodes}
         asked: dict[str, list[Future]] = {n: [] for n in nodes}  # get_state requests not answered yet

@@ -25,7 +25,6 @@ from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel, basi
 
 NGS_BASIS = "zernike_noll"  # coefficients of Noll 2, 3, 4 (first_mode 2)
 Clock = wire.message("rosgraph_msgs/msg/Clock")
-Time = wire.message("builtin_interfaces/msg/Time")
 ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
 RunStatus = wire.message("wavedriver_msgs/msg/RunStatus")
 Scenario = wire.message("wavedriver_msgs/msg/Scenario")
@@ -134,8 +133,7 @@ class TelescopeNode(GraphNode):
         if out.ngs_frame is not None:
             self.pub_ngs.publish(self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
         self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        self.pub_clock.publish(wire.encode(Clock(clock=Time(sec=sec, nanosec=nanosec))))
+        self.pub_clock.publish(wire.encode(Clock(clock=wire.stamp(stamp_ns))))
         self.last_progress = time.monotonic()
 
     @staticmethod

@@ -20,6 +20,7 @@ import numpy as np
 from wavedriver_sim.errors import require
 
 from .geometry import PAPER_F_NUMBER
+from .modes import sampled_modes
 from .transfer import TransferMatrix
 
 
@@ -50,8 +51,7 @@ def focal_grid(tm: TransferMatrix, injection: Injection, oversampling: float = 4
 
 def focal_modes(tm: TransferMatrix, grid) -> np.ndarray:
     """(n_modes, n_focal) MM-end mode fields on ``grid``, unit power sum(|M|^2 w) = 1."""
-    fields = tm.multimode_fibre.fields(list(tm.modes), grid.x, grid.y)
-    return fields / np.sqrt(np.sum(fields**2 * grid.weights, axis=1))[:, None]
+    return sampled_modes(tm.multimode_fibre, list(tm.modes), grid.x, grid.y, grid.weights)
 
 
 def mode_projector(tm: TransferMatrix, pupil_grid, inside: np.ndarray, injection: Injection) -> np.ndarray:
