@@ -58,11 +58,16 @@ def take_us(pub, sub: PolledSubscription, data: bytes, decode, batch: int) -> fl
     return float(np.median(times))
 
 
-def rclpy_modal(i: int, values: np.ndarray) -> RclpyModal:
-    msg = RclpyModal(frame=i, basis="eac1_ptt+noll2-4", first_mode=0, coefficients=array.array("d", values.tobytes()))
+def _stamped(msg, i: int):
+    """rclpy message ``msg`` with the header of 100 Hz frame ``i`` (as the nodes used to set it)."""
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(i * 10_000_000, 1_000_000_000)
     msg.header.frame_id = "pupil"
     return msg
+
+
+def rclpy_modal(i: int, values: np.ndarray) -> RclpyModal:
+    return _stamped(RclpyModal(frame=i, basis="eac1_ptt+noll2-4", first_mode=0,
+                               coefficients=array.array("d", values.tobytes())), i)
 
 
 def wire_modal(i: int, values: np.ndarray):
@@ -76,9 +81,7 @@ def rclpy_wfs(i: int, values: np.ndarray) -> RclpyWfs:
                    coefficients=array.array("d", values.tobytes()),
                    noiseless_coefficients=array.array("d", values.tobytes()), photons_per_frame=1e9,
                    exposure_time=0.01, photon_noise=True)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(i * 10_000_000, 1_000_000_000)
-    msg.header.frame_id = "pupil"
-    return msg
+    return _stamped(msg, i)
 
 
 def wire_wfs(i: int, values: np.ndarray):
