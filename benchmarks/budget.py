@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from wavedriver_control.budget import BudgetParams, optimize
-from wavedriver_control.requirements import requirements_curve
+from wavedriver_control.model.budget import BudgetParams, optimize
+from wavedriver_control.model.requirements import requirements_curve
 
 
 def main() -> None:

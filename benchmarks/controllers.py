@@ -13,8 +13,8 @@ import numpy as np
 from wavedriver_control.controllers import fpga
 from wavedriver_control.controllers.integrator import LeakyIntegrator, optimize_time_domain
 from wavedriver_control.controllers.lqg import LQGController
-from wavedriver_control.loop_sim import LoopTiming, simulate
-from wavedriver_sim.disturbances import generate_modal_series
+from wavedriver_control.model.loop_sim import LoopTiming, simulate
+from wavedriver_sim.physics.disturbances import generate_modal_series
 
 
 def main() -> None:

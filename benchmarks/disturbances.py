@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from wavedriver_sim import disturbances, psd
+from wavedriver_sim.physics import disturbances, psd
 
 
 def best_of(fn, repeats: int = 5) -> float:

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from wavedriver_wfs.noise_study import StudyConfig, noise_point, pupil_photons, run_noise_study, simulate_noiseless
-from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensors.registry import make_sensor
+from wavedriver_wfs.studies.noise import StudyConfig, noise_point, pupil_photons, run_noise_study, simulate_noiseless
 
 
 def main() -> None:

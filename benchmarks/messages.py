@@ -8,7 +8,7 @@ message, median of five passes, with one reader in the same process (as in a com
 - build + publish: rclpy's typed message (vectors as ``array.array``, which rclpy copies whole)
   against the wire's rosbags dataclass and its bytes;
 - take: a typed take of the message from DDS against a take of its CDR bytes plus
-  :func:`wavedriver_sim.wire.decode` (the reader holds ``--batch`` samples each time).
+  :func:`wavedriver_sim.graph.messages.decode` (the reader holds ``--batch`` samples each time).
 """
 from __future__ import annotations
 
@@ -24,10 +24,10 @@ from rclpy.serialization import serialize_message
 from wavedriver_msgs.msg import ModalCoefficients as RclpyModal
 from wavedriver_msgs.msg import WfsMeasurement as RclpyWfs
 
-from wavedriver_sim import dds_env, wire
-from wavedriver_sim.nodes.polled_subscription import PolledSubscription
-from wavedriver_sim.scenario import SEGMENT_MODES
-from wavedriver_sim.telescope_model import N_TTF
+from wavedriver_sim.graph import dds_env, messages
+from wavedriver_sim.graph.rclpy_ext import PolledSubscription
+from wavedriver_sim.graph.scenario import SEGMENT_MODES
+from wavedriver_sim.physics.telescope_model import N_TTF
 
 PASSES = 5
 
@@ -71,9 +71,9 @@ def rclpy_modal(i: int, values: np.ndarray) -> RclpyModal:
 
 
 def wire_modal(i: int, values: np.ndarray):
-    return wire.message("wavedriver_msgs/msg/ModalCoefficients")(
-        header=wire.header(i * 10_000_000, "pupil"), frame=i, basis="eac1_ptt+noll2-4", first_mode=0,
-        coefficients=wire.float64s(values))
+    return messages.message("wavedriver_msgs/msg/ModalCoefficients")(
+        header=messages.header(i * 10_000_000, "pupil"), frame=i, basis="eac1_ptt+noll2-4", first_mode=0,
+        coefficients=messages.float64s(values))
 
 
 def rclpy_wfs(i: int, values: np.ndarray) -> RclpyWfs:
@@ -85,10 +85,10 @@ def rclpy_wfs(i: int, values: np.ndarray) -> RclpyWfs:
 
 
 def wire_wfs(i: int, values: np.ndarray):
-    return wire.message("wavedriver_msgs/msg/WfsMeasurement")(
-        header=wire.header(i * 10_000_000, "pupil"), sensor_id="lgs_wfs", wfs_type="zwfs", frame=i,
-        basis="eac1_ptt+noll2-4", first_mode=0, coefficients=wire.float64s(values),
-        noiseless_coefficients=wire.float64s(values), photons_per_frame=1e9, exposure_time=0.01, photon_noise=True)
+    return messages.message("wavedriver_msgs/msg/WfsMeasurement")(
+        header=messages.header(i * 10_000_000, "pupil"), sensor_id="lgs_wfs", wfs_type="zwfs", frame=i,
+        basis="eac1_ptt+noll2-4", first_mode=0, coefficients=messages.float64s(values),
+        noiseless_coefficients=messages.float64s(values), photons_per_frame=1e9, exposure_time=0.01, photon_noise=True)
 
 
 def main() -> None:
@@ -116,11 +116,11 @@ def main() -> None:
             while pub.get_subscription_count() < 1:
                 time.sleep(0.01)
             build_typed = per_message_us(lambda i: pub.publish(rclpy_msg(i, values)), args.repeat)
-            build_wire = per_message_us(lambda i: pub.publish(wire.encode(wire_msg(i, values))), args.repeat)
+            build_wire = per_message_us(lambda i: pub.publish(messages.encode(wire_msg(i, values))), args.repeat)
             node.destroy_subscription(sink)
             data = serialize_message(rclpy_msg(7, values))
             takes = []
-            for raw, decode in ((False, lambda m: m), (True, lambda m, t=msgtype: wire.decode(m, t))):
+            for raw, decode in ((False, lambda m: m), (True, lambda m, t=msgtype: messages.decode(m, t))):
                 sub = PolledSubscription(node, cls, topic, qos, raw=raw)
                 while pub.get_subscription_count() < 1:
                     time.sleep(0.01)

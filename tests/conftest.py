@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from wavedriver_sim import dds_env
+from wavedriver_sim.graph import dds_env
 
 REPO = Path(__file__).resolve().parents[1]
 dds_env.apply_defaults(os.environ)  # this process's own rclpy (probes, subscribers) as the graph's processes

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.bag_io import read_bag
-from wavedriver_sim.psd import band_integral, one_sided_psd
+from wavedriver_sim.bag.read import read_bag
+from wavedriver_sim.physics.psd import band_integral, one_sided_psd
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH = [sys.executable, "-m", "wavedriver_sim.cli", "launch"]

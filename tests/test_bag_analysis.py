@@ -1,4 +1,4 @@
-"""Bag analysis on synthetic bags written with the rosbags Writer (no ROS runtime).
+"""Bag analysis on synthetic bags written with the project's bag writer (no ROS runtime).
 
 Known content: white residuals (reference: the series' own sample rms), a realisation-normalised
 power-law disturbance (reference: the requested rms), sinusoids on exact frequency bins for the PL
@@ -13,13 +13,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("rosbags")
-from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
-
-from wavedriver_sim import bag_io  # noqa: E402
-from wavedriver_sim.bag_analysis import analyse, analysis_band, summary  # noqa: E402
-from wavedriver_sim.cli import main as cli_main  # noqa: E402
-from wavedriver_sim.disturbances import generate_modal_series  # noqa: E402
+from wavedriver_sim.bag import read as bag_io
+from wavedriver_sim.bag.analysis import analyse, analysis_band, summary
+from wavedriver_sim.bag.write import BagWriter
+from wavedriver_sim.cli.main import main as cli_main
+from wavedriver_sim.graph.messages import typestore
+from wavedriver_sim.physics.disturbances import generate_modal_series
 
 N_SEG, BASE, M1, PL = 6, 100.0, 10.0, 5.0
 N = 4000  # base frames: 40 s
@@ -36,19 +35,19 @@ def _header(store, t_ns: int):
 def write_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, scenario_in_metadata=True):
     """streams: topic -> (msgtype, rate_hz, values (n, m) [, noiseless (n, m)]).  shuffle_seed: write
     each stream's frames in a random order (bag timestamps follow write order, not frame order)."""
-    store = bag_io.typestore()
-    with Writer(path, version=bag_io.ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP) as w:
+    store = typestore()
+    with BagWriter(path) as w:
         if scenario is not None:
             text = json.dumps(scenario)
             if scenario_in_metadata:
                 w.set_custom_data(bag_io.SCENARIO_KEY, text)
             stype = "wavedriver_msgs/msg/Scenario"
-            c = w.add_connection("/scenario", stype, typestore=store)
+            c = w.add_connection("/scenario", stype)
             w.write(c, 0, store.serialize_cdr(store.types[stype](header=_header(store, 0), name="test",
                                                                   parameters_json=text), stype))
         conns, events = {}, []
         for topic, (msgtype, rate, values, *rest) in streams.items():
-            conns[topic] = w.add_connection(topic, msgtype, typestore=store)
+            conns[topic] = w.add_connection(topic, msgtype)
             n = values.shape[0]
             frames = np.arange(n) if shuffle_seed is None else np.random.default_rng(shuffle_seed).permutation(n)
             events += [((i + 1) / rate, topic, int(k)) for i, k in enumerate(frames)]
@@ -268,7 +267,7 @@ def test_broken_bags_exit_2_naming_the_problem(synthetic, tmp_path, capsys, dama
 
 def _with_piston(rng, n: int, sigma: float, piston_rms: float):
     """White (n, N_SEG + 3) series of sigma per mode plus a white global piston of piston_rms (m)."""
-    from wavedriver_sim.bag_analysis import global_piston_direction
+    from wavedriver_sim.bag.analysis import global_piston_direction
     base = rng.standard_normal((n, N_SEG + 3)) * sigma
     piston = rng.standard_normal(n) * piston_rms
     u = np.r_[global_piston_direction(N_SEG), np.zeros(3)]
@@ -277,7 +276,7 @@ def _with_piston(rng, n: int, sigma: float, piston_rms: float):
 
 def test_global_piston_is_projected_out_and_reported():
     """A 90 pm global piston on top of 8 pm/mode white: the segment figures stay those without it."""
-    from wavedriver_sim.bag_analysis import compare_loop, mode_groups
+    from wavedriver_sim.bag.analysis import compare_loop, mode_groups
     rng = np.random.default_rng(21)
     n = 4000
     base_c, piston_c, closed = _with_piston(rng, n, 8e-12, 90e-12)
@@ -304,8 +303,8 @@ def test_global_piston_is_projected_out_and_reported():
 
 def test_global_piston_direction_is_the_uniform_piston_of_the_segment_basis():
     """Sum of the pupil-rms-normalised segment pistons / sqrt(37) is a unit piston over the EAC1 pupil."""
-    from wavedriver_sim.bag_analysis import global_piston_direction
-    from wavedriver_wfs.pupils import make_pupil, segment_basis
+    from wavedriver_sim.bag.analysis import global_piston_direction
+    from wavedriver_wfs.sensors.pupils import make_pupil, segment_basis
     pupil = make_pupil("eac1")
     modes = segment_basis(pupil).modes[:, pupil.inside]
     u = global_piston_direction(modes.shape[0])

@@ -24,7 +24,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 
-from wavedriver_sim.bag_writer import BagWriteError, BagWriter
+from wavedriver_sim.bag.write import BagWriteError, BagWriter
+from wavedriver_sim.graph.messages import typestore
 
 DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -152,8 +153,7 @@ def test_official_mcap_reader_decodes_every_message(bag):
 
 def test_rosbags_reader_reads_it(bag):
     path, messages = bag
-    from wavedriver_sim import bag_io
-    store = bag_io.typestore()
+    store = typestore()
     with Reader(path) as reader:
         assert reader.ros_distro == "jazzy"
         assert reader.message_count == len(messages)
@@ -295,8 +295,8 @@ import sys, time
 sys.path.insert(0, {tests!r})
 from test_bag_writer import _messages, TYPES, QOS, DATA_QOS
 from rclpy.serialization import serialize_message
-from wavedriver_sim.bag_writer import BagWriter
-w = BagWriter({path!r}, chunk_size=64 * 1024, background=False)  # as the recorder writes
+from wavedriver_sim.bag.write import BagWriter
+w = BagWriter({path!r}, chunk_size=64 * 1024)  # as the recorder writes
 w.open()
 conns = {{t: w.add_connection(t, m, offered_qos_profiles=[QOS.get(t, DATA_QOS)]) for t, m in TYPES.items()}}
 for i, (topic, t, msg) in enumerate(_messages(3000)):
@@ -313,8 +313,7 @@ def test_killed_writer_leaves_every_complete_chunk(tmp_path):
     import subprocess
     import sys
 
-    from wavedriver_sim import bag_io
-
+    from wavedriver_sim.bag import read as bag_io
     path = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-c", KILLED_WRITER.format(tests=str(Path(__file__).parent),
                                                                          path=str(path))],
@@ -336,7 +335,7 @@ def test_killed_writer_leaves_every_complete_chunk(tmp_path):
     got = list(bag_io.iter_raw(path, notes=notes))
     assert len(got) == complete
     assert any("truncated" in n and f"recovered {complete} messages" in n for n in notes)
-    frames = [bag_io.typestore().deserialize_cdr(d, t).frame for topic, t, _, d in got
+    frames = [typestore().deserialize_cdr(d, t).frame for topic, t, _, d in got
               if topic == "/telescope/residual"]
     assert frames == list(range(len(frames)))
     data = bag_io.read_bag(path)
@@ -346,8 +345,7 @@ def test_killed_writer_leaves_every_complete_chunk(tmp_path):
 
 def test_cut_file_keeps_only_whole_chunks(tmp_path):
     """A file cut at any byte: the messages read are exactly those of the chunks before the cut."""
-    from wavedriver_sim import bag_io
-
+    from wavedriver_sim.bag import read as bag_io
     _write(tmp_path / "full", _messages(1500), chunk_size=32 * 1024, compression="none")
     data = _mcap(tmp_path / "full").read_bytes()
     with _mcap(tmp_path / "full").open("rb") as f:
@@ -365,13 +363,6 @@ def test_cut_file_keeps_only_whole_chunks(tmp_path):
         assert 0 < len(got) and len(got) in np.cumsum(per_chunk)
         assert len(got) < sum(per_chunk)
         assert any("truncated" in n for n in notes)
-
-
-def test_background_thread_writes_the_same_bytes(tmp_path):
-    messages = _serialized(_messages(400))
-    _write(tmp_path / "a" / "run", messages, background=True, chunk_size=8 * 1024)
-    _write(tmp_path / "b" / "run", messages, background=False, chunk_size=8 * 1024)
-    assert (tmp_path / "a/run/run_0.mcap").read_bytes() == (tmp_path / "b/run/run_0.mcap").read_bytes()
 
 
 def test_write_failure_is_reported_naming_the_bag(tmp_path):

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from wavedriver_control import budget as b
-from wavedriver_sim.cli import main as cli_main
-from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_control.model import budget as b
+from wavedriver_sim.cli.main import main as cli_main
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics.conventions import BAND_MIN_HZ
 
 PAPER = b.BudgetParams()
 

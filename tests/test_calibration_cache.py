@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from wavedriver_sim.atomic_file import temporary_path
-from wavedriver_wfs import calibration_cache
-from wavedriver_wfs.calibration_cache import entry_path, frame_sensor
+from wavedriver_wfs.calibration import cache as calibration_cache
+from wavedriver_wfs.calibration.cache import entry_path, frame_sensor
 
 SENSOR = ("zwfs", "circular", "ttf", 12)
 
@@ -37,7 +37,7 @@ def test_a_cached_sensor_measures_bitwise_as_the_calibrated_one(tmp_path):
 
 def test_loading_needs_no_optics(tmp_path):
     frame_sensor(*SENSOR, cache_dir=tmp_path)
-    code = ("import sys; from wavedriver_wfs.calibration_cache import frame_sensor; "
+    code = ("import sys; from wavedriver_wfs.calibration.cache import frame_sensor; "
             f"s, cached = frame_sensor(*{SENSOR!r}, cache_dir={str(tmp_path)!r}); "
             "print(cached, 'hcipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
@@ -92,7 +92,7 @@ def test_a_damaged_entry_is_calibrated_again(tmp_path, capsys):
 
 def test_inconsistent_arrays_are_refused():
     from wavedriver_sim.errors import InputError
-    from wavedriver_wfs.frame_sensor import FrameSensor
+    from wavedriver_wfs.sensors.frame import FrameSensor
 
     with pytest.raises(InputError, match="inconsistent frame-sensor arrays"):
         FrameSensor(np.ones(4), np.ones((5, 3)), np.ones((4, 3)), np.ones(4), "photons")

@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from wavedriver_control import budget
 from wavedriver_control.controllers import make_controller
 from wavedriver_control.controllers.integrator import (
     LeakyIntegrator,
@@ -12,7 +11,8 @@ from wavedriver_control.controllers.integrator import (
     require_stable,
 )
 from wavedriver_control.controllers.lqg import LQGController, fit_ar2
-from wavedriver_control.loop_sim import LoopTiming, simulate
+from wavedriver_control.model import budget
+from wavedriver_control.model.loop_sim import LoopTiming, simulate
 from wavedriver_sim.errors import InputError
 
 
@@ -63,7 +63,7 @@ def test_stability_limits_and_refusal():
 
 def test_time_domain_optimiser_refuses_unstable_and_finds_optimum():
     rng = np.random.default_rng(4)
-    from wavedriver_sim.disturbances import generate_modal_series
+    from wavedriver_sim.physics.disturbances import generate_modal_series
 
     tm = LoopTiming()
     d = generate_modal_series(2, 60_000, 0.01, 100e-12, 2.0, -2.0, f_max=5.0, rng=rng)

@@ -4,7 +4,8 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from wavedriver_sim import dds_env, launcher
+from wavedriver_sim.graph import dds_env
+from wavedriver_sim.graph.launch import runner as launcher
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from wavedriver_sim import disturbances as d
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics import disturbances as d
 
 DT = 0.01  # 100 Hz subframes, as the paper
 

@@ -10,7 +10,7 @@ import pytest
 
 CHILD = textwrap.dedent("""
     import ctypes, signal, sys, time
-    from wavedriver_sim.exit_deadline import exit_deadline
+    from wavedriver_sim.graph.exit_deadline import exit_deadline
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(99))  # a Python handler cannot run while the GIL is held
     print("ready", flush=True)
     if sys.argv[1] == "blocks":

@@ -28,7 +28,7 @@ websockets = pytest.importorskip("websockets")
 from mcap_ros2._dynamic import generate_dynamic  # noqa: E402
 
 from wavedriver_sim.errors import InputError  # noqa: E402
-from wavedriver_sim.foxglove_live import check_port_free, layout  # noqa: E402
+from wavedriver_sim.graph.foxglove import check_port_free, layout  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)

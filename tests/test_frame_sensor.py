@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from conftest import LANTERN_TEST_NUMERICS
-from wavedriver_wfs.frame_sensor import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
 from wavedriver_wfs.lantern.transfer import BPMNumerics
-from wavedriver_wfs.noise_study import linear_theory_sigma
-from wavedriver_wfs.sensor import make_sensor
-from wavedriver_wfs.sensor_base import image_response
+from wavedriver_wfs.sensors.base import image_response
+from wavedriver_wfs.sensors.frame import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
+from wavedriver_wfs.sensors.registry import make_sensor
+from wavedriver_wfs.studies.noise import linear_theory_sigma
 
 
 @pytest.fixture(scope="module")

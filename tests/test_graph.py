@@ -15,8 +15,9 @@ from mcap.reader import make_reader
 pytest.importorskip("rclpy")
 
 from graph_runs import FAST_NGS, band_rms, launch, read_bag, start  # noqa: E402
-from wavedriver_control.budget import BudgetParams, open_loop_wfe_pm, output_wfe_pm  # noqa: E402
-from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
+from wavedriver_control.model.budget import BudgetParams, open_loop_wfe_pm, output_wfe_pm  # noqa: E402
+from wavedriver_sim.bag.read import iter_raw  # noqa: E402
+from wavedriver_sim.graph.messages import typestore  # noqa: E402
 
 GAIN, LEAK = 0.5, 0.99
 
@@ -50,7 +51,7 @@ def test_m1_loop_rejection_matches_the_1d_budget(m1_bag):
 
 def test_metrology_sigma_n_is_measured_from_the_bag(tmp_path, ros_env):
     """The M1 loop publishes its noisy and noiseless measurement: the analysis recovers metrology_noise_pm."""
-    from wavedriver_sim.bag_analysis import analyse
+    from wavedriver_sim.bag.analysis import analyse
 
     run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "30",
                  "--set", "m1_metrology_loop.metrology_noise_pm=2.0")
@@ -248,17 +249,17 @@ def test_concurrent_launches_claim_different_domains(tmp_path, ros_env):
 
 
 def test_hbdm_loop_equals_the_single_process_reference_loop(tmp_path, ros_env):
-    """The distributed lockstep HBDM loop reproduces wavedriver_control.loop_sim on the same disturbance.
+    """The distributed lockstep HBDM loop reproduces wavedriver_control.model.loop_sim on the same disturbance.
 
     M1 loop off, no photon noise: the graph's residual must equal the reference time-domain loop's,
     frame by frame, in the space the LGS reconstructor sees (the global piston of all segments is
     invisible to any WFS, so it is projected out of both).
     """
     from wavedriver_control.controllers.integrator import LeakyIntegrator
-    from wavedriver_control.loop_sim import LoopTiming, simulate
-    from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel
-    from wavedriver_wfs.noise_study import image_response
-    from wavedriver_wfs.sensor import make_sensor
+    from wavedriver_control.model.loop_sim import LoopTiming, simulate
+    from wavedriver_sim.physics.telescope_model import TelescopeConfig, TelescopeModel
+    from wavedriver_wfs.sensors.registry import make_sensor
+    from wavedriver_wfs.studies.noise import image_response
 
     run = launch(ros_env, tmp_path / "bag", "default", "--duration", "4", *FAST_NGS,
                  "--set", "m1_metrology_loop.gain=0.0", "--set", "lgs_wfs.photon_noise=false",

@@ -8,12 +8,13 @@ pytest.importorskip("rclpy")
 
 from graph_runs import band_rms, launch, read_bag  # noqa: E402
 from wavedriver_control.controllers.integrator import LeakyIntegrator  # noqa: E402
-from wavedriver_control.loop_defaults import NODE_DEFAULTS  # noqa: E402
-from wavedriver_control.loop_sim import LoopTiming, simulate  # noqa: E402
+from wavedriver_control.model.loop_defaults import NODE_DEFAULTS  # noqa: E402
+from wavedriver_control.model.loop_sim import LoopTiming, simulate  # noqa: E402
 from wavedriver_control.nodes.loop_common import LoopController, load_nn, loop_timing  # noqa: E402
-from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
-from wavedriver_sim.disturbances import generate_modal_series  # noqa: E402
+from wavedriver_sim.bag.read import iter_raw  # noqa: E402
 from wavedriver_sim.errors import InputError  # noqa: E402
+from wavedriver_sim.graph.messages import typestore  # noqa: E402
+from wavedriver_sim.physics.disturbances import generate_modal_series  # noqa: E402
 
 TS, TAU = 0.1, 1.5e-3  # m1_only: 10 Hz M1 loop, 1.5 ms latency
 IDENTIFY = 300
@@ -119,10 +120,10 @@ def test_bad_controller_values_are_refused_before_any_node_starts(tmp_path, ros_
     assert "not one of integrator, lqg, nn" in run.stderr and "[launch] scenario" not in run.stderr, run.stderr
     assert not (tmp_path / "bag").exists()
     # the same validation (what launch runs before starting anything), in process
-    from wavedriver_sim.manifest import load
+    from wavedriver_sim.graph.manifest import load
     tables = load().tables
-    from wavedriver_sim.launcher import resolve_scenario
-    from wavedriver_sim.scenario import load_scenario
+    from wavedriver_sim.graph.launch.runner import resolve_scenario
+    from wavedriver_sim.graph.scenario import load_scenario
     for setting, words in (("nn_weights=/no/such/weights.pt", "file not found"),
                            ("identify_frames=5", "outside the allowed range"),
                            ("controller=LQG", "not one of")):

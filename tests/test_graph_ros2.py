@@ -26,8 +26,9 @@ from std_msgs.msg import Header  # noqa: E402
 from wavedriver_msgs.msg import LoopTelemetry, ModalCoefficients, RunStatus  # noqa: E402
 
 from graph_runs import FAST_NGS, launch, read_bag, start  # noqa: E402
-from wavedriver_sim import manifest  # noqa: E402
-from wavedriver_sim.bag_io import iter_raw, typestore  # noqa: E402
+from wavedriver_sim.bag.read import iter_raw  # noqa: E402
+from wavedriver_sim.graph import manifest  # noqa: E402
+from wavedriver_sim.graph.messages import typestore  # noqa: E402
 
 NODES = ("recorder", "lgs_spacecraft", "lgs_wfs", "pl_wfs", "m1_metrology_loop", "hbdm_loop", "telescope")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -151,8 +152,8 @@ def test_probe_beside_a_running_graph(tmp_path, ros_env):
 STUCK_READER = textwrap.dedent("""
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from wavedriver_sim import manifest
-    from wavedriver_sim.nodes.ros_common import message_class
+    from wavedriver_sim.graph import manifest
+    from wavedriver_sim.graph.node import message_class
     rclpy.init()
     node = rclpy.create_node("stuck_reader")
     subs = [node.create_subscription(message_class(t.msgtype), "/" + t.name, lambda m: None,

@@ -254,7 +254,7 @@ def _gui_env() -> dict[str, str]:
 
 def _drive_gui(profile: Path, shots: Path) -> dict:
     """Start the gui server and headless Chromium, press the Ts slider; what the page and /proc showed."""
-    from wavedriver_control.gui import SLIDERS, slider_rect
+    from wavedriver_control.cli.gui import SLIDERS, slider_rect
 
     port, debug_port = _free_port(), _free_port()
     env = _gui_env()
@@ -369,7 +369,7 @@ def test_gui_opens_the_browser_on_its_loopback_url(tmp_path):
 
 
 def test_browser_url_for_a_wildcard_address_is_loopback():
-    from wavedriver_control.gui import browser_url
+    from wavedriver_control.cli.gui import browser_url
 
     for wildcard, loopback in (("0.0.0.0", "127.0.0.1"), ("::", "::1")):
         assert ipaddress.ip_address(urllib.parse.urlsplit(browser_url(wildcard, 8988)).hostname) == \

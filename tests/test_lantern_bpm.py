@@ -19,7 +19,6 @@ from wavedriver_wfs.lantern.bpm import (
     TaperedFibreProfile,
     power,
 )
-from wavedriver_wfs.lantern.cli_args import add_lantern_arguments, lantern_options
 from wavedriver_wfs.lantern.geometry import (
     LP11_CUTOFF_V,
     PAPER_WAVELENGTHS,
@@ -29,6 +28,7 @@ from wavedriver_wfs.lantern.geometry import (
 )
 from wavedriver_wfs.lantern.injection import Injection
 from wavedriver_wfs.lantern.modes import StepIndexFibre, count_lp_families, guided_modes, sampled_modes
+from wavedriver_wfs.lantern.options import add_lantern_arguments, lantern_options
 from wavedriver_wfs.lantern.presets import (
     FEW_MODE_MULTIMODE_DIAMETER,
     PRESETS,

@@ -8,11 +8,11 @@ import pytest
 
 from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs import sensor as registry
 from wavedriver_wfs.lantern import LanternGeometry, lantern_geometry, make_sensor
 from wavedriver_wfs.lantern.injection import Injection, flat_pupil_field, focal_grid, focal_modes, mode_projector
 from wavedriver_wfs.lantern.transfer import BPMNumerics
-from wavedriver_wfs.sensor_base import WavefrontSensor
+from wavedriver_wfs.sensors import registry
+from wavedriver_wfs.sensors.base import WavefrontSensor
 
 COARSE = BPMNumerics(**LANTERN_TEST_NUMERICS)
 
@@ -116,9 +116,9 @@ def test_trade_pl_flags_build_its_config():
     """The CLI's defaults are the config's; BPM flags and bad values are checked before anything runs."""
     import argparse
 
+    from wavedriver_wfs.cli.trade_pl import add_arguments, config_from_args
     from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS
-    from wavedriver_wfs.trade_pl import PlTradeConfig
-    from wavedriver_wfs.trade_pl_cli import add_arguments, config_from_args
+    from wavedriver_wfs.studies.trade_pl import PlTradeConfig
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -2,16 +2,16 @@
 import numpy as np
 import pytest
 
-from wavedriver_sim.conventions import BAND_MIN_HZ
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs.ideal_limit import crb_mode_variance_rad2, ideal_limit
-from wavedriver_wfs.mzwfs import MachZehnderWFS
-from wavedriver_wfs.noise_study import linear_theory_sigma
-from wavedriver_wfs.pcwfs import PupilChoppingWFS, chop_phase
-from wavedriver_wfs.pupils import make_basis, make_pupil
-from wavedriver_wfs.sensor import make_sensor
-from wavedriver_wfs.sensor_base import WavefrontSensor
-from wavedriver_wfs.zwfs import ZernikeWFS
+from wavedriver_sim.physics.conventions import BAND_MIN_HZ
+from wavedriver_wfs.sensors.base import WavefrontSensor
+from wavedriver_wfs.sensors.ideal_limit import crb_mode_variance_rad2, ideal_limit
+from wavedriver_wfs.sensors.mzwfs import MachZehnderWFS
+from wavedriver_wfs.sensors.pcwfs import PupilChoppingWFS, chop_phase
+from wavedriver_wfs.sensors.pupils import make_basis, make_pupil
+from wavedriver_wfs.sensors.registry import make_sensor
+from wavedriver_wfs.sensors.zwfs import ZernikeWFS
+from wavedriver_wfs.studies.noise import linear_theory_sigma
 
 
 @pytest.fixture(scope="module")
@@ -173,8 +173,8 @@ def test_trade_lgs_flags_build_its_config():
     """The CLI's defaults are the config's, and bad values are refused before anything runs."""
     import argparse
 
-    from wavedriver_wfs.trade_lgs import LgsTradeConfig
-    from wavedriver_wfs.trade_lgs_cli import add_arguments, config_from_args
+    from wavedriver_wfs.cli.trade_lgs import add_arguments, config_from_args
+    from wavedriver_wfs.studies.trade_lgs import LgsTradeConfig
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
@@ -195,9 +195,9 @@ def test_trade_lgs_under_paper_1d_reports_both_curves_and_the_floor(tmp_path):
     shifted by the photometries' photon ratio (sigma ~ N^-1/2), conventions named, CRB floor drawn."""
     import json
 
-    from wavedriver_sim import paper_photometry
-    from wavedriver_sim.photometry import photons_per_frame
-    from wavedriver_wfs.trade_lgs import LgsTradeConfig, run_study
+    from wavedriver_sim.physics import paper_photometry
+    from wavedriver_sim.physics.photometry import photons_per_frame
+    from wavedriver_wfs.studies.trade_lgs import LgsTradeConfig, run_study
 
     config = LgsTradeConfig(frames=40, pixels_per_pupil=26, mv_min=-4.0, mv_max=4.0, mv_step=8.0, seeds=2,
                             chop_amplitudes=(4.0, 8.0), photometry="paper-1d")

@@ -12,7 +12,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn  # noqa: E402
 
 from conftest import fresh_ros_env  # noqa: E402
-from wavedriver_sim.nodes.lifecycle_manager import GraphFailure, LifecycleManager  # noqa: E402
+from wavedriver_sim.graph.launch.manager import GraphFailure, LifecycleManager  # noqa: E402
 
 
 def test_a_stop_signal_inside_rclpy_becomes_the_launchers_keyboard_interrupt(monkeypatch):

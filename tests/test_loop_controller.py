@@ -1,4 +1,4 @@
-"""LoopController (wavedriver_control.loop_controller) on its own: no rclpy, a frame-level closed loop."""
+"""LoopController (wavedriver_control.controllers.loop) on its own: no rclpy, a frame-level closed loop."""
 from __future__ import annotations
 
 import logging
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from wavedriver_control.controllers.integrator import LeakyIntegrator
-from wavedriver_control.loop_controller import LoopController, load_nn, loop_timing
+from wavedriver_control.controllers.loop import LoopController, load_nn, loop_timing
 from wavedriver_sim.errors import InputError
 
 TS, TAU = 0.01, 1.5e-3  # 100 Hz loop, 1.5 ms latency
@@ -55,7 +55,7 @@ def make(kind: str, **kw) -> LoopController:
 
 
 def test_library_module_does_not_import_rclpy():
-    code = ("import sys, wavedriver_control.loop_controller; "
+    code = ("import sys, wavedriver_control.controllers.loop; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'wavedriver_msgs')))")
     run = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=60)
     assert run.stdout.strip() == "[]"

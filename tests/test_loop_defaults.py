@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from wavedriver_control import loop_defaults as ld
-from wavedriver_control.budget import discrete_stability, noise_psd, open_loop_wfe_pm, output_wfe_pm
+from wavedriver_control.model import loop_defaults as ld
+from wavedriver_control.model.budget import discrete_stability, noise_psd, open_loop_wfe_pm, output_wfe_pm
 
 OLD_DEFAULTS = {"hbdm_ttf": (0.3, 0.999)}  # the default scenario's tip/tilt/focus pair before these defaults
 
@@ -49,7 +49,7 @@ def test_the_old_and_the_budget_tip_tilt_focus_pairs_amplify_on_the_loop_frames(
 
 def test_sampled_input_of_a_fast_loop_is_the_continuous_psd():
     """Far below a high Nyquist frequency, frame averaging and folding leave the input PSD as it is."""
-    from wavedriver_sim.disturbances import target_psd
+    from wavedriver_sim.physics.disturbances import target_psd
     design = ld.LoopDesign(rate_hz=1000.0, tau_s=1e-4, wfe_in_pm=100.0, f0_hz=2.0, alpha=-2.0, noise_pm=0.0)
     nu = np.array([0.01, 0.1, 1.0, 5.0])
     np.testing.assert_allclose(ld.sampled_input_psd(design, nu), target_psd(nu, 100.0, 2.0, -2.0), rtol=1e-3)
@@ -58,8 +58,8 @@ def test_sampled_input_of_a_fast_loop_is_the_continuous_psd():
 def test_sampled_loop_equals_a_time_domain_loop():
     """The sampled model's closed/open ratio equals a simulated leaky-integrator loop on frame averages."""
     from wavedriver_control.controllers.integrator import LeakyIntegrator
-    from wavedriver_control.loop_sim import LoopTiming, simulate
-    from wavedriver_sim.disturbances import generate_modal_series
+    from wavedriver_control.model.loop_sim import LoopTiming, simulate
+    from wavedriver_sim.physics.disturbances import generate_modal_series
     design = ld.LoopDesign(rate_hz=10.0, tau_s=1.5e-3, wfe_in_pm=100.0, f0_hz=2.0, alpha=-2.0, noise_pm=0.0)
     gain, leak = 0.5, 0.9
     rng = np.random.default_rng(5)

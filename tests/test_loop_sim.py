@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from wavedriver_control import budget
 from wavedriver_control.controllers.integrator import LeakyIntegrator
-from wavedriver_control.loop_sim import LoopTiming, noise_rms_from_psd, simulate, zoh_average
-from wavedriver_sim.disturbances import generate_modal_series
+from wavedriver_control.model import budget
+from wavedriver_control.model.loop_sim import LoopTiming, noise_rms_from_psd, simulate, zoh_average
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics.disturbances import generate_modal_series
 
 
 def test_subframe_weights_fractional_latency():

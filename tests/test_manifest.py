@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from wavedriver_sim import manifest
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.scenario import SHARED, rates
+from wavedriver_sim.graph import manifest
+from wavedriver_sim.graph.scenario import SHARED, rates
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -95,7 +95,7 @@ def test_a_broken_manifest_is_refused_naming_the_entry(tmp_path, edit, message):
 def test_reading_every_node_table_imports_no_hcipy():
     """The launcher checks a scenario against every node's TABLE before any node starts; hcipy
     (about 2 s to import) belongs to the sensors' configure, not to that check."""
-    code = ("import sys; from wavedriver_sim import manifest; tables = manifest.load().tables(); "
+    code = ("import sys; from wavedriver_sim.graph import manifest; tables = manifest.load().tables(); "
             "print(len(tables), 'hcipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == [str(len(manifest.load().nodes)), "False"]

@@ -7,10 +7,10 @@ import pytest
 
 from wavedriver_control.controllers import make_controller
 from wavedriver_control.controllers.integrator import LeakyIntegrator
-from wavedriver_control.loop_controller import LoopController
-from wavedriver_control.loop_sim import LoopTiming, simulate
-from wavedriver_sim.disturbances import generate_modal_series
+from wavedriver_control.controllers.loop import LoopController
+from wavedriver_control.model.loop_sim import LoopTiming, simulate
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics.disturbances import generate_modal_series
 
 
 @pytest.fixture(scope="module")

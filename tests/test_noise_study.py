@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from wavedriver_sim.cli import main
+from wavedriver_sim.cli.main import main
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs.noise_study import StudyConfig, noise_point, pupil_photons, simulate_noiseless
-from wavedriver_wfs.sensor import make_sensor
+from wavedriver_wfs.sensors.registry import make_sensor
+from wavedriver_wfs.studies.noise import StudyConfig, noise_point, pupil_photons, simulate_noiseless
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def eac1_json():
 
 
 def test_conventions_block_is_consistent(eac1_json):
-    from wavedriver_wfs.pupils import make_pupil
+    from wavedriver_wfs.sensors.pupils import make_pupil
 
     out = eac1_json["first-principles"]
     conv = out["conventions"]
@@ -140,8 +140,8 @@ def test_conventions_block_is_consistent(eac1_json):
 
 
 def test_paper_1d_photometry_through_the_cli(eac1_json):
-    from wavedriver_sim import paper_photometry
-    from wavedriver_sim.photometry import photons_per_frame
+    from wavedriver_sim.physics import paper_photometry
+    from wavedriver_sim.physics.photometry import photons_per_frame
 
     fp, paper = eac1_json["first-principles"], eac1_json["paper-1d"]
     assert paper["photometry"] == paper["conventions"]["photometry"] == "paper-1d"
@@ -155,7 +155,7 @@ def test_paper_1d_photometry_through_the_cli(eac1_json):
 
 
 def test_zernike_modes_have_no_segment_normalisation():
-    from wavedriver_wfs.noise_study import segment_normalisation
+    from wavedriver_wfs.studies.noise import segment_normalisation
 
     assert segment_normalisation(make_sensor("zwfs", "circular", "ttf", pixels_per_pupil=12)) is None
 
@@ -173,7 +173,7 @@ def test_bad_photometry_is_refused(capsys, tmp_path, command):
 def test_lantern_flags_reach_the_sensor_factory():
     import argparse
 
-    from wavedriver_wfs.noise_cli import add_arguments, sensor_kwargs
+    from wavedriver_wfs.cli.noise import add_arguments, sensor_kwargs
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -171,7 +171,7 @@ def test_no_import_circle_inside_a_package(package):
 
 
 def test_cli_of_the_bottom_package_names_no_upper_module():
-    text = (SRC / "wavedriver_sim/wavedriver_sim/cli.py").read_text()
+    text = (SRC / "wavedriver_sim/wavedriver_sim/cli/main.py").read_text()
     assert "wavedriver_wfs" not in text and "wavedriver_control" not in text
 
 
@@ -203,18 +203,18 @@ def _value(node: ast.expr) -> float | None:
 
 
 def test_shared_constants_are_defined_once():
-    """sigma_10 (10 pm) and the band edge (1/600 Hz) as module constants only in wavedriver_sim.conventions."""
-    from wavedriver_sim.conventions import BAND_MIN_HZ, SIGMA_10_M
+    """sigma_10 (10 pm) and the band edge (1/600 Hz) as module constants only in wavedriver_sim.physics.conventions."""
+    from wavedriver_sim.physics.conventions import BAND_MIN_HZ, SIGMA_10_M
 
     copies = []
     for package in PYTHON_PACKAGES:
         for path in modules(package):
             rel = str(path.relative_to(SRC / package))
-            if rel == "wavedriver_sim/conventions.py":
+            if rel == "wavedriver_sim/physics/conventions.py":
                 continue
             for node in ast.parse(path.read_text()).body:
                 if isinstance(node, (ast.Assign, ast.AnnAssign)) and node.value is not None:
                     v = _value(node.value)
                     if v is not None and any(abs(v - c) <= 1e-12 * c for c in (BAND_MIN_HZ, SIGMA_10_M)):
                         copies.append(f"{package}/{rel}:{node.lineno}")
-    assert not copies, f"import them from wavedriver_sim.conventions instead: {copies}"
+    assert not copies, f"import them from wavedriver_sim.physics.conventions instead: {copies}"

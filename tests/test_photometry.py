@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from wavedriver_sim import photometry as ph
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics import photometry as ph
 
 
 def test_v_zero_point_hand_calculation():
@@ -98,9 +98,8 @@ def test_laser_magnitude_is_the_magnitude_of_its_irradiance():
 def test_paper_1d_photons_reproduce_the_1d_budget_noise_constant():
     """paper-1d: the derived photons, read back through sigma^2 = 1/(4 N) rad^2 per frame and a white
     one-sided PSD 2 sigma^2 Ts, give the 1D budget's own noise PSD at every magnitude and frame time."""
-    from wavedriver_control.budget import noise_psd
-    from wavedriver_sim import paper_photometry as pp
-
+    from wavedriver_control.model.budget import noise_psd
+    from wavedriver_sim.physics import paper_photometry as pp
     for mv in (-8.0, -3.0, 0.0, 4.5):
         for ts, lam in ((0.1, 500e-9), (0.01, 545e-9)):
             n = pp.photons_per_frame(mv, lam, ts)
@@ -119,8 +118,7 @@ def test_paper_1d_photons_reproduce_the_1d_budget_noise_constant():
 
 def test_paper_1d_is_about_a_thousandth_of_the_first_principles_count():
     """The issue's comparison, from the two formulas: ~4e7 vs ~3.9e10 photons per 0.1 s frame at mV = -3."""
-    from wavedriver_sim import paper_photometry as pp
-
+    from wavedriver_sim.physics import paper_photometry as pp
     paper = pp.photons_per_frame(-3.0, 500e-9, 0.1)
     physics = ph.photons_per_frame(-3.0)
     hand = 0.1 * (500e-9 / (2 * np.pi)) ** 2 / (2 * 8e-24)  # Ts (lambda/2pi)^2 / (2 S0)
@@ -135,7 +133,6 @@ def test_paper_1d_is_about_a_thousandth_of_the_first_principles_count():
     ({"mv": 0.0, "wavelength_m": 5e-7, "frame_time_s": 0.0}, "frame_time_s"),
 ])
 def test_paper_1d_bad_input(kwargs, match):
-    from wavedriver_sim import paper_photometry as pp
-
+    from wavedriver_sim.physics import paper_photometry as pp
     with pytest.raises(InputError, match=match):
         pp.photons_per_frame(**kwargs)

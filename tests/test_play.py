@@ -20,8 +20,8 @@ pytest.importorskip("wavedriver_msgs.msg")
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from wavedriver_sim.bag_writer import BagWriter  # noqa: E402
-from wavedriver_sim.play import Pacer, QosSpec, namespaced  # noqa: E402
+from wavedriver_sim.bag.play import Pacer, QosSpec, namespaced  # noqa: E402
+from wavedriver_sim.bag.write import BagWriter  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
@@ -131,8 +131,7 @@ def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namesp
 
 
 def test_truncated_bag_plays_as_far_as_it_goes(tmp_path):
-    from wavedriver_sim import bag_io
-
+    from wavedriver_sim.bag import read as bag_io
     bag = _bag(tmp_path / "cut", n=3000, chunk_size=16 * 1024)
     (bag / "metadata.yaml").unlink()
     mcap = next(bag.glob("*.mcap"))

@@ -15,7 +15,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Int64  # noqa: E402
 
-from wavedriver_sim.nodes.polled_subscription import PolledSubscription  # noqa: E402
+from wavedriver_sim.graph.rclpy_ext import PolledSubscription  # noqa: E402
 
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 

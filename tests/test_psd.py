@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from wavedriver_sim import psd as P
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics import psd as P
 
 DT = 0.1  # 0.1 s frames: Nyquist 5 Hz
 
@@ -98,8 +98,8 @@ def test_bad_input():
 
 
 def test_methods_figure_png(tmp_path):
-    from wavedriver_sim import disturbances, methods_plot
-
+    from wavedriver_sim.physics import disturbances
+    from wavedriver_wfs.studies import methods_figure as methods_plot
     rng = np.random.default_rng(9)
     clean = disturbances.frame_average(
         disturbances.generate_modal_series(2, 6000, 0.01, 100e-12, 0.0, -1.0, f_max=5.0, rng=rng), 10)

@@ -1,10 +1,10 @@
-"""Pupil geometry, modal bases and the static WFE (wavedriver_wfs.pupils, static_wfe)."""
+"""Pupil geometry, modal bases and the static WFE (wavedriver_wfs.sensors.pupils, static_wfe)."""
 import numpy as np
 import pytest
 
 from wavedriver_sim.errors import InputError
-from wavedriver_wfs.pupils import hex_segment_pitch, keystone_ring_radii, make_basis, make_pupil, segment_basis
-from wavedriver_wfs.static_wfe import make_static_wfe
+from wavedriver_wfs.sensors.pupils import hex_segment_pitch, keystone_ring_radii, make_basis, make_pupil, segment_basis
+from wavedriver_wfs.sensors.static_wfe import make_static_wfe
 
 
 @pytest.mark.parametrize("name,n_seg", [("eac1", 37), ("eac3", 34)])

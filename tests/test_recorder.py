@@ -17,7 +17,7 @@ pytest.importorskip("wavedriver_msgs.msg")
 
 from rosbags.rosbag2 import Reader  # noqa: E402
 
-from wavedriver_sim import bag_io  # noqa: E402
+from wavedriver_sim.bag import read as bag_io  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = {"seed": 7, "base_rate_hz": 100.0, "n_segment_modes": 2}
@@ -98,7 +98,7 @@ TOPICS = "topics:=['telescope/residual','scenario','run_status']"
 def _recorder_cmd(bag: Path, frames: int, *extra: str, installed: bool = False) -> list[str]:
     """The recorder of a run of ``frames`` frames at 100 Hz (M1 loop only), recording residual, scenario, status."""
     exe = [str(ROOT / "install/lib/wavedriver_sim/recorder")] if installed else [
-        sys.executable, "-m", "wavedriver_sim.nodes.recorder"]
+        sys.executable, "-m", "wavedriver_sim.bag.recorder"]
     return [*exe, "--ros-args", "-p", f"bag_path:={bag}", "-p", TOPICS, "-p", "use_sim_time:=true",
             "-p", "hbdm_rate_hz:=0.0", "-p", "m1_rate_hz:=100.0", "-p", f"duration_s:={frames / 100}", *extra]
 
@@ -196,8 +196,8 @@ def test_signal_mid_run_leaves_readable_bag(tmp_path, ros_env, sig):
 # process; a SIGTERM lands inside the bag's close (a killed launcher's parent-death signal does so).
 SIGNAL_DURING_CLOSE = textwrap.dedent("""
     import os, signal, sys
-    from wavedriver_sim.nodes import ros_common
-    from wavedriver_sim.nodes.recorder import RecorderNode
+    from wavedriver_sim.graph import node as ros_common
+    from wavedriver_sim.bag.recorder import RecorderNode
     ros_common.init_process(sys.argv)
     node = RecorderNode()
     node.trigger_configure()
@@ -235,7 +235,7 @@ def test_existing_bag_path_refused(tmp_path, ros_env):
 
 def test_bad_topic_entry_refused(tmp_path, ros_env):
     bag = tmp_path / "never"
-    code, out = _finish(_start([sys.executable, "-m", "wavedriver_sim.nodes.recorder", "--ros-args",
+    code, out = _finish(_start([sys.executable, "-m", "wavedriver_sim.bag.recorder", "--ros-args",
                                 "-p", f"bag_path:={bag}", "-p", "topics:=['x/nope']", "-p", "use_sim_time:=true"],
                                ros_env))
     assert code == 2 and "'x/nope' is not a manifest topic" in out

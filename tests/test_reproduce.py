@@ -8,10 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from wavedriver_control.reproduce_studies import largest_f0_for_ts
-from wavedriver_control.reproduce_studies import studies as control_studies
-from wavedriver_sim.errors import InputError
-from wavedriver_sim.reproduce import (
+from wavedriver_control.studies.reproduce_rows import largest_f0_for_ts
+from wavedriver_control.studies.reproduce_rows import studies as control_studies
+from wavedriver_sim.batch.reproduce import (
     Row,
     Study,
     StudyRun,
@@ -23,7 +22,8 @@ from wavedriver_sim.reproduce import (
     run_command,
     select,
 )
-from wavedriver_sim.reproduce_cli import plot_ratios, report_markdown
+from wavedriver_sim.cli.reproduce import plot_ratios, report_markdown
+from wavedriver_sim.errors import InputError
 
 # The row ids issue 15 asks for, in its table's order.
 ISSUE_ROWS = (

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from wavedriver_control import requirements as rq
-from wavedriver_control.budget import BudgetParams
-from wavedriver_sim.cli import main as cli_main
+from wavedriver_control.model import requirements as rq
+from wavedriver_control.model.budget import BudgetParams
+from wavedriver_sim.cli.main import main as cli_main
 from wavedriver_sim.errors import InputError
 
 BRIGHT = BudgetParams(mv=-15.0)          # noise negligible: the paper's "all other variables free"
@@ -57,7 +57,7 @@ def test_a_curve_sharing_its_coarse_loop_grids_equals_its_points_computed_alone(
     curve = rq.requirements_curve(f0s, ts_per_decade=10)
     alone = [rq.requirement_point(BRIGHT.replace(f0=f0), ts_per_decade=10) for f0 in f0s]
     assert curve.points == alone and sum(p.ts_s is not None for p in alone) >= 3
-    from wavedriver_control.budget import evaluate_grid, loop_grid
+    from wavedriver_control.model.budget import evaluate_grid, loop_grid
     with pytest.raises(InputError, match="loop grid of ts=0.01"):
         evaluate_grid(BudgetParams(ts=0.02), loop=loop_grid(0.01, 1.5e-3))
 

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from wavedriver_sim import spacecraft as sc
 from wavedriver_sim.errors import InputError
+from wavedriver_sim.physics import spacecraft as sc
 
 D = 6.0
 

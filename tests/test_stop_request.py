@@ -10,7 +10,7 @@ pytestmark = pytest.mark.graph  # the child imports rclpy (ros_common)
 
 CHILD = textwrap.dedent("""
     import os, signal, time
-    from wavedriver_sim.nodes.ros_common import StopRequest
+    from wavedriver_sim.graph.node import StopRequest
 
     stop = StopRequest()
     stop.install()

@@ -16,11 +16,11 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, fresh_ros_env
+from wavedriver_sim.batch.sweep import grid_points, parse_grid, parse_seeds
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.launcher import BLAS_THREAD_VARS
-from wavedriver_sim.sweep import grid_points, parse_grid, parse_seeds
+from wavedriver_sim.graph.launch.runner import BLAS_THREAD_VARS
 
-SWEEP = [sys.executable, "-m", "wavedriver_sim.sweep_cli"]
+SWEEP = [sys.executable, "-m", "wavedriver_sim.cli.sweep"]
 ONE_BLAS_THREAD = dict.fromkeys(BLAS_THREAD_VARS, "1")
 GRID = ["m1_only", "--grid", "m1_metrology_loop.gain=0.5,1.1", "--duration", "5"]
 

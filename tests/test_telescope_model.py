@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.telescope_model import TelescopeConfig, TelescopeModel
+from wavedriver_sim.physics.telescope_model import TelescopeConfig, TelescopeModel
 
 
 def config(**changes) -> TelescopeConfig:

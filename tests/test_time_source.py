@@ -13,10 +13,10 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
-from wavedriver_sim.nodes import time_source  # noqa: E402
+from wavedriver_sim.graph import rclpy_ext  # noqa: E402
 
 
-class Follower(time_source.ClockOnDemand, Node):
+class Follower(rclpy_ext.ClockOnDemand, Node):
     pass
 
 
@@ -42,7 +42,7 @@ def test_node_clock_follows_the_clock_topic_and_use_sim_time(ros_context, remap)
     source = Node("clock_source", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     try:
-        time_source.install(node)
+        rclpy_ext.install(node)
         assert not [s for s in node.subscriptions if s.msg_type is Clock]  # rclpy's own subscription is gone
         _wait_for(lambda: _clock_topics(node) == [topic], f"follower subscribed to {topic}")
         pub = source.create_publisher(Clock, topic, 1)

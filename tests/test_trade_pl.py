@@ -10,11 +10,11 @@ import pytest
 
 from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.params import validate
+from wavedriver_sim.graph.params import validate
 from wavedriver_wfs.lantern import FLUX_MODES, PRESETS, lantern_geometry, make_sensor
 from wavedriver_wfs.lantern.transfer import BPMNumerics
-from wavedriver_wfs.noise_study import StudyConfig, pupil_photons
-from wavedriver_wfs.trade_pl import (
+from wavedriver_wfs.studies.noise import StudyConfig, pupil_photons
+from wavedriver_wfs.studies.trade_pl import (
     PlTradeConfig,
     convergence_record,
     detected_ideal_limit,
@@ -128,7 +128,7 @@ def test_lantern_noise_sits_above_its_cramer_rao_floor(lantern_cache):
 def test_trade_flags_select_presets_and_flux():
     import argparse
 
-    from wavedriver_wfs.trade_pl_cli import add_arguments, config_from_args
+    from wavedriver_wfs.cli.trade_pl import add_arguments, config_from_args
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

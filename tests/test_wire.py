@@ -7,17 +7,17 @@ import itertools
 import numpy as np
 import pytest
 
-from wavedriver_sim import manifest, wire
+from wavedriver_sim.graph import manifest, messages
 
 
 @pytest.mark.unit
 def test_float64s_makes_any_real_array_a_float64_field():
     """The encoder writes an array's bytes as they are, so an int or float32 array must become float64 first."""
-    ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
+    ModalCoefficients = messages.message("wavedriver_msgs/msg/ModalCoefficients")
     for values in ([1, 2, 3], np.arange(1, 4), np.arange(1, 4, dtype=np.float32), np.arange(1.0, 7.0)[::2] / 1):
-        msg = ModalCoefficients(header=wire.header(1_500_000_000, "pupil"), frame=7, basis="b", first_mode=2,
-                                coefficients=wire.float64s(values))
-        out = wire.decode(wire.encode(msg), msg.__msgtype__)
+        msg = ModalCoefficients(header=messages.header(1_500_000_000, "pupil"), frame=7, basis="b", first_mode=2,
+                                coefficients=messages.float64s(values))
+        out = messages.decode(messages.encode(msg), msg.__msgtype__)
         assert out.coefficients.dtype == np.float64
         np.testing.assert_array_equal(out.coefficients, np.asarray(values, dtype=float))
         assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (1, 500_000_000, "pupil")
@@ -51,7 +51,7 @@ def test_every_graph_message_reads_the_same_in_rclpy_and_in_wire():
     deserialize in rclpy to the message rclpy started from."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from wavedriver_sim.nodes.ros_common import message_class
+    from wavedriver_sim.graph.node import message_class
 
     types = sorted({t.msgtype for t in manifest.load().topics})
     assert "wavedriver_msgs/msg/WfsMeasurement" in types and "rosgraph_msgs/msg/Clock" in types
@@ -59,5 +59,5 @@ def test_every_graph_message_reads_the_same_in_rclpy_and_in_wire():
         cls = message_class(msgtype)
         original = cls()
         _fill(original, itertools.count(3))
-        decoded = wire.decode(serialize_message(original), msgtype)
-        assert deserialize_message(wire.encode(decoded), cls) == original, msgtype
+        decoded = messages.decode(serialize_message(original), msgtype)
+        assert deserialize_message(messages.encode(decoded), cls) == original, msgtype

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("rclpy")
 from ament_index_python.packages import get_package_prefix  # noqa: E402
 
-from wavedriver_sim.manifest import load as load_manifest  # noqa: E402
+from wavedriver_sim.graph.manifest import load as load_manifest  # noqa: E402
 
 NODES = load_manifest().nodes
 
@@ -40,7 +40,8 @@ def test_cli_lists_its_subcommands():
 
 
 def test_cli_help_imports_no_subcommand_module():
-    code = ("import sys\nfrom wavedriver_sim import cli\ntry:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
+    code = ("import sys\nfrom wavedriver_sim.cli import main\ntry:\n    main.main(['--help'])\n"
+            "except SystemExit:\n    pass\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('wavedriver_wfs', 'wavedriver_control')"
             " and m.count('.')))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=60)
@@ -49,7 +50,7 @@ def test_cli_help_imports_no_subcommand_module():
 
 def test_every_declared_subcommand_module_has_its_interface():
     """Each ``wavedriver.subcommands`` entry point: a module with add_arguments, run and a help line."""
-    from wavedriver_sim.cli import subcommands
+    from wavedriver_sim.cli.main import subcommands
 
     declared = subcommands()
     assert {s.package for s in declared} == {"wavedriver_sim", "wavedriver_control", "wavedriver_wfs"}
@@ -60,7 +61,7 @@ def test_every_declared_subcommand_module_has_its_interface():
 
 
 def test_cli_names_no_module_of_the_upper_packages():
-    text = (REPO / "src/wavedriver_sim/wavedriver_sim/cli.py").read_text()
+    text = (REPO / "src/wavedriver_sim/wavedriver_sim/cli/main.py").read_text()
     assert "wavedriver_wfs" not in text and "wavedriver_control" not in text
 
 

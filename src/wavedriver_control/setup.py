@@ -27,13 +27,13 @@ setup(
             "hbdm_loop = wavedriver_control.nodes.hbdm_loop:main",
         ],
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
-            "budget = wavedriver_control.budget_cli",
-            "requirements = wavedriver_control.requirements_cli",
-            "gui = wavedriver_control.gui",
-            "controllers = wavedriver_control.controllers_cli",
+            "budget = wavedriver_control.cli.budget",
+            "requirements = wavedriver_control.cli.requirements",
+            "gui = wavedriver_control.cli.gui",
+            "controllers = wavedriver_control.cli.controllers",
         ],
-        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
-            "control = wavedriver_control.reproduce_studies:studies",
+        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.batch.reproduce)
+            "control = wavedriver_control.studies.reproduce_rows:studies",
         ],
     },
 )

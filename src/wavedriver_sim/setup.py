@@ -27,18 +27,18 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "telescope = wavedriver_sim.nodes.telescope:main",
-            "lgs_spacecraft = wavedriver_sim.nodes.lgs_spacecraft:main",
-            "recorder = wavedriver_sim.nodes.recorder:main",
-            "foxglove_bridge = wavedriver_sim.nodes.foxglove_bridge:main",
-            "wavedriver = wavedriver_sim.cli:main",
+            "telescope = wavedriver_sim.graph.nodes.telescope:main",
+            "lgs_spacecraft = wavedriver_sim.graph.nodes.lgs_spacecraft:main",
+            "recorder = wavedriver_sim.bag.recorder:main",
+            "foxglove_bridge = wavedriver_sim.graph.nodes.foxglove_bridge:main",
+            "wavedriver = wavedriver_sim.cli.main:main",
         ],
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
-            "launch = wavedriver_sim.launcher",
-            "analyze = wavedriver_sim.bag_analysis_cli",
-            "sweep = wavedriver_sim.sweep_cli",
-            "play = wavedriver_sim.play_cli",
-            "reproduce = wavedriver_sim.reproduce_cli",
+            "launch = wavedriver_sim.graph.launch.runner",
+            "analyze = wavedriver_sim.cli.analyze",
+            "sweep = wavedriver_sim.cli.sweep",
+            "play = wavedriver_sim.cli.play",
+            "reproduce = wavedriver_sim.cli.reproduce",
         ],
     },
 )

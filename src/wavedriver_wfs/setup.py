@@ -27,11 +27,11 @@ setup(
             "pl_wfs = wavedriver_wfs.nodes.pl_wfs:main",
         ],
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
-            "wfs-noise = wavedriver_wfs.noise_cli",
-            "trade = wavedriver_wfs.trade_cli",
+            "wfs-noise = wavedriver_wfs.cli.noise",
+            "trade = wavedriver_wfs.cli.trade",
         ],
-        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.reproduce)
-            "wfs = wavedriver_wfs.reproduce_studies:studies",
+        "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.batch.reproduce)
+            "wfs = wavedriver_wfs.studies.reproduce_rows:studies",
         ],
     },
 )

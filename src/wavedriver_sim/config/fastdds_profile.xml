@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- Fast DDS defaults for WaveDriver's processes (wavedriver_sim.dds_env sets FASTRTPS_DEFAULT_PROFILES_FILE to
+<!-- Fast DDS defaults for WaveDriver's processes (wavedriver_sim.graph.dds_env sets FASTRTPS_DEFAULT_PROFILES_FILE to
      this file unless it is already set).  Many participants start within a second of each other on loopback:
      - initial announcements every 0.1 s for 3 s (Fast DDS: 5 every 0.1 s, then one per 3 s lease announcement),
        so a participant that starts after another's first burst is discovered in 0.1 s, not 3 s;

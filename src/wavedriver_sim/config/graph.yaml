@@ -26,13 +26,13 @@ nodes:
   recorder:
     package: wavedriver_sim
     executable: recorder
-    module: wavedriver_sim.nodes.recorder
+    module: wavedriver_sim.bag.recorder
     class: RecorderNode
     scheduling: batch
   lgs_spacecraft:
     package: wavedriver_sim
     executable: lgs_spacecraft
-    module: wavedriver_sim.nodes.lgs_spacecraft
+    module: wavedriver_sim.graph.nodes.lgs_spacecraft
     class: LgsSpacecraftNode
     scheduling: batch
     when: wavedriver
@@ -64,7 +64,7 @@ nodes:
   telescope:
     package: wavedriver_sim
     executable: telescope
-    module: wavedriver_sim.nodes.telescope
+    module: wavedriver_sim.graph.nodes.telescope
     class: TelescopeNode
 
 topics:

@@ -10,7 +10,7 @@ gain therefore closes a negative-feedback loop.
 returns the (n_modes,) command to apply after the loop latency; ``reset()`` clears
 the internal history; ``state`` is a dict of numpy arrays for inspection.  The ROS
 loop nodes drive these objects frame by frame, and
-:mod:`wavedriver_control.loop_sim` drives them in a vectorised time-domain loop.
+:mod:`wavedriver_control.model.loop_sim` drives them in a vectorised time-domain loop.
 
 The interface is :class:`~.base.Controller`; ``make_controller(kind, n_modes, **params)`` builds one: ``"integrator"``
 (:class:`~.integrator.LeakyIntegrator`), ``"lqg"`` (:class:`~.lqg.LQGController`,

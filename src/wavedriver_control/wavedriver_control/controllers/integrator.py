@@ -5,9 +5,9 @@ spirit of Gendron & Lena 1994 (A&A 291, 337, modal control optimisation): per mo
 choose the stable (gain, leak) that minimises the closed-loop residual, either
 
 * on the 1D continuous-time model (:func:`optimize_1d`, delegating to
-  ``wavedriver_control.budget.optimize``), or
+  ``wavedriver_control.model.budget.optimize``), or
 * in the time domain (:func:`optimize_time_domain`), by simulating the loop of
-  :mod:`wavedriver_control.loop_sim` for every candidate on the same disturbance and
+  :mod:`wavedriver_control.model.loop_sim` for every candidate on the same disturbance and
   noise realisation and measuring the residual in the band [f_min, 1/(2 Ts)].
 
 Stability in the time domain is exact: the closed-loop poles and margins of the discrete
@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wavedriver_control.budget import GAIN_MARGIN_MIN, GAINS, LEAKS, PHASE_MARGIN_MIN_DEG
 from wavedriver_control.controllers.base import Controller, per_mode
-from wavedriver_control.loop_sim import LoopTiming, simulate
-from wavedriver_sim.conventions import BAND_MIN_HZ
+from wavedriver_control.model.budget import GAIN_MARGIN_MIN, GAINS, LEAKS, PHASE_MARGIN_MIN_DEG
+from wavedriver_control.model.loop_sim import LoopTiming, simulate
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.physics.conventions import BAND_MIN_HZ
 
 
 class LeakyIntegrator(Controller):
@@ -63,7 +63,7 @@ def stability(gain: float, leak: float, timing: LoopTiming):
     """
     import warnings
 
-    from wavedriver_control.budget import discrete_stability
+    from wavedriver_control.model.budget import discrete_stability
 
     with warnings.catch_warnings():  # python-control evaluates L(z) at the integrator pole z = 1
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -229,8 +229,7 @@ def optimize_1d(params, n_modes: int = 1, optimizer: str = "grid") -> Integrator
     model describes one mode).  ``residual_rms`` is the budget's output WFE converted to m.
     Raises InputError when the budget finds no stable pair.
     """
-    from wavedriver_control import budget
-
+    from wavedriver_control.model import budget
     res = budget.optimize(params, optimizer)
     if res.gain is None or res.leak is None or res.output_wfe_pm is None:
         raise InputError(f"1D budget ({optimizer}) found no stable (gain, leak): {res.message}")

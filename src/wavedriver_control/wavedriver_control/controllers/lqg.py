@@ -31,7 +31,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from wavedriver_control.controllers.base import Controller, per_mode
-from wavedriver_control.loop_sim import LoopTiming
+from wavedriver_control.model.loop_sim import LoopTiming
 from wavedriver_sim.errors import InputError, require
 
 

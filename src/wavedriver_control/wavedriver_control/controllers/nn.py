@@ -10,7 +10,7 @@ whose output is that mode's command.  The same network serves every mode (a batc
 modes per frame).  Inputs and output are divided by a fixed ``scale`` (m), the rms of the
 pseudo-open-loop telemetry the network was trained on, so the network works in O(1) units.
 
-Training (all in the time-domain loop of :mod:`wavedriver_control.loop_sim`):
+Training (all in the time-domain loop of :mod:`wavedriver_control.model.loop_sim`):
 
 * ``train_supervised`` ("perfect prediction"): the target of c_k is the true wavefront
   averaged over the zero-order hold of c_k (:func:`loop_sim.zoh_average`, a look-ahead only a
@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from wavedriver_control.controllers.base import Controller
-from wavedriver_control.loop_sim import LoopResult, LoopTiming, simulate, zoh_average
+from wavedriver_control.model.loop_sim import LoopResult, LoopTiming, simulate, zoh_average
 from wavedriver_sim.errors import InputError, require
 
 

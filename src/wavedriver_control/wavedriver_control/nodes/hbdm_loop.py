@@ -31,11 +31,11 @@ from wavedriver_control.nodes.loop_common import (
     loop_timing,
     runtime_gains,
 )
-from wavedriver_sim import wire
-from wavedriver_sim.nodes.ros_common import GraphNode, run
-from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes, telemetry_every
-from wavedriver_sim.telescope_model import N_TTF, basis_names
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.node import GraphNode, run
+from wavedriver_sim.graph.params import Param
+from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
+from wavedriver_sim.physics.telescope_model import N_TTF, basis_names
 
 
 class HbdmLoop(GraphNode):
@@ -101,10 +101,10 @@ class HbdmLoop(GraphNode):
                 self.ttf_command = self.ttf.observe(pl.coefficients, pl.noiseless_coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
             stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
-            self.pub_cmd.publish(wire.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
+            self.pub_cmd.publish(messages.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
             telemetry = self.telemetry.add(stamp_ns, k, lgs, command)
             if telemetry is not None:
-                self.pub_tel.publish(wire.encode(telemetry))
+                self.pub_tel.publish(messages.encode(telemetry))
             self.next_frame += 1
 
 

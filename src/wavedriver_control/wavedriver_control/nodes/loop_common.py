@@ -1,9 +1,9 @@
 """What both loop nodes share: controller parameters, command and telemetry messages.
 
-The controller itself is :class:`wavedriver_control.loop_controller.LoopController` (no ROS);
+The controller itself is :class:`wavedriver_control.controllers.loop.LoopController` (no ROS);
 ``controller`` selects its kind.  Telemetry (LoopTelemetry): ``controller_type`` is the controller
 in the loop now ('integrator' during the LQG's identification); ``gain``/``leak`` are
-:meth:`~wavedriver_control.loop_controller.LoopController.telemetry_gains` of each of the loop's
+:meth:`~wavedriver_control.controllers.loop.LoopController.telemetry_gains` of each of the loop's
 controllers in command order (the HBDM: segment modes, then tip/tilt/focus).  ``gain``/``leak``
 (and ``ttf_gain``/``ttf_leak``) are the parameters a loop takes at run time.
 """
@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_control.controllers import KINDS
-from wavedriver_control.loop_controller import LoopController, load_nn, loop_timing
-from wavedriver_control.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS
-from wavedriver_sim import wire
+from wavedriver_control.controllers.loop import LoopController, load_nn, loop_timing
+from wavedriver_control.model.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS
 from wavedriver_sim.errors import InputError, require
-from wavedriver_sim.params import Param
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.params import Param
 
-ActuatorCommand = wire.message("wavedriver_msgs/msg/ActuatorCommand")
-LoopTelemetry = wire.message("wavedriver_msgs/msg/LoopTelemetry")
+ActuatorCommand = messages.message("wavedriver_msgs/msg/ActuatorCommand")
+LoopTelemetry = messages.message("wavedriver_msgs/msg/LoopTelemetry")
 
 __all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
            "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_ns_of"]
@@ -43,14 +43,14 @@ class FileParam(Param):
 def controller_params(loop: str, prefix: str = "", what: str = "") -> tuple[Param, ...]:
     """The controller parameters of one (sub-)loop; ``prefix`` names them (e.g. 'ttf_').
 
-    ``loop``: its key in :data:`wavedriver_control.loop_defaults.NODE_DEFAULTS`, whose (gain, leak)
+    ``loop``: its key in :data:`wavedriver_control.model.loop_defaults.NODE_DEFAULTS`, whose (gain, leak)
     are the defaults: the 1D optimum for that loop in the default scenario.
     """
     gain, leak = NODE_DEFAULTS[loop]
     design = DESIGN_INPUTS[loop]
     origin = (f"default: the 1D optimum at {design.rate_hz:g} Hz for {design.noise_pm:g} pm noise per frame and "
               f"{design.wfe_in_pm:g} pm input (f0 {design.f0_hz:g} Hz, alpha {design.alpha:g}), see "
-              "python -m wavedriver_control.loop_defaults")
+              "python -m wavedriver_control.model.loop_defaults")
     return (
         Param(prefix + "controller", "integrator",
               f"{what}controller type: integrator (gain, leak); lqg (integrator for identify_frames frames, "
@@ -76,8 +76,8 @@ def stamp_ns_of(msg) -> int:
 
 def command_msg(stamp_ns: int, actuator: int, frame: int, basis: str, command: np.ndarray):
     """An ActuatorCommand stamped ``stamp_ns`` ns of simulated time."""
-    return ActuatorCommand(header=wire.header(stamp_ns), actuator=actuator, frame=frame, basis=basis, first_mode=0,
-                           command=wire.float64s(command))
+    return ActuatorCommand(header=messages.header(stamp_ns), actuator=actuator, frame=frame, basis=basis, first_mode=0,
+                           command=messages.float64s(command))
 
 
 class TelemetryWindow:
@@ -106,10 +106,10 @@ class TelemetryWindow:
             g, lk = controller.telemetry_gains()
             gain += g
             leak += lk
-        msg = LoopTelemetry(header=wire.header(stamp_ns), loop_id=self.loop_id,
+        msg = LoopTelemetry(header=messages.header(stamp_ns), loop_id=self.loop_id,
                             controller_type=self.controllers[0].kind, frame=frame, n_frames=self._n,
                             rate_hz=self.rate_hz,
-                            gain=wire.float64s(gain), leak=wire.float64s(leak),
+                            gain=messages.float64s(gain), leak=messages.float64s(leak),
                             measured_rms=float(np.sqrt(self._measured_sq / self._n)),
                             command_rms=float(np.sqrt(self._command_sq / self._n)))
         self._reset()

@@ -25,13 +25,13 @@ from wavedriver_control.nodes.loop_common import (
     runtime_gains,
     stamp_ns_of,
 )
-from wavedriver_sim import wire
-from wavedriver_sim.nodes.ros_common import GraphNode, run
-from wavedriver_sim.params import Param
-from wavedriver_sim.scenario import n_segment_modes, telemetry_every
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.node import GraphNode, run
+from wavedriver_sim.graph.params import Param
+from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
 
 SEED_OFFSET = 101  # this node's random stream: seed + SEED_OFFSET
-WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
+WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class M1MetrologyLoop(GraphNode):
@@ -69,16 +69,16 @@ class M1MetrologyLoop(GraphNode):
         command = self.controller.observe(measured)
         stamp_ns = stamp_ns_of(msg)
         cmd = command_msg(stamp_ns, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command)
-        self.pub_cmd.publish(wire.encode(cmd))
+        self.pub_cmd.publish(messages.encode(cmd))
         meas = WfsMeasurement(header=msg.header, sensor_id="m1_metrology", wfs_type="laser_metrology",
                               frame=msg.frame, basis=msg.basis, first_mode=msg.first_mode,
-                              coefficients=wire.float64s(measured), noiseless_coefficients=wire.float64s(truth),
+                              coefficients=messages.float64s(measured), noiseless_coefficients=messages.float64s(truth),
                               photons_per_frame=0.0,
                               exposure_time=1.0 / self.rate_hz, photon_noise=False)
-        self.pub_meas.publish(wire.encode(meas))
+        self.pub_meas.publish(messages.encode(meas))
         telemetry = self.telemetry.add(stamp_ns, msg.frame, measured, command)
         if telemetry is not None:
-            self.pub_tel.publish(wire.encode(telemetry))
+            self.pub_tel.publish(messages.encode(telemetry))
 
 
 def main(argv=None) -> int:

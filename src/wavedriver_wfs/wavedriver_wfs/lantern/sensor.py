@@ -1,4 +1,4 @@
-"""Photonic-lantern NGS WFS following the common sensor interface (wavedriver_wfs.sensor_base).
+"""Photonic-lantern NGS WFS following the common sensor interface (wavedriver_wfs.sensors.base).
 
 Outputs ("images") are the LP01 port fluxes of the four ports, one block of 4 per wavelength: the achromatic
 lantern uses the central wavelength only, the dispersed lantern 5 wavelengths 502.5-587.5 nm concatenated, each
@@ -18,9 +18,9 @@ import functools
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_wfs.pupils import make_basis, make_pupil
-from wavedriver_wfs.reconstructor import push_pull_interaction_matrix
-from wavedriver_wfs.sensor_base import DEFAULT_POKE, PupilModes, SensorReconstructor
+from wavedriver_wfs.sensors.base import DEFAULT_POKE, PupilModes, SensorReconstructor
+from wavedriver_wfs.sensors.pupils import make_basis, make_pupil
+from wavedriver_wfs.sensors.reconstructor import push_pull_interaction_matrix
 
 from .geometry import PAPER_F_NUMBER, LanternGeometry, check_wavelength
 from .injection import Injection, flat_pupil_field, port_projector

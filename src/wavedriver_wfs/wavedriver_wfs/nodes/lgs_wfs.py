@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from wavedriver_sim import wire
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.nodes.ros_common import STOP, GraphNode, run
-from wavedriver_sim.params import Param
-from wavedriver_sim.photometry import photons_per_frame
-from wavedriver_sim.scenario import n_segment_modes
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.node import STOP, GraphNode, run
+from wavedriver_sim.graph.params import Param
+from wavedriver_sim.graph.scenario import n_segment_modes
+from wavedriver_sim.physics.photometry import photons_per_frame
 
 TABLE = (
     Param("wfs", "zwfs", "sensor model", choices=("zwfs", "pcwfs", "mzwfs")),
@@ -31,8 +31,8 @@ TABLE = (
     Param("publish_image", False, "also publish the segment sensor's detector image (counts) on lgs_wfs/image"),
 )
 SEED_OFFSET = 201
-Image = wire.message("sensor_msgs/msg/Image")
-WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
+Image = messages.message("sensor_msgs/msg/Image")
+WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class LgsWfsNode(GraphNode):
@@ -63,7 +63,7 @@ class LgsWfsNode(GraphNode):
 
     def _sensor(self, modes: str, optics: bool = False):
         """The calibrated frame sensor of ``modes``: from the calibration cache unless ``optics`` is needed."""
-        from wavedriver_wfs.calibration_cache import calibrate, frame_sensor
+        from wavedriver_wfs.calibration.cache import calibrate, frame_sensor
 
         p = self.p
         what = f"{p['wfs']} on {p['pupil']} {modes} at {p['pixels_per_pupil']} px/pupil"
@@ -99,11 +99,11 @@ class LgsWfsNode(GraphNode):
         ttf_noisy, ttf_clean = self.ttf.measure(lgs_ttf, photons, self.rng)
         msg = WfsMeasurement(header=res.header, sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=frame,
                              basis=res.basis, first_mode=0,
-                             coefficients=wire.float64s(np.concatenate((seg_noisy, ttf_noisy))),
-                             noiseless_coefficients=wire.float64s(np.concatenate((seg_clean, ttf_clean))),
+                             coefficients=messages.float64s(np.concatenate((seg_noisy, ttf_noisy))),
+                             noiseless_coefficients=messages.float64s(np.concatenate((seg_clean, ttf_clean))),
                              photons_per_frame=float(photons), exposure_time=self.exposure_s,
                              photon_noise=self.rng is not None)
-        self.pub.publish(wire.encode(msg))
+        self.pub.publish(messages.encode(msg))
         if self.pub_image is not None:
             self.pub_image.publish(self._image(counts, res.header))
 
@@ -111,7 +111,7 @@ class LgsWfsNode(GraphNode):
         """Detector counts as a 32FC1 image (the sensor's panels side by side)."""
         panels = self.segments.sensor.image_panels(counts)
         frame = np.hstack([np.asarray(p, dtype=np.float32) for p in panels])
-        return wire.encode(Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
+        return messages.encode(Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
                                  is_bigendian=0, step=4 * frame.shape[1],
                                  data=frame.reshape(-1).view(np.uint8)))
 

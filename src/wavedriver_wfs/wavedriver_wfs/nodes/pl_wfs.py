@@ -11,10 +11,10 @@ import sys
 
 import numpy as np
 
-from wavedriver_sim import wire
-from wavedriver_sim.nodes.ros_common import STOP, GraphNode, run
-from wavedriver_sim.params import Param
-from wavedriver_sim.photometry import photons_per_frame
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.node import STOP, GraphNode, run
+from wavedriver_sim.graph.params import Param
+from wavedriver_sim.physics.photometry import photons_per_frame
 from wavedriver_wfs.lantern import FLUX_MODES, PAPER_F_NUMBER, PRESETS
 from wavedriver_wfs.lantern.presets import PAPER_LITERAL
 
@@ -30,7 +30,7 @@ TABLE = (
     Param("photon_noise", True, "apply Poisson noise"),
 )
 SEED_OFFSET = 301
-WfsMeasurement = wire.message("wavedriver_msgs/msg/WfsMeasurement")
+WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class PlWfsNode(GraphNode):
@@ -39,7 +39,7 @@ class PlWfsNode(GraphNode):
     TABLE = TABLE
 
     def configure(self) -> None:
-        from wavedriver_wfs.calibration_cache import frame_sensor
+        from wavedriver_wfs.calibration.cache import frame_sensor
 
         p = self.p
         self.exposure_s = 1.0 / p["pl_rate_hz"]
@@ -64,10 +64,10 @@ class PlWfsNode(GraphNode):
         """``msg``: the telescope's ngs_residual (ModalCoefficients)."""
         noisy, clean = self.sensor.measure(msg.coefficients, self.photons, self.rng)
         out = WfsMeasurement(header=msg.header, sensor_id=self.NAME, wfs_type=self.p["wfs"], frame=msg.frame,
-                             basis=msg.basis, first_mode=msg.first_mode, coefficients=wire.float64s(noisy),
-                             noiseless_coefficients=wire.float64s(clean), photons_per_frame=float(self.photons),
+                             basis=msg.basis, first_mode=msg.first_mode, coefficients=messages.float64s(noisy),
+                             noiseless_coefficients=messages.float64s(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
-        self.pub.publish(wire.encode(out))
+        self.pub.publish(messages.encode(out))
 
 
 def main(argv=None) -> int:

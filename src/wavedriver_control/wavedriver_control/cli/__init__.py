@@ -1,0 +1,1 @@
+"""This package's ``wavedriver`` subcommands: budget, requirements, controllers, gui."""

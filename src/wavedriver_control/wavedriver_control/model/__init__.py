@@ -1,0 +1,1 @@
+"""Loop models: the 1D error budget, the time-domain loop simulation, loop defaults, requirement limits."""

@@ -1,0 +1,199 @@
+"""This package's rows of ``wavedriver reproduce``: the 1D budget, the requirement limits, the controllers, the FPGA,
+and the node graph's loops against the 1D model.
+
+Declared under the entry-point group ``wavedriver.reproduce``; see :mod:`wavedriver_sim.batch.reproduce`.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from wavedriver_control.model.budget import BudgetParams, discrete_stability, optimize
+from wavedriver_sim.batch.reproduce import Row, Study, StudyRun, number, relative
+from wavedriver_sim.physics.conventions import SIGMA_10_PM
+
+PAPER_DEFAULT_WFE_PM = 64.0      # GUI snapshot at the defaults, Ts = 0.1 s (paper appendix figure)
+PAPER_MIN_RATE_HZ = 137.0        # same figure: the slowest loop reaching sigma_10
+PAPER_F0_1HZ_TS_MS = 20.0        # "sigma_10 ... for Ts <~ 20 ms" at f0 = 1 Hz
+PAPER_TS_0P1_F0_HZ = 0.25        # "f0 < 0.25 Hz" reaches sigma_10 with Ts = 0.1 s
+CONTROLLER_SPREAD_MAX = 1.2      # "perform the same": worst / best residual at most this
+GRAPH_QUICK_DURATION_S = 120.0
+HBDM_RATE_HZ = 100.0             # the default scenario's HBDM rate, where the 1D reference is computed
+F0_GRID = ("--f0-min", "0.01", "--f0-max", "10", "--n-f0", "31")  # 10 per decade: f0 = 1 Hz is a grid point
+
+
+def _budget_commands(out: Path, quick: bool) -> list[list[str]]:
+    return [["budget", "--json", "--plot", str(out / "budget.png")],
+            ["budget", "--json", "--optimizer", "refine"]]
+
+
+def _budget_rows(run: StudyRun) -> list[Row]:
+    grid, refine = run.stdout_json(0), run.stdout_json(1)
+    return [Row(
+        "budget-defaults", "1D budget output WFE at the paper's defaults (Ts 0.1 s, tau 1.5 ms, f0 2 Hz, mV -3)",
+        PAPER_DEFAULT_WFE_PM, number(grid["output_wfe_pm"]), "pm",
+        f"the hwo1dGUI model and its gain x leak grid rule; with exact discrete-time stability the optimum is "
+        f"{refine['output_wfe_pm']:.1f} pm (gain {refine['gain']:.2f}, leak {refine['leak']:.2f})",
+        run.command_text(0), tolerance=relative(0.05),
+        details={"gain": grid["gain"], "leak": grid["leak"], "refine_output_wfe_pm": refine["output_wfe_pm"],
+                 "open_loop_wfe_pm": grid["open_loop_wfe_pm"]})]
+
+
+def _requirements_commands(out: Path, quick: bool) -> list[list[str]]:
+    return [["requirements", "--json", *F0_GRID, "--plot", str(out / "requirements.png")]]
+
+
+def _point_at(points: list[dict], f0: float) -> dict | None:
+    return next((p for p in points if math.isclose(p["f0_hz"], f0, rel_tol=1e-6)), None)
+
+
+def largest_f0_for_ts(points: list[dict], ts_s: float) -> float | None:
+    """f0 (Hz) where the slowest frame period reaching the target falls through ``ts_s`` (log-log interpolation)."""
+    pts = [(p["f0_hz"], p["ts_limit_s"]) for p in points if p["ts_limit_s"] is not None]
+    for (f_a, t_a), (f_b, t_b) in zip(pts, pts[1:]):
+        if t_a >= ts_s > t_b:
+            w = (math.log(ts_s) - math.log(t_a)) / (math.log(t_b) - math.log(t_a))
+            return float(np.exp(math.log(f_a) + w * (math.log(f_b) - math.log(f_a))))
+    return None
+
+
+def _requirements_rows(run: StudyRun) -> list[Row]:
+    doc = run.stdout_json()
+    at2, at1 = _point_at(doc["points"], 2.0), _point_at(doc["points"], 1.0)
+    cmd = run.command_text()
+    where = (f"WFE_in {doc['wfe_in_pm']:g} pm, alpha {doc['alpha']:g}, mV {doc['mv']:g}, "
+             f"tau {doc['tau_search_s'] * 1e3:g} ms")
+    rate = None if at2 is None or not at2["ts_limit_s"] else 1.0 / at2["ts_limit_s"]
+    ts1 = None if at1 is None or at1["ts_limit_s"] is None else at1["ts_limit_s"] * 1e3
+    f0_lim = largest_f0_for_ts(doc["points"], 0.1)
+    return [
+        Row("budget-min-rate", f"slowest loop rate reaching sigma_10 at f0 = 2 Hz ({where})", PAPER_MIN_RATE_HZ,
+            number(rate), "Hz", "the hwo1dGUI model with the grid's stability rule, bright star", cmd,
+            tolerance=relative(0.1)),
+        Row("budget-f0-1hz-ts", f"slowest frame period reaching sigma_10 at f0 = 1 Hz ({where})",
+            PAPER_F0_1HZ_TS_MS, number(ts1), "ms", "same model; the paper states an upper bound", cmd,
+            paper_text="<~ 20 ms", tolerance=relative(0.15)),
+        Row("budget-ts-0.1-f0", f"largest f0 reaching sigma_10 with Ts = 0.1 s ({where})", PAPER_TS_0P1_F0_HZ,
+            number(f0_lim), "Hz", "same model; interpolated between the f0 grid's points (10 per decade)", cmd,
+            paper_text="< 0.25 Hz", tolerance=relative(0.15)),
+    ]
+
+
+def _controllers_commands(out: Path, quick: bool) -> list[list[str]]:
+    args = ["controllers", "--out", str(out), "--json"]
+    return [args + (["--frames", "6000"] if quick else ["--nn-training", "both"])]
+
+
+def _controllers_rows(run: StudyRun) -> list[Row]:
+    doc = run.file_json("controllers.json")
+    cmd = run.command_text()
+    residuals = {name: c["residual_pm"] for name, c in doc["controllers"].items()
+                 if not name.startswith("perfect") and not c.get("diverged")}
+    best, worst = min(residuals.values()), max(residuals.values())
+    none_reach = all(r > SIGMA_10_PM for r in residuals.values())
+    listing = ", ".join(f"{name} {value:.1f}" for name, value in residuals.items())
+    floor = next((c["residual_pm"] for name, c in doc["controllers"].items() if name.startswith("perfect")), None)
+    rows = [Row(
+        "controllers-m1", "10 Hz M1 loop, mV -3: does any controller reach sigma_10; do they perform alike",
+        "none reaches sigma_10; NN ~ integrator ~ LQG",
+        f"{'none reaches' if none_reach else 'some reach'} sigma_10; worst / best = {worst / best:.2f} ({listing} pm)",
+        "", f"agrees when every controller is above sigma_10 and worst / best <= {CONTROLLER_SPREAD_MAX:g}; "
+        + (f"a perfect predictor held one frame gives {floor:.1f} pm: bandwidth error, not the controller"
+           if floor is not None else ""),
+        cmd, agrees=none_reach and worst / best <= CONTROLLER_SPREAD_MAX, details={"residual_pm": residuals})]
+    fp = doc["fpga"]
+    paper_cycles = fp["paper_111_node"]["latency_cycles"]
+    ours = fp["ours_111_node_parallel"]
+    stream = fp["ours_111_node_stream"]
+    rows.append(Row(
+        "fpga-cycles", "latency of the 111-node network at ap_fixed<16,6>, reuse factor 1", paper_cycles,
+        number(ours["latency_cycles"]), "cycles",
+        f"our analytic pipeline-depth model (fully parallel; a streaming schedule gives {stream['latency_cycles']} "
+        f"cycles); the paper's figure is a rule4ml estimate, not a synthesis", cmd, tolerance=relative(0.25),
+        details={"stream_cycles": stream["latency_cycles"],
+                                             "dsps": ours["dsps"]}))
+    return rows
+
+
+def _m1_commands(out: Path, quick: bool) -> list[list[str]]:
+    """The M1 loop alone with its node default, then with the paper's grid-rule pair at the budget's defaults."""
+    gain, leak = _paper_m1_pair()
+    duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
+    paper_pair = ["--set", f"m1_metrology_loop.gain={gain:.4f}", "--set", f"m1_metrology_loop.leak={leak:.4f}"]
+    return [["launch", "m1_only", "--composed", "--bag", str(out / "bag"), *duration],
+            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["launch", "m1_only", "--composed", "--bag", str(out / "bag_paper_pair"), *duration, *paper_pair],
+            ["analyze", str(out / "bag_paper_pair"), "--json", "--no-plots"]]
+
+
+def _paper_m1_pair() -> tuple[float, float]:
+    """(gain, leak) of the paper's GUI at its defaults (the budget's grid rule, Ts = 0.1 s)."""
+    grid = optimize(BudgetParams(), "grid")
+    if grid.gain is None or grid.leak is None:
+        raise RuntimeError(f"the 1D budget finds no stable pair at its defaults: {grid.message}")
+    return float(grid.gain), float(grid.leak)
+
+
+def _m1_rows(run: StudyRun) -> list[Row]:
+    ours, paper_pair = (_segment(run.stdout_json(i), "m1_metrology") for i in (1, 3))
+    gain, leak = _paper_m1_pair()
+    margin = discrete_stability(BudgetParams().ts, BudgetParams().tau, gain, leak).gain_margin
+    return [Row(
+        "graph-m1-only", "M1 laser-metrology loop alone at 10 Hz in the node graph: segment-mode residual",
+        PAPER_DEFAULT_WFE_PM, number(ours["closed_loop_wfe_pm"]), "pm",
+        f"the node's default gain/leak is the 1D optimum exact on the loop's frames with the budget's stability "
+        f"margins; the paper's grid-rule pair (gain {gain:.3f}, leak {leak:.3f}) has an exact gain margin of "
+        f"{margin:.2f}; open loop "
+        f"{ours['open_loop_wfe_pm']:.1f} pm",
+        run.command_text(None), paper_text="64 pm (1D model)", tolerance=relative(0.1),
+        ours_paper_convention=number(paper_pair["closed_loop_wfe_pm"]),
+        convention="the graph with the paper's grid-rule gain and leak",
+        details={"open_loop_wfe_pm": ours["open_loop_wfe_pm"]})]
+
+
+def _hbdm_commands(out: Path, quick: bool) -> list[list[str]]:
+    duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
+    return [["launch", "default", "--composed", "--bag", str(out / "bag"), *duration],
+            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["budget", "--json", "--ts", f"{1.0 / HBDM_RATE_HZ:g}", "--mv", "-15", "--optimizer", "refine"]]
+
+
+def _segment(analysis: dict, loop: str) -> dict:
+    return analysis["loops"][loop]["groups"]["segment"]
+
+
+def _hbdm_rows(run: StudyRun) -> list[Row]:
+    doc, budget = run.stdout_json(1), run.stdout_json(2)
+    rate = doc["scenario"]["hbdm_rate_hz"]
+    if rate != HBDM_RATE_HZ:
+        raise RuntimeError(f"the default scenario's HBDM runs at {rate:g} Hz, the 1D reference at {HBDM_RATE_HZ:g} Hz")
+    seg = _segment(doc, "hbdm")
+    ours = number(seg["closed_loop_wfe_pm"])
+    verdict = "misses" if ours is not None and ours > SIGMA_10_PM else "meets"
+    return [Row(
+        "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz after the 10 Hz M1 loop: segment-mode residual "
+        f"without the global piston", float(budget["output_wfe_pm"]), ours, "pm",
+        f"reference: the paper's 1D model at {rate:g} Hz (exact discrete optimum, bright LGS); the graph {verdict} "
+        f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the M1 loop in "
+        f"series and the LGS WFS noise; with the global piston {seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
+        run.command_text(None), paper_text=f"{budget['output_wfe_pm']:.1f} pm (1D model at {rate:g} Hz)",
+        tolerance=relative(0.15),
+        details={"open_loop_wfe_pm": seg["open_loop_wfe_pm"], "duration_s": doc["scenario"]["duration_s"]})]
+
+
+def studies() -> list[Study]:
+    """The studies of this package, for ``wavedriver reproduce``."""
+    return [
+        Study("budget", ("budget-defaults",), _budget_commands, _budget_rows, weight=0.1, section=10),
+        Study("requirements", ("budget-min-rate", "budget-f0-1hz-ts", "budget-ts-0.1-f0"),
+              _requirements_commands, _requirements_rows, weight=0.3, section=11),
+        Study("controllers", ("controllers-m1", "fpga-cycles"), _controllers_commands, _controllers_rows,
+              quick_note="6,000 frames (full: 12,000) and the supervised NN only (full: supervised and DDPG)",
+              weight=2.0, section=40),
+        Study("graph-m1-only", ("graph-m1-only",), _m1_commands, _m1_rows, weight=1.0, section=50,
+              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated per run (full: the scenario's 600 s)"),
+        Study("graph-hbdm", ("graph-hbdm",), _hbdm_commands, _hbdm_rows, weight=3.0, section=51,
+              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated (full: the scenario's 600 s)"),
+    ]

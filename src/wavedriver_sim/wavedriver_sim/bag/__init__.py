@@ -1,0 +1,1 @@
+"""Bag files: reading (with salvage), writing, the recorder node, analysis and playback."""

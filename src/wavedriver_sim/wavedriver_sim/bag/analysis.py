@@ -1,0 +1,536 @@
+"""Offline analysis of a WaveDriver run: residual PSDs, integrated WFE, sigma_n, sigma_10 verdict.
+
+Input: the arrays of a bag (:class:`wavedriver_sim.bag.read.Bag`); output: numbers and arrays for
+plots.  No ROS, no plotting here.
+
+Per loop, closed vs open loop:
+- ``hbdm`` (``science`` when the scenario has no HBDM loop): /telescope/residual vs
+  /telescope/disturbance, at the base frame rate;
+- ``m1_metrology``: /telescope/m1_error vs the segment-mode part of /telescope/disturbance
+  averaged over each M1 frame, at the M1 rate;
+- ``pl_ttf`` (with an HBDM loop): the HBDM's tip/tilt/focus loop on its own frames,
+  /telescope/ngs_residual (the residual averaged over each PL exposure) vs the tip/tilt/focus part
+  of /telescope/disturbance averaged alike, at the PL rate.
+Vectors are [segment modes (n_segment_modes) | Zernike tip, tilt, focus]; each loop is
+analysed over all its modes and per group ("segment", "ttf").
+
+Global piston convention: the segment-mode figures (and ``all``, which contains them) leave out the
+global piston, the sum of every segment's piston.  No WFS senses it and it does not change the
+image, but it is in the disturbance; it is projected out of the closed- and open-loop series
+(:func:`split_global_piston`) and reported on its own (``LoopResult.global_piston``: its rms over
+the pupil, m).  The projected group has one independent mode fewer (n_segment_modes - 1), so its
+per-mode figures divide the variance sum by that count.  The figures with the piston kept are
+reported beside them (``*_with_global_piston``).
+
+WFE convention (the paper's, as for sigma_n and the 1D budget, which is per mode): one-sided
+Hann PSD of each mode over the frame-index-ordered series (wavedriver_sim.physics.psd.one_sided_psd),
+averaged over the group's modes, integrated from f_min to the loop's Nyquist frequency,
+square root: a per-mode rms.  ``*_total`` adds the modes' variances instead (quadrature sum).
+f_min is 1/(10 min), or 1/duration for a run shorter than 10 minutes (no lower bin exists).
+sigma_n comes from the sensor topics (noisy minus noiseless reconstruction, psd.noise_sigma): the
+LGS and PL WFSs for ``hbdm``, the laser metrology (/m1/measurement) for ``m1_metrology``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from wavedriver_sim.bag.read import Bag, ModalStream
+from wavedriver_sim.errors import InputError
+from wavedriver_sim.graph import manifest as graph_manifest
+from wavedriver_sim.physics.conventions import SIGMA_10_M
+from wavedriver_sim.physics.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_sided_psd
+
+TTF_MODES = 3  # Zernike tip, tilt, focus after the segment modes
+MODES_PER_SEGMENT = 3  # piston, tip, tilt per segment, segment by segment (wavedriver_wfs.sensors.pupils.segment_basis)
+GLOBAL_PISTON_CONVENTION = (
+    "segment-mode figures (and 'all') without the global piston (sum of the segment pistons, not sensed by any "
+    "WFS, no effect on the image): projected out of closed and open loop, per-mode figures over "
+    "n_segment_modes - 1 modes; the piston alone in 'global_piston' (rms over the pupil)")
+
+
+
+def _topic(name: str) -> str:
+    """A graph manifest topic as it is named in a bag recorded without a namespace."""
+    return "/" + graph_manifest.load().topic(name).name
+
+
+DISTURBANCE = _topic("telescope/disturbance")
+RESIDUAL = _topic("telescope/residual")
+M1_ERROR = _topic("telescope/m1_error")
+LGS_WFS = _topic("lgs_wfs/measurement")
+PL_WFS = _topic("pl_wfs/measurement")
+M1_METROLOGY = _topic("m1/measurement")
+HBDM_COMMAND = _topic("hbdm/command")
+NGS_RESIDUAL = _topic("telescope/ngs_residual")
+TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY, NGS_RESIDUAL)  # what analyse() reads
+
+
+def bag_namespace(topics) -> str:
+    """The namespace a bag's graph ran under ('' for none), found from where its residual or M1 error is."""
+    for name in topics:
+        for own in (RESIDUAL, M1_ERROR):
+            if name.endswith(own):
+                return name[:-len(own)]
+    return ""
+
+
+@dataclass(frozen=True)
+class Band:
+    """Integration band (Hz) of a series of n samples at interval dt; note says why f_min moved."""
+
+    f_min: float
+    f_max: float
+    note: str | None
+
+
+def analysis_band(n_samples: int, dt: float) -> Band:
+    """[max(1/600 s, 1/duration), Nyquist] for n_samples at interval dt (s)."""
+    duration = n_samples * dt
+    f_max = 0.5 / dt
+    if duration < 600.0:
+        return Band(1.0 / duration, f_max,
+                    f"run of {duration:g} s is shorter than 10 min: band starts at 1/duration = {1 / duration:.4g} Hz")
+    return Band(TEN_MINUTES_HZ, f_max, None)
+
+
+def block_average(x: np.ndarray, ratio: int) -> np.ndarray:
+    """Mean over consecutive groups of ``ratio`` rows (an incomplete last group is dropped)."""
+    n = (x.shape[0] // ratio) * ratio
+    return x[:n].reshape(n // ratio, ratio, *x.shape[1:]).mean(axis=1)
+
+
+def mode_groups(n_modes: int, n_segment_modes: int | None) -> dict[str, slice]:
+    """Index ranges of the mode groups of a vector of n_modes: 'all', and 'segment'/'ttf' if known."""
+    groups = {"all": slice(0, n_modes)}
+    if n_segment_modes and 0 < n_segment_modes < n_modes:
+        groups["segment"] = slice(0, n_segment_modes)
+        groups["ttf"] = slice(n_segment_modes, n_modes)
+    elif n_segment_modes == n_modes:
+        groups["segment"] = slice(0, n_modes)
+    return groups
+
+
+def global_piston_direction(n_segment_modes: int) -> np.ndarray:
+    """Unit vector (n_segment_modes,) of the global piston in segment-mode space.
+
+    Equal weight on every segment's piston, 0 on tip/tilt: the segments have equal areas, so with
+    pupil-rms-normalised modes the sum of the pistons is a uniform piston over the pupil.
+    InputError if n_segment_modes is not 3 per segment.
+    """
+    if n_segment_modes < 2 * MODES_PER_SEGMENT or n_segment_modes % MODES_PER_SEGMENT:
+        raise InputError(f"{n_segment_modes} segment modes is not {MODES_PER_SEGMENT} (piston, tip, tilt) "
+                         "per segment for >= 2 segments: no global piston to project out")
+    u = np.zeros(n_segment_modes)
+    u[::MODES_PER_SEGMENT] = 1.0 / np.sqrt(n_segment_modes // MODES_PER_SEGMENT)
+    return u
+
+
+def split_global_piston(values: np.ndarray, n_segment_modes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(values with the global piston projected out of their first n_segment_modes columns, its coefficient).
+
+    values: (n, m >= n_segment_modes) in m; the coefficient (n,) is the global piston's rms over
+    the pupil (m), since the direction is a unit vector of unit-rms modes.
+    """
+    values = np.asarray(values, dtype=float)
+    u = global_piston_direction(n_segment_modes)
+    piston = values[:, :n_segment_modes] @ u
+    out = values.copy()
+    out[:, :n_segment_modes] -= piston[:, None] * u[None, :]
+    return out, piston
+
+
+def cumulative_wfe(f: np.ndarray, psd: np.ndarray, f_min: float) -> np.ndarray:
+    """sqrt of the trapezoidal integral of psd from f_min up to each f (m rms; 0 below f_min)."""
+    sel = f >= f_min * (1 - 1e-9)
+    out = np.zeros_like(f, dtype=float)
+    fs, ps = f[sel], psd[sel]
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (ps[1:] + ps[:-1]) * np.diff(fs))])
+    out[sel] = np.sqrt(cum)
+    return out
+
+
+def flat_level(wfe: float, band: Band) -> float:
+    """The flat PSD (m^2/Hz) that integrates to wfe^2 over the band (e.g. the sigma_10 level)."""
+    return wfe**2 / (band.f_max - band.f_min)
+
+
+@dataclass(frozen=True)
+class GroupResult:
+    """One mode group of a loop: mode-averaged PSDs (m^2/Hz) and band-integrated WFEs (m rms)."""
+
+    name: str
+    n_modes: int
+    f: np.ndarray
+    closed_psd: np.ndarray
+    open_psd: np.ndarray
+    closed_wfe: float
+    open_wfe: float
+    closed_wfe_total: float
+    open_wfe_total: float
+    sigma_n: float | None = None
+    closed_wfe_with_global_piston: float | None = None  # per-mode rms over all n_modes + 1 modes, piston kept
+    open_wfe_with_global_piston: float | None = None
+
+
+@dataclass
+class LoopResult:
+    """Closed vs open loop for one loop; time: (n,) s; *_rms: per-frame rms over each group's modes (m)."""
+
+    name: str
+    closed_topic: str
+    open_topic: str
+    rate_hz: float
+    band: Band
+    n_frames: int
+    groups: dict[str, GroupResult]
+    time: np.ndarray
+    closed_rms: dict[str, np.ndarray]
+    open_rms: dict[str, np.ndarray]
+    sigma_n: float | None = None
+    sigma_n_source: str | None = None
+    notes: list[str] = field(default_factory=list)
+    global_piston: GroupResult | None = None  # the piston alone (1 mode), when it was projected out
+
+    @property
+    def closed_wfe(self) -> float:
+        return self.groups["all"].closed_wfe
+
+    @property
+    def open_wfe(self) -> float:
+        return self.groups["all"].open_wfe
+
+    @property
+    def meets_sigma10(self) -> bool:
+        return self.closed_wfe <= SIGMA_10_M
+
+
+@dataclass(frozen=True)
+class SensorResult:
+    """Photon-noise figures of one WFS stream (m rms); f, mean_psd for plots."""
+
+    topic: str
+    rate_hz: float
+    n_frames: int
+    band: Band
+    sigma_n: float
+    sigma_n_total: float
+    per_mode: np.ndarray
+    groups: dict[str, float]
+    f: np.ndarray
+    mean_psd: np.ndarray
+
+
+@dataclass
+class Analysis:
+    loops: dict[str, LoopResult]
+    sensors: dict[str, SensorResult]
+    scenario: dict | None
+    notes: list[str]
+
+
+def _band_variances(x: np.ndarray, dt: float, band: Band) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(f, PSD (n_f, m), band-integrated variance (m,)) of the columns of x."""
+    f, p = one_sided_psd(x, dt, axis=0)
+    return f, p, np.atleast_1d(band_integral(f, p, band.f_min, band.f_max))
+
+
+def _group_result(name: str, sl: slice, closed: np.ndarray, open_: np.ndarray, dt: float, band: Band,
+                  removed: int = 0) -> GroupResult:
+    """Figures of columns ``sl``; ``removed``: directions projected out of them (fewer independent modes)."""
+    f, pc, var_c = _band_variances(closed[:, sl], dt, band)
+    _, po, var_o = _band_variances(open_[:, sl], dt, band)
+    n = pc.shape[1] - removed
+    return GroupResult(name=name, n_modes=n, f=f, closed_psd=pc.sum(axis=1) / n, open_psd=po.sum(axis=1) / n,
+                       closed_wfe=float(np.sqrt(var_c.sum() / n)), open_wfe=float(np.sqrt(var_o.sum() / n)),
+                       closed_wfe_total=float(np.sqrt(var_c.sum())), open_wfe_total=float(np.sqrt(var_o.sum())))
+
+
+def compare_loop(name: str, closed: np.ndarray, open_: np.ndarray, dt: float, groups: dict[str, slice],
+                 *, closed_topic: str = "", open_topic: str = "", t0: float = 0.0,
+                 n_segment_modes: int | None = None) -> LoopResult:
+    """Closed (n, m) vs open (n, m) loop series in m at interval dt (s), per mode group.
+
+    n_segment_modes: the first columns are that many segment modes (3 per segment): their global
+    piston is projected out of every group that contains them and reported on its own (see the
+    module docstring).  None: no projection.
+    """
+    closed, open_ = np.asarray(closed, float), np.asarray(open_, float)
+    if closed.shape != open_.shape or closed.ndim != 2:
+        raise InputError(f"{name}: closed {closed.shape} and open {open_.shape} loop series must be equal (n, m)")
+    if closed.shape[0] < 4:
+        raise InputError(f"{name}: need >= 4 frames for a PSD, got {closed.shape[0]}")
+    band = analysis_band(closed.shape[0], dt)
+    if n_segment_modes is None:
+        res = {g: _group_result(g, sl, closed, open_, dt, band) for g, sl in groups.items()}
+        piston_group, dof = None, {g: sl.stop - sl.start for g, sl in groups.items()}
+        kept_c, kept_o = closed, open_
+    else:
+        kept_c, piston_c = split_global_piston(closed, n_segment_modes)
+        kept_o, piston_o = split_global_piston(open_, n_segment_modes)
+        has_piston = {g: sl.start == 0 and sl.stop >= n_segment_modes for g, sl in groups.items()}
+        piston_group = _group_result("global_piston", slice(0, 1), piston_c[:, None], piston_o[:, None], dt, band)
+        res = {}
+        for g, sl in groups.items():
+            gr = _group_result(g, sl, kept_c, kept_o, dt, band, removed=int(has_piston[g]))
+            if has_piston[g]:  # an orthogonal projection: the piston's variance adds back to the group's sum
+                n = gr.n_modes + 1
+                gr = replace(gr, closed_wfe_with_global_piston=float(np.hypot(gr.closed_wfe_total,
+                                                                              piston_group.closed_wfe) / np.sqrt(n)),
+                             open_wfe_with_global_piston=float(np.hypot(gr.open_wfe_total,
+                                                                        piston_group.open_wfe) / np.sqrt(n)))
+            res[g] = gr
+        dof = {g: sl.stop - sl.start - int(has_piston[g]) for g, sl in groups.items()}
+    rms = lambda x: {g: np.sqrt(np.sum(x[:, sl] ** 2, axis=1) / dof[g]) for g, sl in groups.items()}  # noqa: E731
+    return LoopResult(name=name, closed_topic=closed_topic, open_topic=open_topic, rate_hz=1.0 / dt, band=band,
+                      n_frames=closed.shape[0], groups=res, time=t0 + dt * (np.arange(closed.shape[0]) + 1),
+                      closed_rms=rms(kept_c), open_rms=rms(kept_o), notes=[band.note] if band.note else [],
+                      global_piston=piston_group)
+
+
+def _piston_modes(n_seg: int | None, n_modes: int, notes: list[str], loop: str) -> int | None:
+    """n_seg when the loop's global piston can be projected out, else None (noted)."""
+    if n_seg is None or n_seg > n_modes:
+        notes.append(f"loop {loop}: segment modes unknown; the global piston is not projected out")
+        return None
+    try:
+        global_piston_direction(n_seg)
+    except InputError as exc:
+        notes.append(f"loop {loop}: {exc}")
+        return None
+    return n_seg
+
+
+def sensor_noise(stream: ModalStream, dt: float, groups: dict[str, slice]) -> SensorResult | None:
+    """sigma_n of a WFS stream from its noisy and noiseless reconstructions (None without noiseless)."""
+    if stream.noiseless is None or stream.n_frames < 4:
+        return None
+    band = analysis_band(stream.n_frames, dt)
+    ns = noise_sigma(stream.values, stream.noiseless, dt, band.f_min, band.f_max)
+    per_group = {g: float(np.sqrt(np.mean(ns.per_mode[sl] ** 2))) for g, sl in groups.items() if g != "all"}
+    return SensorResult(topic=stream.topic, rate_hz=1.0 / dt, n_frames=stream.n_frames, band=band,
+                        sigma_n=ns.sigma_n, sigma_n_total=ns.sigma_n_total, per_mode=ns.per_mode, groups=per_group,
+                        f=ns.f, mean_psd=ns.mean_psd)
+
+
+def _common_frames(a: ModalStream, b: ModalStream) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of a and b on the frames both have."""
+    _, ia, ib = np.intersect1d(a.frame, b.frame, assume_unique=True, return_indices=True)
+    return ia, ib
+
+
+def _rate(scenario: dict | None, key: str, stream: ModalStream | None, notes: list[str]) -> float | None:
+    """Frame rate (Hz): the scenario's ``key``, else from the stream's stamps (noted)."""
+    value = (scenario or {}).get(key)
+    from_stamps = None
+    if stream is not None and stream.n_frames >= 2:
+        dstamp, dframe = np.diff(stream.stamp), np.diff(stream.frame)
+        ok = dframe > 0
+        if ok.any() and np.median(dstamp[ok] / dframe[ok]) > 0:
+            from_stamps = 1.0 / float(np.median(dstamp[ok] / dframe[ok]))
+    if value:
+        value = float(value)
+        if stream is not None and from_stamps is not None and abs(from_stamps / value - 1) > 0.01:
+            notes.append(f"{stream.topic}: stamps give {from_stamps:.6g} Hz but scenario {key} = {value:g} Hz; "
+                         "using the scenario")
+        return value
+    if stream is not None and from_stamps is not None:
+        notes.append(f"{key} not in the scenario; {from_stamps:.6g} Hz from the {stream.topic} stamps")
+    return from_stamps
+
+
+def skip_start(stream: ModalStream, skip_s: float) -> ModalStream:
+    """The stream without its frames stamped earlier than ``skip_s`` (s of simulated time)."""
+    keep = stream.stamp > skip_s
+    return replace(stream, frame=stream.frame[keep], stamp=stream.stamp[keep], values=stream.values[keep],
+                   noiseless=None if stream.noiseless is None else stream.noiseless[keep])
+
+
+def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
+    """Every loop and sensor the bag has data for; InputError if it has none.
+
+    skip_s: leave out the first skip_s seconds (simulated) of every stream, e.g. the loops' start-up.
+    """
+    sc, s, notes = bag.scenario, bag.streams, list(bag.notes)
+    ns = bag_namespace(bag.topic_counts)
+    if ns:  # a graph run under --namespace: its topics without the prefix
+        s = {t[len(ns):]: st for t, st in s.items() if t.startswith(ns + "/")}
+        notes.append(f"graph namespace {ns}")
+    if skip_s < 0 or not np.isfinite(skip_s):
+        raise InputError(f"skip must be >= 0 s, got {skip_s}")
+    if skip_s > 0:
+        s = {t: skip_start(st, skip_s) for t, st in s.items()}
+        s = {t: st for t, st in s.items() if st.n_frames}
+        notes.append(f"first {skip_s:g} s of every stream left out (--skip)")
+    n_seg = (sc or {}).get("n_segment_modes")
+    if n_seg is None and M1_ERROR in s:
+        n_seg = s[M1_ERROR].n_modes
+        notes.append(f"n_segment_modes not in the scenario; {n_seg} from {M1_ERROR}")
+    hbdm_on = bool((sc or {}).get("hbdm", ns + HBDM_COMMAND in bag.topic_counts))
+    loops: dict[str, LoopResult] = {}
+    sensors: dict[str, SensorResult] = {}
+    base_rate = _rate(sc, "base_rate_hz", s.get(RESIDUAL) or s.get(DISTURBANCE), notes)
+
+    if RESIDUAL in s and DISTURBANCE in s and base_rate:
+        res, dist = s[RESIDUAL], s[DISTURBANCE]
+        ir, idist = _common_frames(res, dist)
+        name = "hbdm" if hbdm_on else "science"
+        try:
+            loop = compare_loop(name, res.values[ir], dist.values[idist], 1.0 / base_rate,
+                                mode_groups(res.n_modes, n_seg), closed_topic=RESIDUAL, open_topic=DISTURBANCE,
+                                t0=float(res.frame[ir][0]) / base_rate if ir.size else 0.0,
+                                n_segment_modes=_piston_modes(n_seg, res.n_modes, notes, name))
+        except InputError as exc:
+            notes.append(f"loop {name} not analysed: {exc}")
+        else:
+            if not hbdm_on:
+                loop.notes.append("no HBDM loop in this run: the science-path residual after M1 correction only")
+            loops[name] = loop
+
+    m1_rate = _rate(sc, "m1_rate_hz", s.get(M1_ERROR), notes)
+    if M1_ERROR in s and DISTURBANCE in s and m1_rate and base_rate:
+        n_m1 = s[M1_ERROR].n_modes
+        slow = _slow_loop("m1_metrology", s[M1_ERROR], s[DISTURBANCE], slice(0, n_m1), base_rate, m1_rate,
+                          "segment modes", mode_groups(n_m1, n_seg), _piston_modes(n_seg, n_m1, notes, "m1_metrology"),
+                          notes)
+        if slow is not None:
+            loops["m1_metrology"] = slow
+
+    pl_rate = _rate(sc, "pl_rate_hz", s.get(NGS_RESIDUAL), notes)
+    if hbdm_on and NGS_RESIDUAL in s and DISTURBANCE in s and pl_rate and base_rate and n_seg:
+        n_ttf = s[NGS_RESIDUAL].n_modes
+        slow = _slow_loop("pl_ttf", s[NGS_RESIDUAL], s[DISTURBANCE], slice(n_seg, n_seg + n_ttf), base_rate, pl_rate,
+                          "tip/tilt/focus", {"all": slice(0, n_ttf), "ttf": slice(0, n_ttf)}, None, notes)
+        if slow is not None:
+            slow.notes.append("the HBDM's tip/tilt/focus loop on its own frames: the residual averaged over each "
+                              "PL exposure vs the disturbance averaged alike")
+            loops["pl_ttf"] = slow
+
+    for topic, key in ((LGS_WFS, "base_rate_hz"), (PL_WFS, "pl_rate_hz"), (M1_METROLOGY, "m1_rate_hz")):
+        if topic not in s:
+            continue
+        stream = s[topic]
+        rate = base_rate if key == "base_rate_hz" else _rate(sc, key, stream, notes)
+        if not rate:
+            continue
+        if topic == PL_WFS and stream.n_modes == TTF_MODES:
+            groups = {"all": slice(0, TTF_MODES), "ttf": slice(0, TTF_MODES)}
+        else:
+            groups = mode_groups(stream.n_modes, n_seg)
+        result = sensor_noise(stream, 1.0 / rate, groups)
+        if result is None:
+            notes.append(f"{topic}: no noiseless coefficients (or < 4 frames): sigma_n not measured")
+            continue
+        sensors["m1_metrology" if topic == M1_METROLOGY else topic.split("/")[1]] = result
+
+    if "pl_ttf" in loops and "pl_wfs" in sensors:
+        _take_sigma(loops["pl_ttf"], sensors["pl_wfs"], PL_WFS, ("ttf",))
+    m1, metrology = loops.get("m1_metrology"), sensors.get("m1_metrology")
+    if m1 is not None:
+        if metrology is not None:
+            _take_sigma(m1, metrology, M1_METROLOGY, metrology.groups)
+        else:
+            m1.notes.append(f"sigma_n: no {M1_METROLOGY} noisy/noiseless pairs in the bag (an older recording?)")
+    hb = loops.get("hbdm")
+    if hb is not None:
+        if "lgs_wfs" in sensors:
+            _take_sigma(hb, sensors["lgs_wfs"], LGS_WFS, ("segment",))
+        if "pl_wfs" in sensors:
+            _take_sigma(hb, sensors["pl_wfs"], PL_WFS, ("ttf",), whole_loop=False)
+    if not loops and not sensors:
+        raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
+                         f"or WFS measurements with noiseless coefficients (topics found: "
+                         f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
+    return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes)
+
+
+def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice, base_rate: float, rate: float,
+               what: str, groups: dict[str, slice], n_segment_modes: int | None,
+               notes: list[str]) -> LoopResult | None:
+    """A loop slower than the base rate: its error stream vs the disturbance's ``columns`` averaged over its frames.
+
+    Frame k of the loop averages base frames k*ratio .. (k+1)*ratio - 1 (only complete ones are used).
+    None (noted) when the rates do not divide or the series is too short.
+    """
+    ratio_f = base_rate / rate
+    if abs(ratio_f - round(ratio_f)) > 1e-9 or round(ratio_f) < 1:
+        notes.append(f"loop {name} not analysed: base rate {base_rate:g} Hz is not a multiple of its rate {rate:g} Hz")
+        return None
+    ratio = int(round(ratio_f))
+    # align on whole loop frames: base frame f belongs to loop frame f // ratio
+    first = -(-int(dist.frame[0]) // ratio) * ratio if dist.n_frames else 0
+    rows = dist.frame >= first
+    if not np.array_equal(dist.frame[rows], np.arange(first, first + rows.sum())):
+        notes.append(f"{DISTURBANCE} frames are not consecutive; the {name} open loop is approximate")
+    open_blocks = block_average(dist.values[rows, columns], ratio)
+    index = closed.frame - first // ratio
+    sel = (index >= 0) & (index < open_blocks.shape[0])
+    k = index[sel]
+    try:
+        return compare_loop(name, closed.values[sel], open_blocks[k], 1.0 / rate, groups, closed_topic=closed.topic,
+                            open_topic=f"{DISTURBANCE} ({what}, mean over {ratio} frames)",
+                            t0=float(closed.frame[sel][0]) / rate if k.size else 0.0, n_segment_modes=n_segment_modes)
+    except InputError as exc:
+        notes.append(f"loop {name} not analysed: {exc}")
+        return None
+
+
+def _take_sigma(loop: LoopResult, sensor: SensorResult, topic: str, groups, whole_loop: bool = True) -> None:
+    """Give ``loop`` the sensor's sigma_n: the loop's own (unless not ``whole_loop``) and each named group's."""
+    if whole_loop:
+        loop.sigma_n, loop.sigma_n_source = sensor.sigma_n, topic
+    for name in groups:
+        if name in loop.groups and name in sensor.groups:
+            loop.groups[name] = _with_sigma(loop.groups[name], sensor.groups[name])
+
+
+def _with_sigma(g: GroupResult, sigma: float) -> GroupResult:
+    return replace(g, sigma_n=sigma)
+
+
+def _pm(x: float | None) -> float | None:
+    return None if x is None else round(float(x) * 1e12, 4)
+
+
+def summary(result: Analysis, bag_path: str = "") -> dict:
+    """JSON-ready summary, pm at this edge (*_pm)."""
+    loops = {}
+    for name, lp in result.loops.items():
+        loops[name] = {
+            "closed_loop_wfe_pm": _pm(lp.closed_wfe), "open_loop_wfe_pm": _pm(lp.open_wfe),
+            "closed_loop_wfe_total_pm": _pm(lp.groups["all"].closed_wfe_total),
+            "open_loop_wfe_total_pm": _pm(lp.groups["all"].open_wfe_total),
+            "rejection": round(lp.closed_wfe / lp.open_wfe, 6) if lp.open_wfe > 0 else None,
+            "sigma_n_pm": _pm(lp.sigma_n), "sigma_n_source": lp.sigma_n_source,
+            "meets_sigma10": lp.meets_sigma10,
+            "closed_topic": lp.closed_topic, "open_topic": lp.open_topic,
+            "rate_hz": lp.rate_hz, "n_frames": lp.n_frames, "duration_s": lp.n_frames / lp.rate_hz,
+            "f_min_hz": lp.band.f_min, "f_max_hz": lp.band.f_max,
+            "groups": {g: {"n_modes": gr.n_modes, "closed_loop_wfe_pm": _pm(gr.closed_wfe),
+                           "open_loop_wfe_pm": _pm(gr.open_wfe), "closed_loop_wfe_total_pm": _pm(gr.closed_wfe_total),
+                           "open_loop_wfe_total_pm": _pm(gr.open_wfe_total), "sigma_n_pm": _pm(gr.sigma_n),
+                           "meets_sigma10": gr.closed_wfe <= SIGMA_10_M,
+                           "closed_loop_wfe_with_global_piston_pm": _pm(gr.closed_wfe_with_global_piston),
+                           "open_loop_wfe_with_global_piston_pm": _pm(gr.open_wfe_with_global_piston)}
+                       for g, gr in lp.groups.items() if g != "all"},
+            "closed_loop_wfe_with_global_piston_pm": _pm(lp.groups["all"].closed_wfe_with_global_piston),
+            "open_loop_wfe_with_global_piston_pm": _pm(lp.groups["all"].open_wfe_with_global_piston),
+            "global_piston_removed": lp.global_piston is not None,
+            "global_piston": None if lp.global_piston is None else {
+                "closed_loop_pm": _pm(lp.global_piston.closed_wfe), "open_loop_pm": _pm(lp.global_piston.open_wfe),
+                "unit": "pm rms over the pupil"},
+            "notes": lp.notes,
+        }
+    sensors = {name: {"topic": se.topic, "sigma_n_pm": _pm(se.sigma_n), "sigma_n_total_pm": _pm(se.sigma_n_total),
+                      "groups_sigma_n_pm": {g: _pm(v) for g, v in se.groups.items()}, "rate_hz": se.rate_hz,
+                      "n_frames": se.n_frames, "n_modes": int(se.per_mode.size),
+                      "f_min_hz": se.band.f_min, "f_max_hz": se.band.f_max}
+               for name, se in result.sensors.items()}
+    return {
+        "bag": bag_path, "sigma10_pm": _pm(SIGMA_10_M),
+        "wfe_definition": "per-mode rms: sqrt of the band integral of the mode-averaged one-sided Hann PSD, "
+                          "f_min..loop Nyquist; *_total_pm: modes' variances summed",
+        "global_piston_convention": GLOBAL_PISTON_CONVENTION,
+        "loops": loops, "sensors": sensors, "scenario": result.scenario, "notes": result.notes,
+    }

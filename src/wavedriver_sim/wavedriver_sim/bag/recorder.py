@@ -1,0 +1,211 @@
+"""Recorder node: writes the graph's topics to a rosbag2 bag (Jazzy layout, MCAP storage).
+
+Configure opens the bag and subscribes (raw: the CDR bytes from DDS go into the bag unchanged)
+to the manifest topics it records, with each topic's QoS and KEEP_ALL history.  The subscriptions
+are polled (:class:`~wavedriver_sim.graph.rclpy_ext.PolledSubscription`): every
+``DRAIN_PERIOD_S`` of steady time the recorder takes what they hold and writes it in simulated-time
+order, so no message wakes it.  Every message is logged at its own simulated time: the header
+stamp (every graph type opens with one; rosgraph_msgs/Clock with its time), else the node's
+simulated ROS time, so the bag has one simulated timeline.  The scenario
+also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
+COMPLETE on ``run_status`` and every recorded topic holds the count the manifest gives for the run
+(or ``done_timeout_s`` of steady time later, with an error naming the short topics), the bag is
+closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
+launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too, after writing what the
+subscriptions hold: the process stops between callbacks (ros_common.StopRequest), never inside a write.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from operator import itemgetter
+from pathlib import Path
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+
+from wavedriver_sim.bag.read import SCENARIO_KEY
+from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
+from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.graph import messages
+from wavedriver_sim.graph.manifest import expected_count
+from wavedriver_sim.graph.node import (
+    QOS,
+    STOP,
+    GraphNode,
+    run,
+    steady_clock,
+)
+from wavedriver_sim.graph.params import Param
+from wavedriver_sim.graph.rclpy_ext import PolledSubscription
+from wavedriver_sim.graph.scenario import n_frames
+
+AUTO = "auto"
+RunStatus = messages.message("wavedriver_msgs/msg/RunStatus")
+DRAIN_PERIOD_S = 0.02  # steady time between two takes of everything the subscriptions hold
+TABLE = (
+    Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
+    Param("topics", [AUTO], f"manifest topics to record (relative names, e.g. 'telescope/residual'); '{AUTO}' "
+          "stands for the manifest's recorded-by-default topics of this run"),
+    Param("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
+    Param("done_timeout_s", 5.0, "after the telescope's COMPLETE, steady time to wait for the expected messages, s",
+          0.0, 3600.0),
+)
+
+
+def resolve_topics(manifest, rates, entries: list[str], params=None) -> list:
+    """Manifest topics for ``recorder.topics`` entries ('auto' = the recorded-by-default ones)."""
+    chosen = []
+    for entry in entries:
+        if entry == AUTO:
+            chosen += [t for t in manifest.recorded(rates, params or {}) if t not in chosen]
+            continue
+        try:
+            topic = manifest.topic(str(entry).lstrip("/"))
+        except KeyError:
+            known = ", ".join(t.name for t in manifest.topics)
+            raise InputError(f"recorder.topics: {entry!r} is not a manifest topic; known: {known}") from None
+        require(topic not in chosen, f"recorder.topics lists {entry} twice")
+        chosen.append(topic)
+    return chosen
+
+
+class RecorderNode(GraphNode):
+    NAME = "recorder"
+    SUMMARY = "record the graph's topics (raw CDR) into a rosbag2 MCAP bag"
+    TABLE = TABLE
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        require(bool(self.p["bag_path"]), "recorder.bag_path is required (directory of the bag to create)")
+        self.bag_path = Path(self.p["bag_path"]).expanduser().resolve()
+        require(not self.bag_path.exists(),
+                f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
+        self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
+        self.writer: BagWriter | None = None
+        self.completed = False
+
+    def configure(self) -> None:
+        frames = n_frames(self.p)
+        self.expected = {}
+        # inline writes: a worker thread costs the lockstep more in GIL hand-offs than overlapping the chunk
+        # compression saves (README, Speed)
+        self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
+        self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
+        self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
+        self.writer.open()
+        self.counts: dict[str, int] = {}
+        self.sources: list[_Source] = []
+        for topic in self.topics:
+            qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
+            conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
+            sub = self.polled_subscription(
+                topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
+            self.sources.append(_Source(sub, name, conn, topic.name, messages.starts_with_stamp(topic.msgtype)))
+            self.counts[name] = 0
+            count = expected_count(topic, frames, self.rates, self.p)
+            if count is not None:
+                self.expected[name] = count
+        if "run_status" not in {t.name for t in self.topics}:  # the end of the run is read from it
+            self.subscribe("run_status", self._on_status)
+        self.pub_status = self.publisher("run_status")
+        self.telescope_done_at: float | None = None
+        self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
+        self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
+
+    # --- recording ------------------------------------------------------------------------
+    def _drain(self) -> None:
+        """Write every message the subscriptions hold, in simulated-time order (each topic's own order kept)."""
+        writer = self.writer
+        if writer is None:
+            return
+        batch: list[tuple[int, int, bytes]] = []
+        for i, source in enumerate(self.sources):
+            samples = source.sub.take_all()
+            if not samples:
+                continue
+            if source.stamped:
+                batch += [(messages.cdr_leading_stamp_ns(data), i, data) for data in samples]
+            else:
+                now = self.get_clock().now().nanoseconds
+                batch += [(now, i, data) for data in samples]
+        batch.sort(key=itemgetter(0))  # stable: equal stamps stay in topic, then arrival, order
+        for ts, i, data in batch:
+            source = self.sources[i]
+            writer.write(source.conn, ts, data)
+            count = self.counts[source.name] = self.counts[source.name] + 1
+            if source.topic == "scenario" and count == 1:
+                self._store_scenario(data)
+            elif source.topic == "run_status":
+                self._on_status(messages.decode(data, RunStatus.__msgtype__))
+
+    def _store_scenario(self, data: bytes) -> None:
+        msg = messages.decode(data, "wavedriver_msgs/msg/Scenario")
+        self.writer.set_custom_data(SCENARIO_KEY, msg.parameters_json)
+
+    def _incompatible_for(self, topic: str):
+        def report(status) -> None:
+            self.get_logger().error(f"{topic}: a publisher's QoS is incompatible with the recorder's "
+                                    f"(policy id {status.last_policy_kind}); its messages are not recorded")
+        return report
+
+    # --- the end of the run ----------------------------------------------------------------
+    def _on_status(self, msg) -> None:
+        if msg.node.rsplit("/", 1)[-1] != self.get_name() and msg.state == RunStatus.COMPLETE \
+                and self.telescope_done_at is None:
+            self.telescope_done_at = time.monotonic()
+
+    def _short(self) -> dict[str, tuple[int, int]]:
+        return {t: (self.counts[t], n) for t, n in self.expected.items() if self.counts[t] < n}
+
+    def _tick(self) -> None:
+        self._drain()
+        if self.completed or self.telescope_done_at is None:
+            return
+        short = self._short()
+        if short and time.monotonic() < self.telescope_done_at + self.p["done_timeout_s"]:
+            return
+        state, message = RunStatus.COMPLETE, "every expected message recorded"
+        if short:  # the bag is closed and readable, but the run failed: messages were lost
+            state = RunStatus.FAILED
+            message = (f"run done but after {self.p['done_timeout_s']:g} s still short: "
+                       + ", ".join(f"{t} {got}/{n}" for t, (got, n) in sorted(short.items())))
+            self.get_logger().error(message)
+        self.close()
+        self.completed = True
+        status = RunStatus(header=messages.header(self.get_clock().now().nanoseconds),
+                           node=self.get_fully_qualified_name(), state=state, frame=0, n_frames=0, duration=0.0,
+                           message=message)
+        self.pub_status.publish(messages.encode(status))
+
+    def close(self) -> None:
+        """Write what the subscriptions hold and close the bag (idempotent)."""
+        if self.writer is None:
+            return
+        if STOP.signal_name:
+            self.get_logger().info(f"{STOP.signal_name}: closing the bag")
+        self._drain()
+        writer, self.writer = self.writer, None
+        writer.close()
+        total = sum(self.counts.values())
+        self.get_logger().info(f"bag closed: {self.bag_path} ({total} messages: "
+                               + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
+
+
+@dataclass(frozen=True)
+class _Source:
+    """One recorded topic: its subscription, resolved name, bag connection, manifest name, stamp in the CDR."""
+
+    sub: PolledSubscription
+    name: str
+    conn: object
+    topic: str
+    stamped: bool
+
+
+def main(argv=None) -> int:
+    sys.exit(run(RecorderNode, argv))
+
+
+if __name__ == "__main__":
+    main()

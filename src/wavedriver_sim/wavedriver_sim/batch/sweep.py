@@ -1,0 +1,257 @@
+"""Parameter sweeps of the node graph: grid points, their cache keys, and running one point.
+
+A sweep is the Cartesian product of ``--grid NODE.PARAM=V1,V2,...`` axes (x seeds).  One point is
+one ``wavedriver launch --composed`` run plus its bag analysis (:func:`run_point`, executed on a
+dask worker; the launcher claims a free ROS_DOMAIN_ID per run with its file locks, and discovery
+stays on loopback).  A finished point is cached as ``DIR/cache/<key>.json``; the key hashes the
+point's fully resolved parameters (every node's, after the scenario, the overrides and the
+defaults) and the code version (:func:`code_version`), so a rerun or an interrupted sweep skips it.
+
+This module does not import rclpy; validating a point against the node tables is the caller's
+job (the tables import the nodes).
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import importlib
+import itertools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.code_version import code_version
+from wavedriver_sim.errors import InputError, require
+
+SEED_KEY = "/**.seed"
+ERROR_TAIL_LINES = 12
+POINT_TIMEOUT_S = 3600.0  # default wall-clock limit of one point's launch, s
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept parameter: ``key`` is ``NODE.PARAM`` (NODE a node name or ``/**``), values parsed as YAML."""
+
+    key: str
+    values: tuple[Any, ...]
+    texts: tuple[str, ...]   # the values as given (what --set receives)
+
+
+def parse_grid(text: str) -> Axis:
+    """``NODE.PARAM=V1,V2,...`` -> Axis; InputError naming the problem."""
+    key, sep, raw = text.partition("=")
+    node, dot, param = key.rpartition(".")
+    require(bool(sep and dot and node and param and raw),
+            f"--grid expects NODE.PARAM=V1,V2,... (NODE a node name or '/**'), got {text!r}")
+    texts = tuple(t.strip() for t in raw.split(","))
+    require(all(texts), f"--grid {text!r}: empty value in the list")
+    values = []
+    for t in texts:
+        try:
+            values.append(yaml.safe_load(t))
+        except yaml.YAMLError as exc:
+            raise InputError(f"--grid {key}: value {t!r} is not valid YAML: {exc}") from exc
+    require(len(set(texts)) == len(texts), f"--grid {key}: repeated value in {raw!r}")
+    return Axis(key, tuple(values), texts)
+
+
+def parse_seeds(text: str | None) -> tuple[int, ...] | None:
+    """``1,2,3`` -> (1, 2, 3); None when not given."""
+    if text is None:
+        return None
+    try:
+        seeds = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise InputError(f"--seeds expects comma-separated integers, got {text!r}") from None
+    require(len(set(seeds)) == len(seeds), f"--seeds {text!r}: repeated seed")
+    return seeds
+
+
+@dataclass(frozen=True)
+class Point:
+    """One grid point: its swept values, seed (None: the scenario's) and ``--set`` overrides."""
+
+    params: dict[str, Any]
+    seed: int | None
+    overrides: tuple[str, ...]
+
+
+def grid_points(axes: Sequence[Axis], seeds: Sequence[int] | None) -> list[Point]:
+    """Cartesian product of the axes (first axis slowest) x seeds (fastest)."""
+    keys = [a.key for a in axes]
+    require(len(set(keys)) == len(keys), f"--grid names a parameter twice: {', '.join(keys)}")
+    require(not (seeds and SEED_KEY in keys), f"give the seeds either as --seeds or as --grid {SEED_KEY}=..., "
+            "not both")
+    points = []
+    for combo in itertools.product(*[list(zip(a.values, a.texts)) for a in axes]):
+        params = {a.key: v for a, (v, _) in zip(axes, combo)}
+        overrides = tuple(f"{a.key}={t}" for a, (_, t) in zip(axes, combo))
+        for seed in (seeds or (None,)):
+            extra = () if seed is None else (f"{SEED_KEY}={seed}",)
+            points.append(Point(params, seed, overrides + extra))
+    return points
+
+
+def point_key(resolved: Mapping[str, Any], code: str, extra: str = "") -> str:
+    """Cache key: sha256 (20 hex) of the point's resolved per-node parameters, the code version and
+    the name of the extra analysis (if any) the record holds."""
+    text = json.dumps({"params": resolved, "code": code, "extra": extra}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class PointJob:
+    """What a worker needs to run one point (plain data: it is pickled to the worker)."""
+
+    key: str                 # the point's key at the client's code version (names its bag and log)
+    resolved: dict[str, Any]  # every node's resolved parameters (the key's input)
+    scenario: str            # scenario file, absolute path
+    overrides: tuple[str, ...]
+    duration_s: float | None
+    out_dir: str             # the sweep's DIR
+    keep_bag: bool
+    params: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    extra: str = ""          # "module:function" called with the bag path; its JSON-ready result -> record["extra"]
+    timeout_s: float = POINT_TIMEOUT_S  # wall-clock limit of the launch; then it is stopped and the point fails
+
+
+def cache_path(out_dir: Path, key: str) -> Path:
+    return Path(out_dir) / "cache" / f"{key}.json"
+
+
+def load_cached(out_dir: Path, key: str) -> dict | None:
+    """The cached record of a finished point, None if absent or unreadable (then it is rerun)."""
+    path = cache_path(out_dir, key)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if record.get("status") == "ok" and record.get("key") == key else None
+
+
+def store_cached(out_dir: Path, record: Mapping[str, Any]) -> None:
+    """Cache a finished point's record under its key (written by the client, so a cluster whose
+    workers do not share the client's filesystem still fills the client's cache)."""
+    write_text_atomic(cache_path(out_dir, record["key"]), json.dumps(record, indent=1) + "\n")
+
+
+def die_with_parent() -> None:
+    """In the launch child: SIGTERM when the worker that started it dies (Linux prctl PR_SET_PDEATHSIG)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+def launch_env() -> dict[str, str]:
+    """Environment of a point's launch: loopback discovery, no ROS_DOMAIN_ID (the launcher claims one)."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_DOMAIN_ID", None)
+    env.setdefault("MPLBACKEND", "Agg")
+    return env
+
+
+def launch_failure(code: int, log: Path, lines: int = ERROR_TAIL_LINES) -> str:
+    """What went wrong in a failed launch: its last ``error:`` line (if any), then the log's tail."""
+    try:
+        text = log.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        text = []
+    errors = [line.strip() for line in text if "error:" in line]
+    head = f"launch exited with code {code}" + (f": {errors[-1]}" if errors else "")
+    return head + f"\nlast lines of {log}:\n" + "\n".join(text[-lines:])
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT a launch (it stops its graph and closes the bag), SIGKILL it after 30 s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def run_point(job: PointJob) -> dict:
+    """Launch the point's graph and analyse its bag, on a worker; never raises.
+
+    Returns the point record: key, params, seed, status ('ok'|'failed'), error, cached (False),
+    wall_s (launch + analysis), analysis (the ``analyze --json`` summary, None on failure),
+    code_version, and ``extra`` when the job names an extra analysis.  The key and code version
+    are this worker's, read as the launch starts: if the sources changed since the sweep was set
+    up, the record is cached under the code that ran.  Bag (with keep_bag) and launch log are
+    written under the job's DIR on the worker's host.
+    """
+    t0 = time.monotonic()
+    out = Path(job.out_dir)
+    code = code_version()
+    record: dict[str, Any] = {"key": point_key(job.resolved, code, job.extra), "params": job.params,
+                              "seed": job.seed, "status": "failed", "error": None, "cached": False, "wall_s": 0.0,
+                              "analysis": None, "code_version": code}
+    bag = out / "bags" / job.key
+    log = out / "logs" / f"{job.key}.log"
+    try:
+        shutil.rmtree(bag, ignore_errors=True)  # left over by an interrupted run
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        argv = [sys.executable, "-m", "wavedriver_sim.cli", "launch", job.scenario, "--composed", "--bag", str(bag)]
+        if job.duration_s is not None:
+            argv += ["--duration", repr(job.duration_s)]
+        for text in job.overrides:
+            argv += ["--set", text]
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=launch_env(),
+                                    preexec_fn=die_with_parent)
+            try:
+                exit_code = proc.wait(timeout=job.timeout_s)
+            except subprocess.TimeoutExpired:
+                _stop(proc)
+                raise RuntimeError(f"launch gave no result within {job.timeout_s:g} s wall: stopped; last lines of "
+                                   f"{log}:\n" + "\n".join(log.read_text(errors="replace").splitlines()[-5:])) from None
+            except BaseException:
+                _stop(proc)
+                raise
+        if exit_code != 0:
+            raise RuntimeError(launch_failure(exit_code, log))
+        from wavedriver_sim.bag.analysis import TOPICS, analyse, summary
+        from wavedriver_sim.bag.read import read_bag
+
+        record["analysis"] = json.loads(json.dumps(summary(analyse(read_bag(bag, TOPICS)), str(bag)),
+                                                   default=float))
+        if job.extra:
+            module, _, name = job.extra.partition(":")
+            record["extra"] = json.loads(json.dumps(getattr(importlib.import_module(module), name)(bag),
+                                                    default=float))
+        record["status"] = "ok"
+    except Exception as exc:  # a failing point is a result, not a crash of the sweep
+        record["error"] = f"{type(exc).__name__}: {exc}" if not isinstance(exc, (RuntimeError, InputError)) \
+            else str(exc)
+    finally:
+        if not job.keep_bag:
+            shutil.rmtree(bag, ignore_errors=True)
+    record["wall_s"] = round(time.monotonic() - t0, 3)
+    return record
+
+
+def science_loop(analysis: Mapping[str, Any] | None) -> dict | None:
+    """The science-path loop of an analysis summary: 'hbdm' (HBDM on) else 'science' (M1 only)."""
+    loops = (analysis or {}).get("loops", {})
+    return loops.get("hbdm") or loops.get("science")
+
+
+def closed_loop_wfe_pm(record: Mapping[str, Any]) -> float | None:
+    loop = science_loop(record.get("analysis"))
+    return None if loop is None else loop.get("closed_loop_wfe_pm")

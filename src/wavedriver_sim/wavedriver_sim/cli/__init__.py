@@ -1,0 +1,1 @@
+"""The ``wavedriver`` command: its entry point and this package's subcommands."""

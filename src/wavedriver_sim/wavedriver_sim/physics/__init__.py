@@ -1,0 +1,1 @@
+"""Environment physics: disturbances, photometry, LGS spacecraft motion, telescope model, PSDs (ROS-free)."""

@@ -1,0 +1,1 @@
+"""Calibrated frame sensors cached on disk."""

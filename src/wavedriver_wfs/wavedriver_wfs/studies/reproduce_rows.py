@@ -1,0 +1,154 @@
+"""This package's rows of ``wavedriver reproduce``: the LGS WFS trade and the photonic lantern vs the ZWFS.
+
+Declared under the entry-point group ``wavedriver.reproduce``; see :mod:`wavedriver_sim.batch.reproduce`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from wavedriver_sim.batch.reproduce import Row, Study, StudyRun, absolute, number, relative
+
+PAPER_LGS_SIGMA10_MV = -3.0   # "a LGS (mV <~ -3) is needed to reach sigma_10" (trade figure caption)
+PAPER_LOW_ORDER_PM = 25.0     # low-order ZWFS, 15 Zernikes, mV 3
+LGS_QUICK = ["--frames", "1000", "--seeds", "5"]
+PL_QUICK = ["--frames", "1000", "--coarse"]
+PL_PRESET = "paper-literal"  # the rows' first-principles geometry; the few-mode preset is in the details
+
+
+def _lgs_commands(out: Path, quick: bool) -> list[list[str]]:
+    return [["trade", "lgs-wfs", "--out", str(out), "--serial", "--photometry", "paper-1d",
+             *(LGS_QUICK if quick else [])]]
+
+
+def _crossing(case: dict[str, Any]) -> float | None:
+    return number(case.get("mv_at_sigma10"))
+
+
+def _lgs_rows(run: StudyRun) -> list[Row]:
+    doc = run.file_json("trade_lgs_wfs.json")
+    cmd = run.command_text()
+    sweep = {key: case["curves"]["first-principles"] for key, case in doc["magnitude_sweep"].items()}
+    paper_1d = {key: case["curves"]["paper-1d"] for key, case in doc["magnitude_sweep"].items()}
+    eac1 = {key.split("/")[0]: _crossing(case) for key, case in sweep.items() if key.endswith("/eac1")}
+    ranked = sorted((k for k in eac1 if eac1[k] is not None), key=lambda k: -eac1[k])  # type: ignore[operator]
+    ranking = " > ".join(f"{k.upper()} ({eac1[k]:+.1f})" for k in ranked)
+    zwfs = sweep["zwfs/eac1"]
+    zwfs_mv = _crossing(zwfs)
+    ideal_mv = _ideal_crossing(zwfs)
+    floor = "" if ideal_mv is None else (
+        f"; the ideal sensor's Cramer-Rao floor already reaches sigma_10 at mV {ideal_mv:+.1f}")
+    eac3_mv = _crossing(sweep["zwfs/eac3"])
+    low = doc["low_order_check"]["by_photometry"]["first-principles"]
+    return [
+        Row("lgs-wfs-ranking", "most sensitive LGS WFS on the 111 EAC1 segment modes (mV reaching sigma_10)",
+            "ZWFS most sensitive", f"{ranking}", "",
+            "ranked by the magnitude where each sensor's sigma_n per mode reaches sigma_10", cmd,
+            agrees=bool(ranked) and ranked[0] == "zwfs", details={"mv_at_sigma10": eac1}),
+        Row("lgs-wfs-sigma10-mv", "mV where the ZWFS reaches sigma_10 per segment mode (EAC1)",
+            PAPER_LGS_SIGMA10_MV, zwfs_mv, "mag",
+            f"first-principles photon count and full-pupil-normalised modes{floor}",
+            cmd, paper_text="<~ -3", tolerance=absolute(1.0),
+            ours_paper_convention=_crossing(paper_1d["zwfs/eac1"]),
+            convention="paper-1d photometry: photons per frame from the 1D model's 8 pm^2/Hz at mV -3",
+            details={"mv_at_sigma10_total": zwfs.get("mv_at_sigma10_total"),
+                     "mv_at_sigma10_segment_normalised": zwfs.get("mv_at_sigma10_segment_normalised"),
+                     "ratio_to_ideal_median": zwfs.get("ratio_to_ideal_median")}),
+        Row("eac1-vs-eac3", "EAC1 minus EAC3 (ZWFS): mV reaching sigma_10", 0.0,
+            None if zwfs_mv is None or eac3_mv is None else zwfs_mv - eac3_mv, "mag",
+            "hexagonal (111 modes) against keystone (102 modes) segments; the paper calls the difference negligible",
+            cmd, paper_text="negligible", tolerance=absolute(0.5), details={"eac1": zwfs_mv, "eac3": eac3_mv}),
+        Row("lowres-zwfs-15z", "low-order ZWFS, 15 px across the pupil, mV 3, first 15 Zernikes: sigma_n",
+            PAPER_LOW_ORDER_PM, number(low["sigma_n_pm"]), "pm",
+            "ours is per mode; the paper's 25 pm matches the modes summed in quadrature", cmd,
+            tolerance=relative(0.15), ours_paper_convention=number(low["sigma_n_total_pm"]),
+            convention="15 modes summed in quadrature",
+            details={"ideal_limit_pm": low.get("ideal_limit_pm"), "photons_per_frame": low.get("photons_per_frame")}),
+    ]
+
+
+def _ideal_crossing(case: dict[str, Any]) -> float | None:
+    """mV where the Cramer-Rao floor reaches sigma_10, if the study reports it."""
+    return number(case.get("ideal_mv_at_sigma10"))
+
+
+def _pl_commands(out: Path, quick: bool) -> list[list[str]]:
+    """Both lantern presets with the port loss kept, then the literal geometry with the paper's incident flux."""
+    extra = PL_QUICK if quick else []
+    return [["trade", "pl", "--out", str(out / "detected"), "--serial", *extra],
+            ["trade", "pl", "--out", str(out / "incident"), "--serial", "--flux", "incident",
+             "--lantern", PL_PRESET, *extra]]
+
+
+def _pl_rows(run: StudyRun) -> list[Row]:
+    from wavedriver_wfs.studies.trade_pl import PAPER as PAPER_PL  # hcipy and the lantern: only where the rows are made
+
+    doc, incident_doc = run.file_json("detected/trade_pl.json"), run.file_json("incident/trade_pl.json")
+    cmd = run.command_text()
+    literal = doc["presets"][PL_PRESET]
+    comp, inc = literal["comparison"], incident_doc["presets"][PL_PRESET]["comparison"]
+    few = doc["presets"].get("few-mode", {}).get("comparison", {})
+    loop, inc_loop = literal["loop_rate"], incident_doc["presets"][PL_PRESET]["loop_rate"]
+    conv = doc["convergence"][PL_PRESET]
+    f = doc["f_number"]
+    where = f"the table's geometry read literally ({literal['multimode_diameter_um']:.2f} um multimode end), f/{f:g}"
+    flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
+    conditioned = ("converged" if conv["converged"] else
+                   f"ill-conditioned: {_fmt(conv['default_pm'])} pm on the default BPM grid, "
+                   f"{_fmt(conv['fine_pm'])} pm on the fine one, condition number {_fmt(conv['condition_number'])}")
+    few_text = (f"; few-mode lantern (5.1 um end): {_fmt(few.get('pl-dispersed_mv_at_sigma10'))}" if few else "")
+    return [
+        Row("pl-dispersed-sigma10-mv", "mV where the dispersed PL reaches sigma_10 on tip/tilt/focus",
+            PAPER_PL["dispersed_mv_at_sigma10"], number(comp["pl-dispersed_mv_at_sigma10"]), "mag",
+            f"{where}, port loss kept{few_text}", cmd, tolerance=absolute(0.5),
+            ours_paper_convention=number(inc["pl-dispersed_mv_at_sigma10"]), convention=flux,
+            details={"few-mode": few.get("pl-dispersed_mv_at_sigma10"),
+                     "at_sensitivity_optimum": {k: v for k, v in comp.items() if k.startswith("pl-dispersed@")}}),
+        Row("zwfs-3px-sigma10-mv", "mV where the 3 px achromatic ZWFS reaches sigma_10 on tip/tilt/focus",
+            PAPER_PL["zwfs_mv_at_sigma10"], number(comp["zwfs_mv_at_sigma10"]), "mag",
+            "3 detector pixels across the pupil (a 48 px simulation binned), 545 nm", cmd, tolerance=absolute(0.5)),
+        Row("pl-zwfs-mv3", "sigma_n per mode at mV 3: dispersed PL (the 3 px ZWFS in the reason)",
+            PAPER_PL["pl_sigma_n_mv3_pm"], number(comp["pl-dispersed_sigma_n_mv3_pm"]), "pm",
+            f"{where}, port loss kept; ZWFS ours {_fmt(comp['zwfs_sigma_n_mv3_pm'])} pm, paper "
+            f"~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g} pm", cmd,
+            paper_text=f"<~ {PAPER_PL['pl_sigma_n_mv3_pm']:g} pm (ZWFS ~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g})",
+            tolerance=relative(0.25), ours_paper_convention=number(inc["pl-dispersed_sigma_n_mv3_pm"]),
+            convention=flux, details={"zwfs_pm": comp["zwfs_sigma_n_mv3_pm"]}),
+        Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n per mode on tip/tilt/focus integrated to 5 Hz",
+            PAPER_PL["achromatic_sigma_n_mv9_pm"], number(comp["pl-achromatic_sigma_n_mv9_pm"]), "pm",
+            f"{where}; {conditioned}", cmd, tolerance=relative(0.25),
+            ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
+            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm")}),
+        Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: the band where the noise reaches sigma_10",
+            PAPER_PL["loop_f10_hz"], number(loop["f_integrated_noise_reaches_sigma10_hz"]), "Hz",
+            f"frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth {_fmt(loop['max_0dB_bandwidth_hz'])} Hz "
+            f"(paper {PAPER_PL['loop_frame_rate_hz']:g} / {PAPER_PL['loop_bandwidth_hz']:g} Hz): they follow from the "
+            f"mV 9 sigma_n above ({'converged' if conv['converged'] else 'ill-conditioned'})", cmd,
+            paper_text=f"{PAPER_PL['loop_f10_hz']:g} / {PAPER_PL['loop_frame_rate_hz']:g} / "
+                       f"{PAPER_PL['loop_bandwidth_hz']:g} Hz",
+            tolerance=relative(0.25),
+            ours_paper_convention=number(inc_loop["f_integrated_noise_reaches_sigma10_hz"]), convention=flux),
+        Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
+            PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
+            f"set by the simulation's resolution, as the paper says; the achromatic PL gives "
+            f"{_fmt(comp['nonlinearity_rmse_pm'].get('pl-achromatic'))} pm ({conditioned.split(':')[0]})", cmd,
+            tolerance=relative(0.5), details={"by_sensor": comp["nonlinearity_rmse_pm"]}),
+    ]
+
+
+def _fmt(value: Any) -> str:
+    x = number(value)
+    return "n/a" if x is None else f"{x:.3g}"
+
+
+def studies() -> list[Study]:
+    """The studies of this package, for ``wavedriver reproduce``."""
+    return [
+        Study("trade-lgs-wfs", ("lgs-wfs-ranking", "lgs-wfs-sigma10-mv", "eac1-vs-eac3", "lowres-zwfs-15z"),
+              _lgs_commands, _lgs_rows, quick_note="1,000 frames per series and 5 chop seeds (full: 6,000 and 30)",
+              weight=5.0, section=20),
+        Study("trade-pl", ("pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9",
+                           "pl-loop-rate-limits", "pl-nonlinearity"),
+              _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse BPM grids (1 um pixels)",
+              weight=4.0, section=30),
+    ]
