@@ -27,7 +27,7 @@ from wavedriver_msgs.msg import WfsMeasurement as RclpyWfs
 from wavedriver_sim.graph import dds_env, messages
 from wavedriver_sim.graph.rclpy_ext import PolledSubscription
 from wavedriver_sim.graph.scenario import SEGMENT_MODES
-from wavedriver_sim.physics.telescope_model import N_TTF
+from wavedriver_sim.physics.conventions import N_TTF
 
 PASSES = 5
 

@@ -15,9 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from wavedriver_sim.batch.sweep import parse_grid
-from wavedriver_sim.cli.sweep import plan, sweep
-from wavedriver_sim.graph.launch.runner import resolve_scenario
+from wavedriver_sim.batch.sweep import parse_grid, plan, sweep
+from wavedriver_sim.graph.launch.plan import resolve_scenario
 
 GRID = "hbdm_loop.gain=0.8,1.0,1.2,1.4"
 REFERENCE_POINT_S = 30.0

@@ -5,7 +5,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from wavedriver_sim.graph import dds_env
-from wavedriver_sim.graph.launch import runner as launcher
+from wavedriver_sim.graph.launch import plan
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
@@ -28,6 +28,6 @@ def test_a_value_the_user_set_wins():
 
 def test_the_launchers_children_get_the_defaults(monkeypatch):
     monkeypatch.delenv(dds_env.FASTDDS_PROFILE_VAR, raising=False)
-    env = launcher.child_env(7)
+    env = plan.child_env(7)
     assert env["ROS_DOMAIN_ID"] == "7"
     assert Path(env[dds_env.FASTDDS_PROFILE_VAR]).is_file()

@@ -122,7 +122,7 @@ def test_bad_controller_values_are_refused_before_any_node_starts(tmp_path, ros_
     # the same validation (what launch runs before starting anything), in process
     from wavedriver_sim.graph.manifest import load
     tables = load().tables
-    from wavedriver_sim.graph.launch.runner import resolve_scenario
+    from wavedriver_sim.graph.launch.plan import resolve_scenario
     from wavedriver_sim.graph.scenario import load_scenario
     for setting, words in (("nn_weights=/no/such/weights.pt", "file not found"),
                            ("identify_frames=5", "outside the allowed range"),

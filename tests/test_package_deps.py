@@ -189,6 +189,93 @@ def test_installed_rclpy_has_the_events_executor():
     assert version >= RCLPY_EVENTS_EXECUTOR_MIN
 
 
+# The layers inside each package, lowest first: a module imports modules of its own layer or of lower ones.
+# Top-level modules ("") are small utilities every layer may use.  Layers of one rank are peers that do not
+# import each other, except the ones in PEERS (a lantern is a sensor built from the sensors' parts).
+LAYERS = {
+    "wavedriver_sim": {"": 0, "physics": 1, "graph": 2, "bag": 3, "batch": 4, "cli": 5},
+    "wavedriver_wfs": {"": 0, "sensors": 1, "lantern": 1, "calibration": 2, "nodes": 3, "studies": 3, "cli": 4},
+    "wavedriver_control": {"": 0, "model": 1, "controllers": 2, "nodes": 3, "studies": 3, "cli": 4},
+}
+PEERS = {frozenset({"sensors", "lantern"})}
+# What each layer of the upper packages may take from wavedriver_sim's layers.
+_SIM_FOR_LIBRARIES = frozenset({"", "physics"})
+_SIM_FOR_NODES = frozenset({"", "physics", "graph"})
+_SIM_FOR_STUDIES = frozenset({"", "physics", "graph", "bag", "batch"})
+SIM_LAYERS_FOR = {
+    "wavedriver_wfs": {"": _SIM_FOR_LIBRARIES, "sensors": _SIM_FOR_LIBRARIES, "lantern": _SIM_FOR_LIBRARIES,
+                       "calibration": _SIM_FOR_LIBRARIES, "nodes": _SIM_FOR_NODES, "studies": _SIM_FOR_STUDIES,
+                       "cli": _SIM_FOR_STUDIES},
+    "wavedriver_control": {"": _SIM_FOR_LIBRARIES, "model": _SIM_FOR_LIBRARIES, "controllers": _SIM_FOR_LIBRARIES,
+                           "nodes": _SIM_FOR_NODES, "studies": _SIM_FOR_STUDIES, "cli": _SIM_FOR_STUDIES},
+}
+
+
+def layer(module: str) -> tuple[str, str]:
+    """(package, layer) of a dotted module name; layer '' for the package's top-level modules."""
+    parts = module.split(".")
+    package = parts[0]
+    sub = parts[1] if len(parts) > 1 and parts[1] in LAYERS.get(package, {}) else ""
+    return package, sub
+
+
+def upward(source: str, target: str) -> str | None:
+    """Why ``source`` may not import ``target`` (both dotted module names), or None if it may."""
+    (sp, sl), (tp, tl) = layer(source), layer(target)
+    if tp not in LAYERS:
+        return None
+    if sp == tp:
+        rank = LAYERS[sp]
+        if rank[tl] > rank[sl] or (rank[tl] == rank[sl] and tl != sl and frozenset({sl, tl}) not in PEERS):
+            return f"{source} ({sp}/{sl or 'top'}) imports {target} ({tl or 'top'})"
+        return None
+    if tp == "wavedriver_sim" and sp in SIM_LAYERS_FOR and tl not in SIM_LAYERS_FOR[sp][sl]:
+        return f"{source} ({sp}/{sl or 'top'}) imports {target} (wavedriver_sim/{tl or 'top'})"
+    return None
+
+
+def upward_imports(package: str, sources: dict[str, str] | None = None) -> list[str]:
+    """Every import of ``package`` that points up its layers or into a layer of wavedriver_sim it may not use.
+    ``sources``: module name -> source text to check instead of the package's files."""
+    found = []
+    items = sources.items() if sources is not None else (
+        (module_name(package, p), p) for p in modules(package))
+    for module, source in items:
+        if isinstance(source, Path):
+            names = imports(package, source)
+        else:
+            names = set()
+            for node in ast.walk(ast.parse(source)):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    names |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+                elif isinstance(node, ast.Import):
+                    names |= {a.name for a in node.names}
+        for target in sorted(names):
+            why = upward(module, target)
+            if why and target.rpartition(".")[0] not in names:  # `from m import name`: report m once
+                found.append(why)
+    return found
+
+
+@pytest.mark.parametrize("package", PYTHON_PACKAGES)
+def test_imports_point_down_the_layers(package):
+    assert set(LAYERS[package]) - {""} <= {p.name for p in (SRC / package / package).iterdir() if p.is_dir()}
+    found = upward_imports(package)
+    assert not found, "imports that point up the layers:\n  " + "\n  ".join(found)
+
+
+@pytest.mark.parametrize("module, source", [
+    ("wavedriver_sim.graph.scenario", "from wavedriver_sim.bag.read import read_bag"),
+    ("wavedriver_sim.physics.psd", "import wavedriver_sim.cli.main"),
+    ("wavedriver_sim.bag.analysis", "from wavedriver_sim.batch import sweep"),
+    ("wavedriver_wfs.sensors.zwfs", "from wavedriver_wfs.studies.noise import run_noise_study"),
+    ("wavedriver_wfs.nodes.lgs_wfs", "from wavedriver_wfs.studies import trade_lgs"),
+    ("wavedriver_control.model.budget", "from wavedriver_sim.bag.analysis import analyse"),
+])
+def test_a_planted_upward_import_is_found(module, source):
+    assert upward_imports(module.split(".")[0], {module: source}), (module, source)
+
+
 # Files still holding their own copy of a shared constant (their owners move them to conventions).
 def _value(node: ast.expr) -> float | None:
     """Numeric value of a constant expression of numbers, + - * /; None otherwise."""

@@ -14,7 +14,7 @@ def test_parseval_exact_window_corrected():
     for n in (1000, 1001):  # even and odd lengths (Nyquist bin or not)
         x = rng.standard_normal((n, 3)) * [1.0, 2.0, 3.0] + 5.0
         f, p = P.one_sided_psd(x, DT)
-        w = P.hann(n)[:, None]
+        w = signal.get_window("hann", n)[:, None]  # periodic Hann
         xd = x - x.mean(axis=0)
         np.testing.assert_allclose(p.sum(axis=0) * (f[1] - f[0]), (w**2 * xd**2).sum(axis=0) / (w**2).sum(),
                                    rtol=1e-12)

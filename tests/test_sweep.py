@@ -18,7 +18,7 @@ import pytest
 from conftest import REPO, fresh_ros_env
 from wavedriver_sim.batch.sweep import grid_points, parse_grid, parse_seeds
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph.launch.runner import BLAS_THREAD_VARS
+from wavedriver_sim.graph.launch.plan import BLAS_THREAD_VARS
 
 SWEEP = [sys.executable, "-m", "wavedriver_sim.cli.sweep"]
 ONE_BLAS_THREAD = dict.fromkeys(BLAS_THREAD_VARS, "1")

@@ -34,7 +34,7 @@ setup(
             "wavedriver = wavedriver_sim.cli.main:main",
         ],
         "wavedriver.subcommands": [  # the wavedriver CLI's subcommands (wavedriver_sim.cli)
-            "launch = wavedriver_sim.graph.launch.runner",
+            "launch = wavedriver_sim.cli.launch",
             "analyze = wavedriver_sim.cli.analyze",
             "sweep = wavedriver_sim.cli.sweep",
             "play = wavedriver_sim.cli.play",

@@ -16,6 +16,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- pip-only (no rosdep key; setup.py install_requires): hcipy -->
   <test_depend>python3-pytest</test_depend>
 

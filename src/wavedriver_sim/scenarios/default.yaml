@@ -40,6 +40,6 @@ m1_metrology_loop:
 hbdm_loop:
   ros__parameters:
     # gain/leak (segments, 100 Hz) and ttf_gain/ttf_leak (1 Hz): the node defaults, each sub-loop's 1D
-    # optimum for this scenario's rate, input and WFS noise (python -m wavedriver_control.model.loop_defaults)
+    # optimum for this scenario's rate, input and WFS noise (python -m wavedriver_control.studies.loop_defaults)
     controller: integrator
     ttf_from_pl: true

@@ -24,7 +24,7 @@ pl_wfs:
 hbdm_loop:
   ros__parameters:
     # The segment loop's 1D optimum for this LGS's noise (12.2 pm per mode per frame, measured on a
-    # 20 s run): python -m wavedriver_control.model.loop_defaults --bag <faint_lgs bag>.  Tip/tilt/focus
+    # 20 s run): python -m wavedriver_control.studies.loop_defaults --bag <faint_lgs bag>.  Tip/tilt/focus
     # and the M1 loop: the node defaults (the same rates, input and sensors as 'default').
     gain: 1.07
     leak: 0.9755

@@ -18,7 +18,7 @@ telescope:
 m1_metrology_loop:
   ros__parameters:
     # gain/leak: the node defaults, the 1D optimum at 10 Hz with this metrology noise, stable with the
-    # budget's margins on the exact discrete loop (python -m wavedriver_control.model.loop_defaults:
+    # budget's margins on the exact discrete loop (python -m wavedriver_control.studies.loop_defaults:
     # g 0.651, l 0.579; 68.4 pm on the loop's frames).  The paper's grid rule (./wavedriver budget:
     # g 1.16, l 0.46, 64 pm) admits that pair with an exact gain margin of 1.29, below its own 2.5.
     controller: integrator

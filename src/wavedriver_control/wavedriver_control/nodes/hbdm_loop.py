@@ -35,7 +35,8 @@ from wavedriver_sim.graph import messages
 from wavedriver_sim.graph.node import GraphNode, run
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
-from wavedriver_sim.physics.telescope_model import N_TTF, basis_names
+from wavedriver_sim.physics.conventions import N_TTF
+from wavedriver_sim.physics.telescope_model import basis_names
 
 
 class HbdmLoop(GraphNode):

@@ -50,7 +50,7 @@ def controller_params(loop: str, prefix: str = "", what: str = "") -> tuple[Para
     design = DESIGN_INPUTS[loop]
     origin = (f"default: the 1D optimum at {design.rate_hz:g} Hz for {design.noise_pm:g} pm noise per frame and "
               f"{design.wfe_in_pm:g} pm input (f0 {design.f0_hz:g} Hz, alpha {design.alpha:g}), see "
-              "python -m wavedriver_control.model.loop_defaults")
+              "python -m wavedriver_control.studies.loop_defaults")
     return (
         Param(prefix + "controller", "integrator",
               f"{what}controller type: integrator (gain, leak); lqg (integrator for identify_frames frames, "

@@ -39,10 +39,10 @@ import numpy as np
 from wavedriver_control.model.budget import BudgetParams, discrete_stability, optimize
 from wavedriver_sim.atomic_file import write_text_atomic
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.physics.conventions import MODES_PER_SEGMENT
 
 SCENARIO = "default"
 SEGMENT_RESIDUAL = "wavedriver_control.studies.requirements_e2e:segment_residual"
-MODES_PER_SEGMENT = 3   # piston, tip, tilt per segment, segment by segment (wavedriver_wfs.sensors.pupils)
 HBDM_GAIN_MAX = 2.0     # hbdm_loop.gain's allowed range is [0, 2]
 RATE_SCAN_HZ = (10.0, 1000.0)
 RATE_SCAN_PER_DECADE = 5
@@ -198,8 +198,8 @@ def budget_min_rate(study: Study, f0: float, optimizer: str) -> float | None:
 
 def plan(study: Study, out: Path) -> tuple[list, dict]:
     """The 1D pairs per (f0, rate) and the validated graph jobs (InputError before anything runs)."""
-    from wavedriver_sim.cli.sweep import job_for
-    from wavedriver_sim.graph.launch.runner import resolve_scenario
+    from wavedriver_sim.batch.sweep import job_for
+    from wavedriver_sim.graph.launch.plan import resolve_scenario
 
     scenario = resolve_scenario(SCENARIO)
     for f0 in study.f0s:          # every (f0, case, rate) validated before the 1D optimisations run
@@ -364,7 +364,7 @@ def claims(cases: Sequence[dict], study: Study) -> list[dict]:
 
 def run(args: argparse.Namespace) -> int:
     from wavedriver_sim.batch.engine import check_engine_arguments, engine_info, open_client
-    from wavedriver_sim.cli.sweep import sweep
+    from wavedriver_sim.batch.sweep import sweep
 
     check_engine_arguments(args)
     study = study_from_args(args)

@@ -39,11 +39,9 @@ import numpy as np
 from wavedriver_sim.bag.read import Bag, ModalStream
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
-from wavedriver_sim.physics.conventions import SIGMA_10_M
-from wavedriver_sim.physics.psd import TEN_MINUTES_HZ, band_integral, noise_sigma, one_sided_psd
+from wavedriver_sim.physics.conventions import BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
+from wavedriver_sim.physics.psd import band_integral, noise_sigma, one_sided_psd
 
-TTF_MODES = 3  # Zernike tip, tilt, focus after the segment modes
-MODES_PER_SEGMENT = 3  # piston, tip, tilt per segment, segment by segment (wavedriver_wfs.sensors.pupils.segment_basis)
 GLOBAL_PISTON_CONVENTION = (
     "segment-mode figures (and 'all') without the global piston (sum of the segment pistons, not sensed by any "
     "WFS, no effect on the image): projected out of closed and open loop, per-mode figures over "
@@ -92,7 +90,7 @@ def analysis_band(n_samples: int, dt: float) -> Band:
     if duration < 600.0:
         return Band(1.0 / duration, f_max,
                     f"run of {duration:g} s is shorter than 10 min: band starts at 1/duration = {1 / duration:.4g} Hz")
-    return Band(TEN_MINUTES_HZ, f_max, None)
+    return Band(BAND_MIN_HZ, f_max, None)
 
 
 def block_average(x: np.ndarray, ratio: int) -> np.ndarray:
@@ -414,8 +412,8 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
         rate = base_rate if key == "base_rate_hz" else _rate(sc, key, stream, notes)
         if not rate:
             continue
-        if topic == PL_WFS and stream.n_modes == TTF_MODES:
-            groups = {"all": slice(0, TTF_MODES), "ttf": slice(0, TTF_MODES)}
+        if topic == PL_WFS and stream.n_modes == N_TTF:
+            groups = {"all": slice(0, N_TTF), "ttf": slice(0, N_TTF)}
         else:
             groups = mode_groups(stream.n_modes, n_seg)
         result = sensor_noise(stream, 1.0 / rate, groups)

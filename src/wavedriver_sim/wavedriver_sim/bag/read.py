@@ -25,6 +25,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -132,7 +133,7 @@ class _WholeReads:
         return data
 
 
-def complete_records(path: Path) -> Iterator[tuple[int, object]]:
+def complete_records(path: Path) -> Iterator[tuple[int, Any]]:
     """(byte offset past the record, record) of every complete record of an MCAP file, chunks opened, in file
     order (the mcap library's StreamReader); ends at the first record cut by the end of the file (a writer
     killed while writing it) or that fails to decode."""
@@ -142,7 +143,9 @@ def complete_records(path: Path) -> Iterator[tuple[int, object]]:
     with path.open("rb") as f:
         source = _WholeReads(f)
         try:
-            for record in StreamReader(source, record_size_limit=path.stat().st_size).records:
+            # StreamReader reads with read(n) only; _WholeReads turns a short read into EOFError
+            records = StreamReader(source, record_size_limit=path.stat().st_size).records  # type: ignore[arg-type]
+            for record in records:
                 yield source.pos, record
         except (EOFError, McapError, struct.error):
             return

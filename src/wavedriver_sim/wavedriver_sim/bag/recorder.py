@@ -26,9 +26,9 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from wavedriver_sim.bag.read import SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
-from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.errors import require
 from wavedriver_sim.graph import messages
-from wavedriver_sim.graph.manifest import expected_count
+from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
 from wavedriver_sim.graph.node import (
     QOS,
     STOP,
@@ -40,34 +40,16 @@ from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.rclpy_ext import PolledSubscription
 from wavedriver_sim.graph.scenario import n_frames
 
-AUTO = "auto"
 RunStatus = messages.message("wavedriver_msgs/msg/RunStatus")
 DRAIN_PERIOD_S = 0.02  # steady time between two takes of everything the subscriptions hold
 TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
-    Param("topics", [AUTO], f"manifest topics to record (relative names, e.g. 'telescope/residual'); '{AUTO}' "
-          "stands for the manifest's recorded-by-default topics of this run"),
+    Param("topics", [RECORD_AUTO], "manifest topics to record (relative names, e.g. 'telescope/residual'); "
+          f"'{RECORD_AUTO}' stands for the manifest's recorded-by-default topics of this run"),
     Param("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
     Param("done_timeout_s", 5.0, "after the telescope's COMPLETE, steady time to wait for the expected messages, s",
           0.0, 3600.0),
 )
-
-
-def resolve_topics(manifest, rates, entries: list[str], params=None) -> list:
-    """Manifest topics for ``recorder.topics`` entries ('auto' = the recorded-by-default ones)."""
-    chosen = []
-    for entry in entries:
-        if entry == AUTO:
-            chosen += [t for t in manifest.recorded(rates, params or {}) if t not in chosen]
-            continue
-        try:
-            topic = manifest.topic(str(entry).lstrip("/"))
-        except KeyError:
-            known = ", ".join(t.name for t in manifest.topics)
-            raise InputError(f"recorder.topics: {entry!r} is not a manifest topic; known: {known}") from None
-        require(topic not in chosen, f"recorder.topics lists {entry} twice")
-        chosen.append(topic)
-    return chosen
 
 
 class RecorderNode(GraphNode):
@@ -81,7 +63,7 @@ class RecorderNode(GraphNode):
         self.bag_path = Path(self.p["bag_path"]).expanduser().resolve()
         require(not self.bag_path.exists(),
                 f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
-        self.topics = resolve_topics(self.manifest, self.rates, list(self.p["topics"]))
+        self.topics = self.manifest.recording(self.rates, list(self.p["topics"]))
         self.writer: BagWriter | None = None
         self.completed = False
 

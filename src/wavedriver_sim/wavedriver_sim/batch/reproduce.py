@@ -25,8 +25,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from wavedriver_sim.batch.sweep import die_with_parent, launch_env
+from wavedriver_sim.batch.sweep import launch_env
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.graph.launch.supervisor import die_with_parent
 
 GROUP = "wavedriver.reproduce"
 COMMAND_TIMEOUT_S = 3600.0

@@ -12,11 +12,14 @@ job (the tables import the nodes).
 """
 from __future__ import annotations
 
-import ctypes
+import contextlib
+import csv
 import hashlib
 import importlib
+import io
 import itertools
 import json
+import math
 import os
 import shutil
 import signal
@@ -30,9 +33,14 @@ from typing import Any
 
 import yaml
 
-from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
+from wavedriver_sim.batch.engine import engine_info, open_client, run_points
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.graph.launch.supervisor import die_with_parent
+from wavedriver_sim.graph.manifest import load as load_manifest
+from wavedriver_sim.graph.scenario import load_scenario
+from wavedriver_sim.physics.conventions import SIGMA_10_PM
 
 SEED_KEY = "/**.seed"
 ERROR_TAIL_LINES = 12
@@ -147,14 +155,6 @@ def store_cached(out_dir: Path, record: Mapping[str, Any]) -> None:
     write_text_atomic(cache_path(out_dir, record["key"]), json.dumps(record, indent=1) + "\n")
 
 
-def die_with_parent() -> None:
-    """In the launch child: SIGTERM when the worker that started it dies (Linux prctl PR_SET_PDEATHSIG)."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
-
-
 def launch_env() -> dict[str, str]:
     """Environment of a point's launch: loopback discovery, no ROS_DOMAIN_ID (the launcher claims one)."""
     env = dict(os.environ)
@@ -255,3 +255,134 @@ def science_loop(analysis: Mapping[str, Any] | None) -> dict | None:
 def closed_loop_wfe_pm(record: Mapping[str, Any]) -> float | None:
     loop = science_loop(record.get("analysis"))
     return None if loop is None else loop.get("closed_loop_wfe_pm")
+
+
+# ---- a sweep: its points planned, run on the engine (cached), and its results written ----
+
+def resolve_point(scenario: Path, overrides: Sequence[str], duration_s: float | None) -> dict[str, Any]:
+    """Every node's validated parameters for one point (InputError naming a bad value)."""
+    return load_scenario(scenario, load_manifest().tables(), overrides, duration_s).nodes
+
+
+def plan(scenario: Path, axes: Sequence[Axis], seeds: Sequence[int] | None, fixed: Sequence[str],
+         duration_s: float | None, out: Path, keep_bags: bool, extra: str = "",
+         timeout_s: float = POINT_TIMEOUT_S) -> list[PointJob]:
+    """One job per grid point, every point validated first (InputError before anything runs)."""
+    return [job_for(scenario, dict(point.params), (*fixed, *point.overrides), duration_s, out, keep_bags, extra,
+                    timeout_s) for point in grid_points(axes, seeds)]
+
+
+def job_for(scenario: Path, params: dict[str, Any], overrides: Sequence[str], duration_s: float | None, out: Path,
+            keep_bag: bool = False, extra: str = "", timeout_s: float = POINT_TIMEOUT_S) -> PointJob:
+    """The validated job of one point (``params``: what the point's table shows of it)."""
+    resolved = resolve_point(scenario, overrides, duration_s)
+    seed = int(next(iter(resolved.values()))["seed"])
+    return PointJob(key=point_key(resolved, code_version(), extra), resolved=resolved,
+                    scenario=str(scenario.resolve()), overrides=tuple(overrides), duration_s=duration_s,
+                    out_dir=str(out.resolve()), keep_bag=keep_bag, params=params, seed=seed, extra=extra,
+                    timeout_s=timeout_s)
+
+
+def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, scheduler: str | None = None,
+          progress: bool = True, client: Any = None) -> dict:
+    """Run the jobs not in the cache; return the results document (points in grid order).
+
+    ``client``: an open dask client to use (else one is opened from ``workers``/``scheduler``,
+    only if some point is not cached).
+    """
+    records: list[dict | None] = [None] * len(jobs)
+    todo = []
+    for i, job in enumerate(jobs):
+        cached = load_cached(out, job.key)
+        if cached is not None:
+            records[i] = {**cached, "params": job.params, "seed": job.seed, "cached": True}
+        else:
+            todo.append(i)
+    engine = {"scheduler": None, "workers": 0}
+    try:
+        if todo:
+            with contextlib.nullcontext(client) if client is not None else open_client(workers, scheduler) as cl:
+                engine = engine_info(cl).to_json_dict()
+                for j, record in run_points(cl, run_point, [jobs[i] for i in todo], description="sweep",
+                                            already_done=len(jobs) - len(todo), progress=progress):
+                    if record["key"] != jobs[todo[j]].key:
+                        record["note"] = "sources changed while the sweep ran: cached under the code that ran"
+                    if record["status"] == "ok":
+                        store_cached(out, record)
+                    records[todo[j]] = record
+    finally:
+        doc = {"points": [r for r in records if r is not None], "engine": engine,
+               "code_version": code_version(), "sigma10_pm": SIGMA_10_PM,
+               "complete": all(r is not None for r in records)}
+        if doc["points"]:  # nothing half-written when no point finished (e.g. no scheduler to connect to)
+            write_results(doc, out)
+    return doc
+
+
+CSV_FIXED = ("status", "cached", "wall_s", "closed_loop_wfe_pm", "open_loop_wfe_pm", "sigma_n_pm", "meets_sigma10",
+             "m1_closed_loop_wfe_pm", "error", "key", "analysis")
+
+
+def write_results(doc: dict, out: Path) -> None:
+    """results.json, results.csv and wfe_vs_params.png in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
+    keys = list(dict.fromkeys(k for p in doc["points"] for k in p["params"]))
+    rows = io.StringIO(newline="")
+    writer = csv.writer(rows)
+    writer.writerow([*keys, "seed", *CSV_FIXED])
+    for p in doc["points"]:
+        loop = science_loop(p.get("analysis")) or {}
+        m1 = ((p.get("analysis") or {}).get("loops") or {}).get("m1_metrology") or {}
+        writer.writerow([*(p["params"].get(k) for k in keys), p["seed"], p["status"], p["cached"], p["wall_s"],
+                         loop.get("closed_loop_wfe_pm"), loop.get("open_loop_wfe_pm"), loop.get("sigma_n_pm"),
+                         loop.get("meets_sigma10"), m1.get("closed_loop_wfe_pm"), p["error"], p["key"],
+                         json.dumps(p.get("analysis"))])
+    write_text_atomic(out / "results.csv", rows.getvalue())
+    if keys:
+        plot_wfe(doc, keys, out / "wfe_vs_params.png")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def plot_wfe(doc: dict, keys: Sequence[str], path: Path) -> None:
+    """One panel per swept parameter: every finished point's closed-loop WFE, the median per value, sigma_10."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    measured = [(p, wfe) for p in doc["points"] if p["status"] == "ok" and (wfe := closed_loop_wfe_pm(p)) is not None]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.5 * len(keys) + 0.8, 4), squeeze=False, layout="constrained")
+    for ax, key in zip(axes[0], keys):
+        values = list(dict.fromkeys(p["params"][key] for p in doc["points"]))
+        numeric = all(_is_number(v) for v in values)
+        xpos = {v: (float(v) if numeric else i) for i, v in enumerate(values)}
+        xs = [xpos[p["params"][key]] for p, _ in measured]
+        ys = [wfe for _, wfe in measured]
+        ax.plot(xs, ys, "o", ms=4, alpha=0.6, label="points")
+        medians = []
+        for v in values:
+            at = sorted(wfe for p, wfe in measured if p["params"][key] == v)
+            if at:
+                medians.append((xpos[v], at[len(at) // 2] if len(at) % 2 else 0.5 * (at[len(at) // 2 - 1]
+                                                                                        + at[len(at) // 2])))
+        if medians:
+            medians.sort()
+            ax.plot(*zip(*medians), "-", color="tab:blue", lw=1, label="median over the other axes and seeds")
+        failed = [xpos[p["params"][key]] for p in doc["points"] if p["status"] != "ok"]
+        if failed:
+            ax.plot(failed, [SIGMA_10_PM] * len(failed), "x", color="red", label="failed")
+        ax.axhline(SIGMA_10_PM, color="grey", ls="--", label=f"sigma_10 = {SIGMA_10_PM:g} pm")
+        if not numeric:
+            ax.set_xticks(list(xpos.values()), [str(v) for v in values])
+        if ys and min(ys) > 0:
+            ax.set_yscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel("closed-loop WFE, pm rms per mode")
+        ax.legend(fontsize=7)
+    fig.suptitle("science-path closed-loop WFE (/telescope/residual) per sweep point", fontsize=10)
+    save_figure_atomic(fig, path, dpi=110)
+    plt.close(fig)
+

@@ -24,6 +24,7 @@ QOS_CLASSES = ("lockstep", "latched", "telemetry", "clock")
 EXTERNAL = "external"  # producer of a topic published by a node outside the graph (a user's)
 PER = ("base", "m1", "pl", "run", "none")
 SCHEDULING = ("normal", "batch")  # Linux SCHED_OTHER, SCHED_BATCH (separate processes only)
+RECORD_AUTO = "auto"  # recorder.topics entry: the recorded-by-default topics of the run
 MANIFEST_ENV = "WAVEDRIVER_MANIFEST"  # path of a manifest to use instead of the installed one
 
 
@@ -116,6 +117,22 @@ class Manifest:
     def recorded(self, rates: Rates, params) -> list[TopicEntry]:
         """Topics the recorder writes by default."""
         return [t for t in self.active_topics(rates, params) if t.record]
+
+    def recording(self, rates: Rates, entries: list[str], params=None) -> list[TopicEntry]:
+        """Manifest topics for the recorder's ``topics`` entries (RECORD_AUTO: the recorded-by-default ones)."""
+        chosen: list[TopicEntry] = []
+        for entry in entries:
+            if entry == RECORD_AUTO:
+                chosen += [t for t in self.recorded(rates, params or {}) if t not in chosen]
+                continue
+            try:
+                topic = self.topic(str(entry).lstrip("/"))
+            except KeyError:
+                known = ", ".join(t.name for t in self.topics)
+                raise InputError(f"recorder.topics: {entry!r} is not a manifest topic; known: {known}") from None
+            require(topic not in chosen, f"recorder.topics lists {entry} twice")
+            chosen.append(topic)
+        return chosen
 
     def consumers_running(self, topic: TopicEntry, rates: Rates) -> list[str]:
         """The topic's consumers that run with these rates (its publisher waits for them)."""

@@ -16,6 +16,7 @@ import yaml
 
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.graph.params import Param, validate
+from wavedriver_sim.physics.telescope_model import run_frames
 
 SEGMENT_MODES = {"eac1": 111, "eac3": 102}  # piston/tip/tilt per segment: 37 hexagons, 34 keystones
 # The LGS spacecraft publishes up to an M1 frame (+ lookahead_frames <= 400) of states ahead of the
@@ -73,11 +74,6 @@ def rates(shared: Mapping[str, Any]) -> Rates:
     require(shared["tau_s"] < 1.0 / base, f"tau_s={shared['tau_s']} s must be shorter than a base frame "
             f"(1/{base:g} Hz)")
     return Rates(base, m1_ratio, pl_ratio, hbdm)
-
-
-def run_frames(duration_s: float, base_rate_hz: float, m1_ratio: int) -> int:
-    """Base frames in a run: whole M1 frames' worth of ``duration_s``."""
-    return int(round(duration_s * base_rate_hz)) // m1_ratio * m1_ratio
 
 
 def n_frames(shared: Mapping[str, Any]) -> int:

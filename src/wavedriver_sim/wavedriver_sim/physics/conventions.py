@@ -1,5 +1,5 @@
-"""The paper's conventions every package shares (no ROS): the sigma_10 requirement, the band edge and
-the 1D model's noise constant.
+"""The paper's conventions every package shares (no ROS): the sigma_10 requirement, the band edge, the
+modal layout of the wavefront vector and the 1D model's noise constant.
 
 Residuals, photon-noise limits and budgets are all integrated over a band starting at 1/(10 min),
 and judged against sigma_10 = 10 pm rms per mode.
@@ -18,3 +18,8 @@ BAND_MIN_HZ = 1.0 / 600.0      # lowest frequency of every band: 1 / (10 minutes
 PAPER_1D_NOISE_PSD_PM2_HZ = 8.0  # 1D model's flat one-sided noise PSD at the reference mV and beta, pm^2/Hz
 PAPER_1D_NOISE_MV = -3.0         # its reference V magnitude
 PAPER_1D_NOISE_BETA = 0.5        # its reference WFS sensitivity beta (a ZWFS)
+
+# Wavefront vector layout (telescope model, WFS, loops, analysis): the segment modes, piston, tip and tilt of
+# each segment in turn (wavedriver_wfs.sensors.pupils.segment_basis), then Zernike tip, tilt, focus (Noll 2-4).
+MODES_PER_SEGMENT = 3  # piston, tip, tilt per segment
+N_TTF = 3              # Zernike tip, tilt, focus after the segment modes

@@ -18,38 +18,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.physics.conventions import BAND_MIN_HZ
 
-TEN_MINUTES_HZ = BAND_MIN_HZ  # the former name, still imported by bag_analysis
-
-
-def hann(n: int) -> np.ndarray:
-    """Periodic Hann window of length n: 0.5 - 0.5 cos(2 pi j / n)."""
-    return 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)
-
 
 def one_sided_psd(x, dt: float, axis: int = 0, *, detrend: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """One-sided PSD (m^2/Hz) of ``x`` along ``axis`` with one Hann-windowed segment.
+    """One-sided PSD (m^2/Hz) of ``x`` along ``axis`` with one Hann-windowed segment: scipy's periodogram
+    (periodic Hann window, density scaling).
 
     detrend: subtract the mean before windowing (default; otherwise a static offset leaks
     through the Hann main lobe into the 1/T bin, which is inside the paper's band).
     Returns (f in Hz, psd) with psd's ``axis`` replaced by frequency.
     """
     require(np.isfinite(dt) and dt > 0.0, f"dt must be > 0 s, got {dt}")
-    x = np.moveaxis(np.asarray(x, dtype=float), axis, 0)
-    n = x.shape[0]
-    require(n >= 2, f"series must have >= 2 samples along axis {axis}, got {n}")
-    if detrend:
-        x = x - x.mean(axis=0, keepdims=True)
-    w = hann(n).reshape((n,) + (1,) * (x.ndim - 1))
-    spec = np.fft.rfft(w * x, axis=0)
-    psd = np.abs(spec) ** 2 * (dt / np.sum(w**2))
-    psd[1:] *= 2.0
-    if n % 2 == 0:
-        psd[-1] /= 2.0
-    return np.fft.rfftfreq(n, dt), np.moveaxis(psd, 0, axis)
+    x = np.asarray(x, dtype=float)
+    require(x.ndim > 0 and x.shape[axis] >= 2, f"series must have >= 2 samples along axis {axis}, got "
+            f"{x.shape[axis] if x.ndim else 0}")
+    return signal.periodogram(x, fs=1.0 / dt, window="hann", detrend="constant" if detrend else False,
+                              scaling="density", axis=axis)
 
 
 def _band(f: np.ndarray, f_min: float, f_max: float) -> np.ndarray:

@@ -22,11 +22,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from wavedriver_sim.errors import require
-from wavedriver_sim.graph.scenario import run_frames
+from wavedriver_sim.physics.conventions import N_TTF
 from wavedriver_sim.physics.disturbances import generate_modal_series
 
-N_TTF = 3  # Zernike tip, tilt, focus appended after the segment modes
 MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
+
+
+def run_frames(duration_s: float, base_rate_hz: float, m1_ratio: int) -> int:
+    """Base frames in a run: whole M1 frames' worth of ``duration_s``."""
+    return int(round(duration_s * base_rate_hz)) // m1_ratio * m1_ratio
 
 
 def basis_names(pupil: str) -> tuple[str, str]:

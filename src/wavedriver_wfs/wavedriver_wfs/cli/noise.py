@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 
 from wavedriver_sim.errors import require
@@ -19,26 +18,7 @@ from wavedriver_wfs.studies.noise import (
     pupil_photons,
     run_noise_study,
 )
-
-
-class ProgressBar:
-    """A one-line progress bar on stderr: ``label [#####.....] done/total  elapsed``."""
-
-    def __init__(self, label: str, width: int = 30, stream=None):
-        self.label, self.width, self.start = label, width, time.monotonic()
-        self.stream = sys.stderr if stream is None else stream  # the stderr of the time it was made
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        n = int(self.width * done / max(total, 1))
-        if n == self._last and done < total:
-            return
-        self._last = n
-        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (self.width - n)}] {done}/{total} "
-                          f"{time.monotonic() - self.start:6.1f} s")
-        if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+from wavedriver_wfs.studies.progress import ProgressBar
 
 
 def add_magnitude_sweep_arguments(parser: argparse.ArgumentParser, default) -> None:

@@ -35,7 +35,6 @@ from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.batch.engine import serial_map
 from wavedriver_sim.errors import require
 from wavedriver_sim.physics.conventions import SIGMA_10_M, SIGMA_10_PM
-from wavedriver_wfs.cli.noise import ProgressBar
 from wavedriver_wfs.sensors.base import OpticalSensor
 from wavedriver_wfs.sensors.pupils import DEFAULT_PIXELS_PER_PUPIL
 from wavedriver_wfs.sensors.registry import make_sensor
@@ -50,6 +49,7 @@ from wavedriver_wfs.studies.noise import (
     pupil_photons,
     simulate_noiseless,
 )
+from wavedriver_wfs.studies.progress import ProgressBar
 
 PAPER_ONE_MODE_SIGMA = 129e-12  # m, methods figure
 CONFIGS = (("zwfs", "eac1"), ("pcwfs", "eac1"), ("mzwfs", "eac1"), ("zwfs", "eac3"))

@@ -52,7 +52,6 @@ from wavedriver_sim.batch.engine import serial_map
 from wavedriver_sim.errors import require
 from wavedriver_sim.physics.conventions import BAND_MIN_HZ, SIGMA_10_M, SIGMA_10_PM
 from wavedriver_wfs.cache_dir import default_cache_dir
-from wavedriver_wfs.cli.noise import ProgressBar
 from wavedriver_wfs.lantern import make_sensor as make_lantern
 from wavedriver_wfs.lantern.geometry import (
     PAPER_WAVELENGTHS,
@@ -80,6 +79,7 @@ from wavedriver_wfs.studies.noise import (
     pupil_photons,
     simulate_noiseless,
 )
+from wavedriver_wfs.studies.progress import ProgressBar
 
 PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_mv3_pm": 8.0,
          "zwfs_sigma_n_mv3_pm": 22.0, "achromatic_sigma_n_mv9_pm": 108.0, "nonlinearity_rmse_pm": 0.032,
