@@ -12,6 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
 
 from wavedriver_sim.bag import read as bag_io
 from wavedriver_sim.bag.analysis import analyse, analysis_band, summary
@@ -32,11 +33,15 @@ def _header(store, t_ns: int):
     return store.types["std_msgs/msg/Header"](stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id="pupil")
 
 
-def write_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, scenario_in_metadata=True):
+def write_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, scenario_in_metadata=True,
+              custom: dict | None = None):
     """streams: topic -> (msgtype, rate_hz, values (n, m) [, noiseless (n, m)]).  shuffle_seed: write
-    each stream's frames in a random order (bag timestamps follow write order, not frame order)."""
+    each stream's frames in a random order (bag timestamps follow write order, not frame order).
+    custom: more custom_data entries of the bag."""
     store = typestore()
     with BagWriter(path) as w:
+        for key, value in (custom or {}).items():
+            w.set_custom_data(key, value)
         if scenario is not None:
             text = json.dumps(scenario)
             if scenario_in_metadata:
@@ -95,6 +100,28 @@ def synthetic(tmp_path_factory):
     path = tmp_path_factory.mktemp("bags") / "synthetic"
     write_bag(path, streams, SCENARIO, shuffle_seed=5)  # frames out of order
     return path, dict(dist=dist, res=res, m1_err=m1_err, lgs_noise=lgs_noise, pl_noise=pl_noise)
+
+
+def test_the_topic_table_comes_from_the_manifest_recorded_in_the_bag(synthetic, tmp_path):
+    """A graph run from a manifest of the user's (``launch --manifest``) whose residual and disturbance topics
+    have other names: the analysis finds them through the roles of the manifest the recorder kept."""
+    from wavedriver_sim.bag.analysis import bag_topics
+    from wavedriver_sim.bag.read import MANIFEST_KEY
+    from wavedriver_sim.graph import manifest
+
+    graph = yaml.safe_load(manifest.default_path().read_text())
+    renamed = {"telescope/residual": "science/residual", "telescope/disturbance": "science/disturbance"}
+    graph["topics"] = {renamed.get(k, k): v for k, v in graph["topics"].items()}
+    _, d = synthetic
+    streams = {"/science/disturbance": (W + "ModalCoefficients", BASE, d["dist"]),
+               "/science/residual": (W + "ModalCoefficients", BASE, d["res"]),
+               "/telescope/residual": (W + "ModalCoefficients", BASE, 100 * d["res"])}  # not the run's residual
+    write_bag(tmp_path / "user", streams, SCENARIO, custom={MANIFEST_KEY: yaml.safe_dump(graph)})
+    topics = bag_topics(tmp_path / "user")
+    assert (topics.closed_loop, topics.open_loop) == ("/science/residual", "/science/disturbance")
+    hb = analyse(bag_io.read_bag(tmp_path / "user", topics.names()), topics=topics).loops["hbdm"]
+    assert hb.closed_topic == "/science/residual"
+    assert hb.closed_wfe == pytest.approx(rms_per_mode(d["res"]), rel=0.03)
 
 
 def rms_per_mode(x):

@@ -104,10 +104,12 @@ def test_loop_nodes_declare_the_defaults():
 
 
 def test_command_prints_each_loop(capsys):
-    assert ld.main(["--json", "--optimizer", "grid"]) == 0
+    from wavedriver_control.studies.loop_defaults import main
+
+    assert main(["--json", "--optimizer", "grid"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert set(doc["loops"]) == set(ld.DESIGN_INPUTS)
     for name, row in doc["loops"].items():
         assert 0 < row["gain"] <= 2 and row["closed_wfe_pm"] < row["open_wfe_pm"]
         assert row["budget"]["optimizer"] == "grid" and row["budget"]["closed_wfe_pm"] > 0, name
-    assert ld.main(["--bag", "/nonexistent/bag"]) == 2
+    assert main(["--bag", "/nonexistent/bag"]) == 2

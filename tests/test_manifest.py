@@ -82,6 +82,13 @@ def test_a_topic_condition_on_the_producers_parameter():
     (lambda g: g["topics"]["m1/command"].update(per="hourly"), "per must be one of"),
     (lambda g: g["nodes"]["telescope"].pop("module"), "missing module"),
     (lambda g: g["nodes"]["recorder"].update(scheduling="fifo"), "node recorder: scheduling 'fifo' is not one of"),
+    (lambda g: g["nodes"]["telescope"].pop("role"), "no node has role clock"),
+    (lambda g: g["nodes"]["hbdm_loop"].update(role="recorder"), "role recorder is held by hbdm_loop, recorder"),
+    (lambda g: g["topics"]["run_status"].update(role="progress"), "role 'progress' is not one of"),
+    (lambda g: g["topics"]["m1/command"].update(applies="tertiary"), "applies must be one of the telescope's"),
+    (lambda g: g["topics"]["m1/command"].pop("applies"), "m1/command feeds the clock node telescope"),
+    (lambda g: g["topics"]["m1/telemetry"].update(applies="m1"), "has 'applies' but does not feed the clock node"),
+    (lambda g: g["qos"]["latched"].update(durability="forever"), "qos.latched: durability must be one of"),
 ])
 def test_a_broken_manifest_is_refused_naming_the_entry(tmp_path, edit, message):
     graph = yaml.safe_load(manifest.default_path().read_text())
@@ -99,3 +106,48 @@ def test_reading_every_node_table_imports_no_hcipy():
             "print(len(tables), 'hcipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == [str(len(manifest.load().nodes)), "False"]
+
+
+def _copy_with(tmp_path, **topics) -> manifest.Manifest:
+    graph = yaml.safe_load(manifest.default_path().read_text())
+    graph["topics"].update(topics)
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    return manifest.load(path)
+
+
+def test_a_new_command_topic_reaches_the_telescopes_handler_registry(tmp_path):
+    """A third loop's command in a copied manifest: the telescope waits for it and applies it with the
+    corrector the manifest names, as it does the loops' own (TelescopeModel.corrector)."""
+    from wavedriver_sim.physics.telescope_model import TelescopeConfig, TelescopeModel
+
+    graph = _copy_with(tmp_path, **{"tweeter/command": {
+        "type": "wavedriver_msgs/msg/ActuatorCommand", "producer": "external", "consumers": ["telescope"],
+        "per": "base", "applies": "hbdm"}})
+    r = rates(_shared())
+    commands = {t.name: t for t in graph.consumed_by("telescope", r, {})}
+    assert set(commands) == {"hbdm/command", "m1/command", "tweeter/command"}
+    model = TelescopeModel(TelescopeConfig(n_segment_modes=6, base_rate_hz=100.0, subframes=2, m1_ratio=10,
+                                           hbdm=True, tau_s=0.0, duration_s=0.2, seed=1, segment_wfe_m=1e-10,
+                                           ttf_wfe_m=1e-10, f0_hz=2.0, alpha=-2.0, psd_form="gui", band_max_hz=5.0,
+                                           ngs_ratio=10))
+    handlers = {name: model.corrector(t.applies) for name, t in commands.items()}
+    assert handlers["tweeter/command"] == model.apply_hbdm and handlers["m1/command"] == model.apply_m1
+
+
+def test_a_command_topic_for_no_corrector_is_refused_by_name(tmp_path):
+    with pytest.raises(InputError, match=re.escape("topic tweeter/command: applies must be one of the telescope's "
+                                                   "correctors m1, hbdm, got 'tertiary'")):
+        _copy_with(tmp_path, **{"tweeter/command": {
+            "type": "wavedriver_msgs/msg/ActuatorCommand", "producer": "external", "consumers": ["telescope"],
+            "applies": "tertiary"}})
+
+
+def test_roles_name_the_clock_owner_the_recorder_and_the_analysed_topics():
+    graph = manifest.load()
+    assert graph.role("clock").name == "telescope" and graph.role("recorder").name == "recorder"
+    assert graph.status_topic().name == "run_status" and graph.role_topic("scenario").name == "scenario"
+    assert {r: graph.role_topic(r).name for r in manifest.ANALYSIS_ROLES} == {
+        "open_loop": "telescope/disturbance", "closed_loop": "telescope/residual", "m1_error": "telescope/m1_error",
+        "ngs_residual": "telescope/ngs_residual", "lgs_measurement": "lgs_wfs/measurement",
+        "pl_measurement": "pl_wfs/measurement", "m1_measurement": "m1/measurement", "hbdm_command": "hbdm/command"}

@@ -40,10 +40,12 @@ def test_cli_lists_its_subcommands():
 
 
 def test_cli_help_imports_no_subcommand_module():
+    """``wavedriver --help`` reads each subcommand's help line from its source: of the upper packages only the
+    ``cli`` package faces (their docstring alone) are imported, no module."""
     code = ("import sys\nfrom wavedriver_sim.cli import main\ntry:\n    main.main(['--help'])\n"
             "except SystemExit:\n    pass\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('wavedriver_wfs', 'wavedriver_control')"
-            " and m.count('.')))")
+            "print(sorted(m for m, mod in sys.modules.items() if m.split('.')[0] in ('wavedriver_wfs', "
+            "'wavedriver_control') and m.count('.') and not hasattr(mod, '__path__')))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=60)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
 

@@ -14,13 +14,27 @@
 # run), none (no fixed count); `every: telemetry` = one message per telemetry window of that loop
 # (telemetry_rate_hz).  `consumers`: the nodes the topic feeds (its publisher waits for them before
 # the run starts).  `when: node[param]` = only while the producer's boolean parameter is true.
-# QoS classes:
-#   lockstep   RELIABLE, VOLATILE, KEEP_LAST 1000: nothing is dropped, a late subscriber gets no backlog
-#   latched    RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1: a late subscriber gets the newest fact
-#   telemetry  the ROS 2 default (RELIABLE, VOLATILE, KEEP_LAST 10) for readers; its publishers, as every
-#              VOLATILE publisher of the graph, keep the last 1000 samples for a reliable reader that lags
-#   clock      RELIABLE, VOLATILE, KEEP_LAST 1 (rclpy's time source subscribes best-effort)
+# `qos`: one of the classes of the `qos` section below (default lockstep).
 # `producer`: the publishing node (or a list of them; `external` = a node outside the graph, e.g. a user's).  `record`: written to the bag by default.
+# `applies` (a topic the clock node consumes): the telescope's corrector the command drives (m1 or hbdm).
+#
+# Roles: the parts of the run that other code finds through the manifest, each named once.
+#   nodes:  clock (owns /clock and the frames, activated last), recorder (writes the bag, stopped last)
+#   topics: scenario (the run's parameters), status (run_status: progress, COMPLETE, FAILED), and what the
+#           analysis reads: open_loop, closed_loop, m1_error, ngs_residual, lgs_measurement, pl_measurement,
+#           m1_measurement, hbdm_command
+
+# QoS classes (the nodes, the recorder and the lifecycle manager build their profiles from these):
+#   lockstep   nothing is dropped, a late subscriber gets no backlog
+#   latched    a late subscriber gets the newest fact
+#   telemetry  the ROS 2 default for readers
+#   clock      rclpy's time source subscribes best-effort, depth 1
+# Every VOLATILE publisher of the graph keeps at least the last 1000 samples for a reliable reader that lags.
+qos:
+  lockstep: {reliability: reliable, durability: volatile, depth: 1000}
+  latched: {reliability: reliable, durability: transient_local, depth: 1}
+  telemetry: {reliability: reliable, durability: volatile, depth: 10}
+  clock: {reliability: reliable, durability: volatile, depth: 1}
 
 nodes:
   recorder:
@@ -28,6 +42,7 @@ nodes:
     executable: recorder
     module: wavedriver_sim.bag.recorder
     class: RecorderNode
+    role: recorder
     scheduling: batch
   lgs_spacecraft:
     package: wavedriver_sim
@@ -66,6 +81,7 @@ nodes:
     executable: telescope
     module: wavedriver_sim.graph.nodes.telescope
     class: TelescopeNode
+    role: clock
 
 topics:
   clock:
@@ -76,30 +92,36 @@ topics:
     record: false
   scenario:
     type: wavedriver_msgs/msg/Scenario
+    role: scenario
     producer: telescope
     per: run
     qos: latched
   run_status:
     type: wavedriver_msgs/msg/RunStatus
+    role: status
     producer: [telescope, recorder]
     per: none
     qos: latched
   telescope/disturbance:
     type: wavedriver_msgs/msg/ModalCoefficients
+    role: open_loop
     producer: telescope
     per: base
   telescope/residual:
     type: wavedriver_msgs/msg/ModalCoefficients
+    role: closed_loop
     producer: telescope
     consumers: [lgs_wfs]
     per: base
   telescope/m1_error:
     type: wavedriver_msgs/msg/ModalCoefficients
+    role: m1_error
     producer: telescope
     consumers: [m1_metrology_loop, lgs_spacecraft]
     per: m1
   telescope/ngs_residual:
     type: wavedriver_msgs/msg/ModalCoefficients
+    role: ngs_residual
     producer: telescope
     consumers: [pl_wfs]
     per: pl
@@ -111,6 +133,7 @@ topics:
     per: base
   lgs_wfs/measurement:
     type: wavedriver_msgs/msg/WfsMeasurement
+    role: lgs_measurement
     producer: lgs_wfs
     consumers: [hbdm_loop]
     per: base
@@ -121,11 +144,14 @@ topics:
     when: lgs_wfs[publish_image]
   pl_wfs/measurement:
     type: wavedriver_msgs/msg/WfsMeasurement
+    role: pl_measurement
     producer: pl_wfs
     consumers: [hbdm_loop]
     per: pl
   hbdm/command:
     type: wavedriver_msgs/msg/ActuatorCommand
+    role: hbdm_command
+    applies: hbdm
     producer: hbdm_loop
     consumers: [telescope]
     per: base
@@ -137,11 +163,13 @@ topics:
     qos: telemetry
   m1/command:
     type: wavedriver_msgs/msg/ActuatorCommand
+    applies: m1
     producer: m1_metrology_loop
     consumers: [telescope]
     per: m1
   m1/measurement:
     type: wavedriver_msgs/msg/WfsMeasurement
+    role: m1_measurement
     producer: m1_metrology_loop
     per: m1
   m1/telemetry:

@@ -133,18 +133,20 @@ def study_from_args(args: argparse.Namespace) -> Study:
 
 def segment_residual(bag: Path) -> dict:
     """Segment-mode residual without the global piston, and with it, from a run's bag (pm rms per mode)."""
-    from wavedriver_sim.bag.analysis import DISTURBANCE, RESIDUAL, analysis_band
+    from wavedriver_sim.bag.analysis import analysis_band, bag_topics
     from wavedriver_sim.bag.read import read_bag
     from wavedriver_sim.physics.psd import band_integral, one_sided_psd
 
-    data = read_bag(bag, (RESIDUAL, DISTURBANCE))
+    topics = bag_topics(bag)
+    closed, open_ = (topics.namespace + str(name) for name in (topics.closed_loop, topics.open_loop))
+    data = read_bag(bag, (closed, open_))
     if data.scenario is None:
         raise InputError(f"{bag}: the bag has no scenario (n_segment_modes, base_rate_hz)")
     n_seg = int(data.scenario["n_segment_modes"])
     rate = float(data.scenario["base_rate_hz"])
     require(n_seg % MODES_PER_SEGMENT == 0, f"{n_seg} segment modes is not {MODES_PER_SEGMENT} per segment")
     out: dict[str, Any] = {"n_segment_modes": n_seg, "rate_hz": rate}
-    for name, topic in (("closed", RESIDUAL), ("open", DISTURBANCE)):
+    for name, topic in (("closed", closed), ("open", open_)):
         values = np.asarray(data.streams[topic].values[:, :n_seg], dtype=float)
         pistons = values[:, ::MODES_PER_SEGMENT]
         global_piston = pistons.mean(axis=1)

@@ -32,11 +32,13 @@ LGS and PL WFSs for ``hbdm``, the laser metrology (/m1/measurement) for ``m1_met
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.bag.read import Bag, ModalStream
+from wavedriver_sim.bag.read import MANIFEST_KEY, Bag, BagReader, ModalStream
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.physics.conventions import BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
@@ -49,29 +51,54 @@ GLOBAL_PISTON_CONVENTION = (
 
 
 
-def _topic(name: str) -> str:
-    """A graph manifest topic as it is named in a bag recorded without a namespace."""
-    return "/" + graph_manifest.load().topic(name).name
+SENSOR_OF_ROLE = {"lgs_measurement": "lgs_wfs", "pl_measurement": "pl_wfs", "m1_measurement": "m1_metrology"}
 
 
-DISTURBANCE = _topic("telescope/disturbance")
-RESIDUAL = _topic("telescope/residual")
-M1_ERROR = _topic("telescope/m1_error")
-LGS_WFS = _topic("lgs_wfs/measurement")
-PL_WFS = _topic("pl_wfs/measurement")
-M1_METROLOGY = _topic("m1/measurement")
-HBDM_COMMAND = _topic("hbdm/command")
-NGS_RESIDUAL = _topic("telescope/ngs_residual")
-TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY, NGS_RESIDUAL)  # what analyse() reads
+@dataclass(frozen=True)
+class Topics:
+    """The topics the analysis reads, by their manifest role (``/name`` relative to the graph's namespace; None
+    where the run's graph has no such topic), and the namespace the bag's graph ran under ('' for none)."""
+
+    open_loop: str | None
+    closed_loop: str | None
+    m1_error: str | None
+    ngs_residual: str | None
+    lgs_measurement: str | None
+    pl_measurement: str | None
+    m1_measurement: str | None
+    hbdm_command: str | None
+    namespace: str = ""
+
+    def names(self) -> list[str]:
+        """The topics' names in the bag (namespace included): what :func:`read_bag` should read."""
+        return [self.namespace + getattr(self, role) for role in graph_manifest.ANALYSIS_ROLES
+                if getattr(self, role) is not None]
 
 
-def bag_namespace(topics) -> str:
-    """The namespace a bag's graph ran under ('' for none), found from where its residual or M1 error is."""
-    for name in topics:
-        for own in (RESIDUAL, M1_ERROR):
-            if name.endswith(own):
-                return name[:-len(own)]
-    return ""
+def topics_of(custom_data: Mapping[str, str], recorded: Iterable[str]) -> Topics:
+    """The analysis topics of a bag: from the graph manifest its recorder kept (``custom_data``), else the
+    installed manifest (a bag written by other tools); the namespace from the recorder's metadata, else
+    from where the closed-loop or M1-error topic is among the ``recorded`` topic names."""
+    text = custom_data.get(MANIFEST_KEY)
+    manifest = graph_manifest.parse(text, Path("<the bag's manifest>")) if text else graph_manifest.load()
+    roles = {}
+    for role in graph_manifest.ANALYSIS_ROLES:
+        topic = manifest.role_topic(role)
+        roles[role] = None if topic is None else "/" + topic.name
+    namespace = custom_data.get("wavedriver_namespace")
+    if namespace is None:
+        namespace = ""
+        for name in recorded:
+            for own in (roles["closed_loop"], roles["m1_error"]):
+                if own is not None and name.endswith(own):
+                    namespace = name[:-len(own)]
+    return Topics(**roles, namespace="" if namespace == "/" else namespace.rstrip("/"))
+
+
+def bag_topics(path) -> Topics:
+    """:func:`topics_of` a bag on disk (reads its metadata and channel list only)."""
+    reader = BagReader(path)
+    return topics_of(reader.custom_data, reader.topics)
 
 
 @dataclass(frozen=True)
@@ -345,13 +372,22 @@ def skip_start(stream: ModalStream, skip_s: float) -> ModalStream:
                    noiseless=None if stream.noiseless is None else stream.noiseless[keep])
 
 
-def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
+def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None) -> Analysis:
     """Every loop and sensor the bag has data for; InputError if it has none.
 
     skip_s: leave out the first skip_s seconds (simulated) of every stream, e.g. the loops' start-up.
+    topics: the topics by role (default: :func:`topics_of` the bag).
     """
     sc, s, notes = bag.scenario, bag.streams, list(bag.notes)
-    ns = bag_namespace(bag.topic_counts)
+    T = topics or topics_of(bag.custom_data, bag.topic_counts)
+    # a role the graph has no topic for: a name no stream has
+    DISTURBANCE, RESIDUAL, M1_ERROR, NGS_RESIDUAL = (name or f"<no {role} topic>" for role, name in (
+        ("open_loop", T.open_loop), ("closed_loop", T.closed_loop), ("m1_error", T.m1_error),
+        ("ngs_residual", T.ngs_residual)))
+    LGS_WFS, PL_WFS, M1_METROLOGY = (name or f"<no {role} topic>" for role, name in (
+        ("lgs_measurement", T.lgs_measurement), ("pl_measurement", T.pl_measurement),
+        ("m1_measurement", T.m1_measurement)))
+    ns = T.namespace
     if ns:  # a graph run under --namespace: its topics without the prefix
         s = {t[len(ns):]: st for t, st in s.items() if t.startswith(ns + "/")}
         notes.append(f"graph namespace {ns}")
@@ -365,7 +401,7 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
     if n_seg is None and M1_ERROR in s:
         n_seg = s[M1_ERROR].n_modes
         notes.append(f"n_segment_modes not in the scenario; {n_seg} from {M1_ERROR}")
-    hbdm_on = bool((sc or {}).get("hbdm", ns + HBDM_COMMAND in bag.topic_counts))
+    hbdm_on = bool((sc or {}).get("hbdm", T.hbdm_command is not None and ns + T.hbdm_command in bag.topic_counts))
     loops: dict[str, LoopResult] = {}
     sensors: dict[str, SensorResult] = {}
     base_rate = _rate(sc, "base_rate_hz", s.get(RESIDUAL) or s.get(DISTURBANCE), notes)
@@ -391,7 +427,7 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
         n_m1 = s[M1_ERROR].n_modes
         slow = _slow_loop("m1_metrology", s[M1_ERROR], s[DISTURBANCE], slice(0, n_m1), base_rate, m1_rate,
                           "segment modes", mode_groups(n_m1, n_seg), _piston_modes(n_seg, n_m1, notes, "m1_metrology"),
-                          notes)
+                          notes, DISTURBANCE)
         if slow is not None:
             loops["m1_metrology"] = slow
 
@@ -399,13 +435,15 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
     if hbdm_on and NGS_RESIDUAL in s and DISTURBANCE in s and pl_rate and base_rate and n_seg:
         n_ttf = s[NGS_RESIDUAL].n_modes
         slow = _slow_loop("pl_ttf", s[NGS_RESIDUAL], s[DISTURBANCE], slice(n_seg, n_seg + n_ttf), base_rate, pl_rate,
-                          "tip/tilt/focus", {"all": slice(0, n_ttf), "ttf": slice(0, n_ttf)}, None, notes)
+                          "tip/tilt/focus", {"all": slice(0, n_ttf), "ttf": slice(0, n_ttf)}, None, notes,
+                          DISTURBANCE)
         if slow is not None:
             slow.notes.append("the HBDM's tip/tilt/focus loop on its own frames: the residual averaged over each "
                               "PL exposure vs the disturbance averaged alike")
             loops["pl_ttf"] = slow
 
-    for topic, key in ((LGS_WFS, "base_rate_hz"), (PL_WFS, "pl_rate_hz"), (M1_METROLOGY, "m1_rate_hz")):
+    for role, topic, key in (("lgs_measurement", LGS_WFS, "base_rate_hz"), ("pl_measurement", PL_WFS, "pl_rate_hz"),
+                             ("m1_measurement", M1_METROLOGY, "m1_rate_hz")):
         if topic not in s:
             continue
         stream = s[topic]
@@ -420,7 +458,7 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
         if result is None:
             notes.append(f"{topic}: no noiseless coefficients (or < 4 frames): sigma_n not measured")
             continue
-        sensors["m1_metrology" if topic == M1_METROLOGY else topic.split("/")[1]] = result
+        sensors[SENSOR_OF_ROLE[role]] = result
 
     if "pl_ttf" in loops and "pl_wfs" in sensors:
         _take_sigma(loops["pl_ttf"], sensors["pl_wfs"], PL_WFS, ("ttf",))
@@ -445,7 +483,7 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
 
 def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice, base_rate: float, rate: float,
                what: str, groups: dict[str, slice], n_segment_modes: int | None,
-               notes: list[str]) -> LoopResult | None:
+               notes: list[str], open_name: str) -> LoopResult | None:
     """A loop slower than the base rate: its error stream vs the disturbance's ``columns`` averaged over its frames.
 
     Frame k of the loop averages base frames k*ratio .. (k+1)*ratio - 1 (only complete ones are used).
@@ -460,14 +498,14 @@ def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice
     first = -(-int(dist.frame[0]) // ratio) * ratio if dist.n_frames else 0
     rows = dist.frame >= first
     if not np.array_equal(dist.frame[rows], np.arange(first, first + rows.sum())):
-        notes.append(f"{DISTURBANCE} frames are not consecutive; the {name} open loop is approximate")
+        notes.append(f"{open_name} frames are not consecutive; the {name} open loop is approximate")
     open_blocks = block_average(dist.values[rows, columns], ratio)
     index = closed.frame - first // ratio
     sel = (index >= 0) & (index < open_blocks.shape[0])
     k = index[sel]
     try:
         return compare_loop(name, closed.values[sel], open_blocks[k], 1.0 / rate, groups, closed_topic=closed.topic,
-                            open_topic=f"{DISTURBANCE} ({what}, mean over {ratio} frames)",
+                            open_topic=f"{open_name} ({what}, mean over {ratio} frames)",
                             t0=float(closed.frame[sel][0]) / rate if k.size else 0.0, n_segment_modes=n_segment_modes)
     except InputError as exc:
         notes.append(f"loop {name} not analysed: {exc}")

@@ -24,13 +24,12 @@ from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 
-from wavedriver_sim.bag.read import SCENARIO_KEY
+from wavedriver_sim.bag.read import MANIFEST_KEY, SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import require
 from wavedriver_sim.graph import messages
 from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
 from wavedriver_sim.graph.node import (
-    QOS,
     STOP,
     GraphNode,
     run,
@@ -75,11 +74,12 @@ class RecorderNode(GraphNode):
         self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
+        self.writer.set_custom_data(MANIFEST_KEY, self.manifest.text)  # the analysis reads its topic table here
         self.writer.open()
         self.counts: dict[str, int] = {}
         self.sources: list[_Source] = []
         for topic in self.topics:
-            qos, name = QOS[topic.qos], self.resolve_topic_name(topic.name)
+            qos, name = self.qos(topic), self.resolve_topic_name(topic.name)
             conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
             sub = self.polled_subscription(
                 topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
@@ -88,9 +88,12 @@ class RecorderNode(GraphNode):
             count = expected_count(topic, frames, self.rates, self.p)
             if count is not None:
                 self.expected[name] = count
-        if "run_status" not in {t.name for t in self.topics}:  # the end of the run is read from it
-            self.subscribe("run_status", self._on_status)
-        self.pub_status = self.publisher("run_status")
+        self.status_topic = self.manifest.status_topic().name  # the end of the run is read from it
+        scenario = self.manifest.role_topic("scenario")
+        self.scenario_topic = scenario.name if scenario is not None else None
+        if self.status_topic not in {t.name for t in self.topics}:
+            self.subscribe(self.status_topic, self._on_status)
+        self.pub_status = self.publisher(self.status_topic)
         self.telescope_done_at: float | None = None
         self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
@@ -116,9 +119,9 @@ class RecorderNode(GraphNode):
             source = self.sources[i]
             writer.write(source.conn, ts, data)
             count = self.counts[source.name] = self.counts[source.name] + 1
-            if source.topic == "scenario" and count == 1:
+            if source.topic == self.scenario_topic and count == 1:
                 self._store_scenario(data)
-            elif source.topic == "run_status":
+            elif source.topic == self.status_topic:
                 self._on_status(messages.decode(data, RunStatus.__msgtype__))
 
     def _store_scenario(self, data: bytes) -> None:

@@ -226,11 +226,12 @@ def run_point(job: PointJob) -> dict:
                 raise
         if exit_code != 0:
             raise RuntimeError(launch_failure(exit_code, log))
-        from wavedriver_sim.bag.analysis import TOPICS, analyse, summary
+        from wavedriver_sim.bag.analysis import analyse, bag_topics, summary
         from wavedriver_sim.bag.read import read_bag
 
-        record["analysis"] = json.loads(json.dumps(summary(analyse(read_bag(bag, TOPICS)), str(bag)),
-                                                   default=float))
+        topics = bag_topics(bag)
+        result = analyse(read_bag(bag, topics.names()), topics=topics)
+        record["analysis"] = json.loads(json.dumps(summary(result, str(bag)), default=float))
         if job.extra:
             module, _, name = job.extra.partition(":")
             record["extra"] = json.loads(json.dumps(getattr(importlib.import_module(module), name)(bag),

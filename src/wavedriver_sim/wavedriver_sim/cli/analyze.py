@@ -16,15 +16,14 @@ import numpy as np
 
 from wavedriver_sim.atomic_file import save_figure_atomic, write_text_atomic
 from wavedriver_sim.bag.analysis import (
-    TOPICS,
     Analysis,
     analyse,
-    bag_namespace,
+    bag_topics,
     cumulative_wfe,
     flat_level,
     summary,
 )
-from wavedriver_sim.bag.read import BagReader, read_bag
+from wavedriver_sim.bag.read import read_bag
 from wavedriver_sim.physics.conventions import SIGMA_10_M
 
 GROUP_COLOURS = {"all": "black", "segment": "tab:blue", "ttf": "tab:orange"}
@@ -49,11 +48,11 @@ def default_out(bag: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     print(f"[analyze] reading {args.bag}", file=sys.stderr)
-    ns = bag_namespace(BagReader(args.bag).topics)  # '' unless recorded under --namespace
-    bag = read_bag(args.bag, [ns + t for t in TOPICS])
+    topics = bag_topics(args.bag)  # by role, from the manifest the recorder kept in the bag
+    bag = read_bag(args.bag, topics.names())
     print(f"[analyze] read {', '.join(f'{t} ({s.n_frames})' for t, s in bag.streams.items()) or 'nothing'}; "
           "computing PSDs", file=sys.stderr)
-    result = analyse(bag, args.skip)
+    result = analyse(bag, args.skip, topics)
     out = args.out or default_out(args.bag)
     out.mkdir(parents=True, exist_ok=True)
     doc = summary(result, str(args.bag))

@@ -1,8 +1,10 @@
 """The graph manifest (config/graph.yaml): which nodes and topics a run has, and how many messages.
 
-Nodes build their publishers and subscriptions from it, the recorder its topic list and
-expected counts, the telescope the commands it waits for, the launcher and the composed mode
-their node lists, the analysis its topic table.  ROS-free: the message types are names.
+Nodes build their publishers and subscriptions from it (QoS from its classes), the recorder its topic
+list and expected counts, the telescope the commands it waits for and the corrector each drives, the
+launcher and the composed mode their node lists and the roles (which node owns the clock, which one
+records), the lifecycle manager its status topic, the analysis its topic table (the manifest recorded in
+the bag).  ROS-free: the message types are names.
 """
 from __future__ import annotations
 
@@ -20,10 +22,15 @@ from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.graph.scenario import Rates, telemetry_every
 from wavedriver_sim.graph.share import share_path
 
-QOS_CLASSES = ("lockstep", "latched", "telemetry", "clock")
 EXTERNAL = "external"  # producer of a topic published by a node outside the graph (a user's)
 PER = ("base", "m1", "pl", "run", "none")
-SCHEDULING = ("normal", "batch")  # Linux SCHED_OTHER, SCHED_BATCH (separate processes only)
+SCHEDULING = ("normal", "batch")
+NODE_ROLES = ("clock", "recorder")  # each held by exactly one node
+TOPIC_ROLES = ("scenario", "status")  # each held by exactly one topic
+ANALYSIS_ROLES = ("open_loop", "closed_loop", "m1_error", "ngs_residual", "lgs_measurement", "pl_measurement",
+                  "m1_measurement", "hbdm_command")  # at most one topic each
+RELIABILITY = ("reliable", "best_effort")
+DURABILITY = ("volatile", "transient_local")  # Linux SCHED_OTHER, SCHED_BATCH (separate processes only)
 RECORD_AUTO = "auto"  # recorder.topics entry: the recorded-by-default topics of the run
 MANIFEST_ENV = "WAVEDRIVER_MANIFEST"  # path of a manifest to use instead of the installed one
 
@@ -49,6 +56,16 @@ class Condition:
 
 
 @dataclass(frozen=True)
+class QosClass:
+    """A QoS class of the manifest: reliability, durability and KEEP_LAST depth (rclpy profiles: graph/node.py)."""
+
+    name: str
+    reliability: str
+    durability: str
+    depth: int
+
+
+@dataclass(frozen=True)
 class NodeEntry:
     name: str
     package: str
@@ -57,6 +74,7 @@ class NodeEntry:
     cls: str
     when: Condition
     scheduling: str = "normal"  # one of SCHEDULING: the Linux policy the launcher starts its process with
+    role: str | None = None  # one of NODE_ROLES
 
     def node_class(self):
         """The node's class (imports its module, and so rclpy)."""
@@ -78,6 +96,8 @@ class TopicEntry:
     qos: str
     record: bool
     when: Condition
+    role: str | None = None     # one of TOPIC_ROLES or ANALYSIS_ROLES
+    applies: str | None = None  # the telescope corrector a command topic drives
 
 
 @dataclass(frozen=True)
@@ -85,6 +105,21 @@ class Manifest:
     path: Path
     nodes: tuple[NodeEntry, ...]
     topics: tuple[TopicEntry, ...]
+    qos: dict[str, QosClass]
+    text: str = ""  # the YAML it was read from (the recorder keeps it in the bag)
+
+    def role(self, role: str) -> NodeEntry:
+        """The node holding ``role`` (one of NODE_ROLES)."""
+        return next(n for n in self.nodes if n.role == role)
+
+    def role_topic(self, role: str) -> TopicEntry | None:
+        """The topic holding ``role`` (TOPIC_ROLES: always one; ANALYSIS_ROLES: None if the graph has none)."""
+        return next((t for t in self.topics if t.role == role), None)
+
+    def status_topic(self) -> TopicEntry:
+        topic = self.role_topic("status")
+        assert topic is not None  # checked when the manifest is read
+        return topic
 
     def node(self, name: str) -> NodeEntry:
         for n in self.nodes:
@@ -104,8 +139,8 @@ class Manifest:
         return {n.name: n.table() for n in self.nodes}
 
     def active_nodes(self, rates: Rates, record: bool = True) -> list[NodeEntry]:
-        """Nodes a run starts, in activation order (the manifest's)."""
-        return [n for n in self.nodes if n.when.holds(rates, {}) and (record or n.name != "recorder")]
+        """Nodes a run starts, in activation order (the manifest's); without the recorder unless ``record``."""
+        return [n for n in self.nodes if n.when.holds(rates, {}) and (record or n.role != "recorder")]
 
     def active_topics(self, rates: Rates, params: Mapping[str, Mapping[str, Any]]) -> list[TopicEntry]:
         running = {n.name for n in self.active_nodes(rates)} | {EXTERNAL}
@@ -163,13 +198,42 @@ def _condition(text: Any, where: str) -> Condition:
     return Condition(text)
 
 
-def _load(path: Path) -> Manifest:
+def _qos_classes(raw: Any, path: Path) -> dict[str, QosClass]:
+    where = f"graph manifest {path}: qos"
+    require(isinstance(raw, dict) and raw, f"{where}: needs a mapping of QoS classes")
+    out = {}
+    for name, body in raw.items():
+        require(isinstance(body, dict), f"{where}.{name}: expected a mapping")
+        rel, dur, depth = body.get("reliability"), body.get("durability"), body.get("depth")
+        require(rel in RELIABILITY, f"{where}.{name}: reliability must be one of {', '.join(RELIABILITY)}, got {rel!r}")
+        require(dur in DURABILITY, f"{where}.{name}: durability must be one of {', '.join(DURABILITY)}, got {dur!r}")
+        require(isinstance(depth, int) and not isinstance(depth, bool) and depth >= 1,
+                f"{where}.{name}: depth must be an integer >= 1, got {depth!r}")
+        out[str(name)] = QosClass(str(name), str(rel), str(dur), int(depth))
+    return out
+
+
+def _roles(items, allowed: tuple[str, ...], required: tuple[str, ...], what: str, path: Path) -> None:
+    for item in items:
+        require(item.role is None or item.role in allowed,
+                f"graph manifest {path}: {what} {item.name}: role {item.role!r} is not one of {', '.join(allowed)}")
+    for role in allowed:
+        holders = sorted(i.name for i in items if i.role == role)
+        require(len(holders) <= 1, f"graph manifest {path}: role {role} is held by {', '.join(holders)}; one only")
+        require(holders or role not in required, f"graph manifest {path}: no {what} has role {role}")
+
+
+def parse(text: str, path: Path) -> Manifest:
+    """A manifest from its YAML ``text`` (``path``: named in the errors); InputError naming what is wrong."""
+    from wavedriver_sim.physics.telescope_model import CORRECTORS
+
     try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         raise InputError(f"graph manifest {path}: cannot read it: {exc}") from exc
     require(isinstance(raw, dict) and isinstance(raw.get("nodes"), dict) and isinstance(raw.get("topics"), dict),
             f"graph manifest {path}: needs 'nodes' and 'topics' mappings")
+    qos_classes = _qos_classes(raw.get("qos"), path)
     nodes = []
     for name, body in raw["nodes"].items():
         where = f"graph manifest {path}: node {name}"
@@ -179,7 +243,7 @@ def _load(path: Path) -> Manifest:
         scheduling = str(body.get("scheduling", "normal"))
         require(scheduling in SCHEDULING, f"{where}: scheduling {scheduling!r} is not one of {', '.join(SCHEDULING)}")
         nodes.append(NodeEntry(name, body["package"], body["executable"], body["module"], body["class"],
-                               _condition(body.get("when"), where), scheduling))
+                               _condition(body.get("when"), where), scheduling, body.get("role")))
     names = {n.name for n in nodes}
     topics = []
     for name, body in raw["topics"].items():
@@ -197,10 +261,33 @@ def _load(path: Path) -> Manifest:
         every = body.get("every")
         require(every in (None, "telemetry"), f"{where}: every must be 'telemetry' if given, got {every!r}")
         qos = str(body.get("qos", "lockstep"))
-        require(qos in QOS_CLASSES, f"{where}: qos must be one of {', '.join(QOS_CLASSES)}, got {qos!r}")
+        require(qos in qos_classes, f"{where}: qos must be one of {', '.join(qos_classes)}, got {qos!r}")
+        applies = body.get("applies")
+        require(applies is None or applies in CORRECTORS,
+                f"{where}: applies must be one of the telescope's correctors {', '.join(CORRECTORS)}, got {applies!r}")
         topics.append(TopicEntry(str(name), msgtype, producers, consumers, per, every == "telemetry", qos,
-                                 bool(body.get("record", True)), _condition(body.get("when"), where)))
-    return Manifest(path, tuple(nodes), tuple(topics))
+                                 bool(body.get("record", True)), _condition(body.get("when"), where),
+                                 body.get("role"), applies))
+    _roles(nodes, NODE_ROLES, NODE_ROLES, "node", path)
+    _roles(topics, TOPIC_ROLES + ANALYSIS_ROLES, TOPIC_ROLES, "topic", path)
+    clock = next(n.name for n in nodes if n.role == "clock")
+    for topic in topics:
+        if clock in topic.consumers:
+            require(topic.applies is not None, f"graph manifest {path}: topic {topic.name} feeds the clock node "
+                    f"{clock}, so it is a command: give the corrector it drives (applies: one of "
+                    f"{', '.join(CORRECTORS)})")
+        else:
+            require(topic.applies is None, f"graph manifest {path}: topic {topic.name} has 'applies' but does not "
+                    f"feed the clock node {clock}")
+    return Manifest(path, tuple(nodes), tuple(topics), qos_classes, text)
+
+
+def _load(path: Path) -> Manifest:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"graph manifest {path}: cannot read it: {exc}") from exc
+    return parse(text, path)
 
 
 def default_path() -> Path:

@@ -58,17 +58,14 @@ ACK_TIMEOUT_S = 2.0  # steady time a stopping node waits for its readers to ackn
 # ... and at the cleanup transition: the launcher cleans up once the recorder holds every message, so this
 # wait only matters for a user's own lifecycle calls; short, as the nodes of a composed process clean up in turn
 CLEANUP_ACK_TIMEOUT_S = 0.5
-QOS = {
-    "lockstep": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE),
-    "latched": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL),
-    "telemetry": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE),
-    "clock": QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE),
-}
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+
+
+def qos_profile(qos: graph_manifest.QosClass) -> QoSProfile:
+    """The rclpy profile of a manifest QoS class: KEEP_LAST of its depth, its reliability and durability."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
+                      reliability=ReliabilityPolicy[qos.reliability.upper()],
+                      durability=DurabilityPolicy[qos.durability.upper()])
 
 
 def offered(qos: QoSProfile) -> QoSProfile:
@@ -279,10 +276,14 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self._endpoints = []
 
     # --- endpoints from the manifest -------------------------------------------------------
+    def qos(self, topic: graph_manifest.TopicEntry) -> QoSProfile:
+        """The rclpy profile of ``topic``'s manifest QoS class (what its readers ask for)."""
+        return qos_profile(self.manifest.qos[topic.qos])
+
     def publisher(self, name: str):
         """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
         topic = self.manifest.topic(name)
-        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, offered(QOS[topic.qos]))
+        pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, offered(self.qos(topic)))
         readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
         self._endpoints.append((pub, readers))
         return pub
@@ -293,7 +294,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         topic = self.manifest.topic(name)
         if not raw:
             callback = functools.partial(_decoded, callback, topic.msgtype)
-        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, QOS[topic.qos], raw=True)
+        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, self.qos(topic), raw=True)
         self._endpoints.append((sub, 1))
         return sub
 
@@ -301,7 +302,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         """KEEP_ALL subscription to manifest topic ``name`` that the node takes from (raw CDR): its samples wait
         in the reader, none dropped, until :meth:`PolledSubscription.take_all`."""
         topic = self.manifest.topic(name)
-        sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(QOS[topic.qos]),
+        sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(self.qos(topic)),
                                  event_callbacks=event_callbacks)
         self._endpoints.append((sub, 1))
         return sub

@@ -17,6 +17,7 @@ commands weighted by when the switch lands: a ZOH with fractional delay).
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,7 @@ from wavedriver_sim.physics.conventions import N_TTF
 from wavedriver_sim.physics.disturbances import generate_modal_series
 
 MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
+CORRECTORS = ("m1", "hbdm")  # what a command topic can drive (the manifest's ``applies``)
 
 
 def run_frames(duration_s: float, base_rate_hz: float, m1_ratio: int) -> int:
@@ -184,6 +186,11 @@ class TelescopeModel:
 
     def _apply_at(self, frame_end_sub: int) -> float:
         return frame_end_sub + self.tau_sub
+
+    def corrector(self, name: str) -> Callable[[int, np.ndarray], None]:
+        """The apply function of corrector ``name`` (one of CORRECTORS): ``apply(frame, command)``."""
+        require(name in CORRECTORS, f"unknown corrector {name!r}; the telescope has {', '.join(CORRECTORS)}")
+        return {"m1": self.apply_m1, "hbdm": self.apply_hbdm}[name]
 
     def apply_m1(self, m1_frame: int, command: np.ndarray) -> None:
         """Schedule the M1 segment command answering M1 frame ``m1_frame`` (m rms per segment mode)."""

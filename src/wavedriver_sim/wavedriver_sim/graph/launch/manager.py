@@ -22,7 +22,8 @@ from rclpy.node import Node
 from rclpy.task import Future
 from wavedriver_msgs.msg import RunStatus
 
-from wavedriver_sim.graph.node import QOS, keep_all
+from wavedriver_sim.graph import manifest as graph_manifest
+from wavedriver_sim.graph.node import keep_all, qos_profile
 
 SPIN_S = 0.1
 STATE_POLL_S = 2.0  # steady time a transition waits for its reply before asking the node's state (and between asks)
@@ -42,16 +43,21 @@ class GraphFailure(RuntimeError):
 
 
 class LifecycleManager(Node):
-    """Lifecycle client of the nodes named by their fully qualified names ``nodes`` (activation order)."""
+    """Lifecycle client of the nodes named by their fully qualified names ``nodes`` (activation order), reading
+    the run's status topic of ``manifest`` (default: the installed one) with its QoS class."""
 
-    def __init__(self, nodes: Sequence[str], namespace: str = "/", poll: Callable[[], None] = lambda: None):
+    def __init__(self, nodes: Sequence[str], namespace: str = "/", poll: Callable[[], None] = lambda: None,
+                 manifest: graph_manifest.Manifest | None = None):
         super().__init__("wavedriver_launch", namespace=namespace)
         self.nodes = list(nodes)
         self.poll = poll
         self.change = {n: self.create_client(ChangeState, f"{n}/change_state") for n in self.nodes}
         self.get_state = {n: self.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         self.status: dict[str, RunStatus] = {}
-        self.create_subscription(RunStatus, "run_status", self._on_status, keep_all(QOS["latched"]))
+        manifest = manifest or graph_manifest.load()
+        status = manifest.status_topic()
+        qos = keep_all(qos_profile(manifest.qos[status.qos]))
+        self.create_subscription(RunStatus, status.name, self._on_status, qos)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 

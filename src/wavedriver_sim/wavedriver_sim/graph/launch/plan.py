@@ -77,6 +77,8 @@ class Plan:
             self.bag = Path(args.bag or Path("bags") / f"{self.scenario.name}-{stamp}").resolve()
             require(not self.bag.exists(), f"bag path {self.bag} already exists; choose another --bag")
         self.nodes = [n.name for n in self.manifest.active_nodes(self.scenario.rates, record=self.bag is not None)]
+        self.clock = self.manifest.role("clock").name        # owns the frames: activated last, reports COMPLETE
+        self.recorder = self.manifest.role("recorder").name  # writes the bag: stopped last
         self.ros_names = {n: n for n in self.nodes}
         for text in args.renames:
             node, sep, name = text.partition("=")
@@ -108,9 +110,9 @@ class Plan:
             if self.manifest_path is not None:
                 values["graph_manifest"] = str(self.manifest_path)
             out[self.fqn(node)] = {"ros__parameters": values}
-        out[self.fqn("telescope")]["ros__parameters"]["scenario_name"] = sc.name
+        out[self.fqn(self.clock)]["ros__parameters"]["scenario_name"] = sc.name
         if self.bag is not None:
-            rec = out[self.fqn("recorder")]["ros__parameters"]
+            rec = out[self.fqn(self.recorder)]["ros__parameters"]
             rec["bag_path"] = str(self.bag)
             rec["compression"] = self.compression
             topics = self.manifest.recording(sc.rates, list(rec["topics"]), sc.nodes)

@@ -42,7 +42,8 @@ def start_manager(plan: Plan, sup: Supervisor):
     from wavedriver_sim.graph.launch.manager import LifecycleManager
 
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is the launcher's to handle
-    return LifecycleManager([plan.fqn(n) for n in plan.nodes], plan.namespace, poll=sup.poll)
+    return LifecycleManager([plan.fqn(n) for n in plan.nodes], plan.namespace, poll=sup.poll,
+                            manifest=plan.manifest)
 
 
 def close_manager(mgr, code: int) -> None:
@@ -69,8 +70,8 @@ def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
         mgr.transition(order, Transition.TRANSITION_CONFIGURE, timeout)
         for node in order:
             mgr.transition([node], Transition.TRANSITION_ACTIVATE, timeout)
-        required = [plan.fqn(n) for n in ("recorder", "telescope") if n in plan.nodes]
-        mgr.wait_complete(required, plan.fqn("telescope"),
+        required = [plan.fqn(n) for n in (plan.recorder, plan.clock) if n in plan.nodes]
+        mgr.wait_complete(required, plan.fqn(plan.clock),
                           lambda s: print(progress_line(s, t0), file=sys.stderr), plan.progress_every_s)
         sup.expect_exit = True
         for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP):
@@ -136,12 +137,12 @@ def run(args: argparse.Namespace) -> int:
                 sup.stop(["foxglove_bridge"])
             left = sup.wait_exit(STOP_GRACE_S if code == 0 else 0.0)
             if left:
-                sup.stop_graph(left)
+                sup.stop_graph(left, plan.recorder)
         except KeyboardInterrupt:
             print("[launch] interrupted: stopping the graph (the bag is closed last)", file=sys.stderr)
             sup.expect_exit = True
             names = list(sup.procs)
-            sup.stop_graph(names)
+            sup.stop_graph(names, plan.recorder)
             code = 130
         wall = time.monotonic() - t0
         sim = sc.shared["duration_s"]

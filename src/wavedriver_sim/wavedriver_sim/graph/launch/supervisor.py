@@ -128,11 +128,11 @@ class Supervisor:
                 proc.kill()
                 proc.wait()
 
-    def stop_graph(self, names: list[str]) -> None:
-        """Stop ``names``, the recorder last: it is signalled once the others have exited, so the bag it
-        closes holds every message they published."""
-        self.stop([n for n in names if n != "recorder"])
-        self.stop([n for n in names if n == "recorder"])
+    def stop_graph(self, names: list[str], recorder: str) -> None:
+        """Stop ``names``, the ``recorder`` process last: it is signalled once the others have exited, so the
+        bag it closes holds every message they published."""
+        self.stop([n for n in names if n != recorder])
+        self.stop([n for n in names if n == recorder])
 
 
 def log_tail(log: Path, max_bytes: int = 16384) -> str:

@@ -65,11 +65,10 @@ class TelescopeNode(GraphNode):
         self.pub_res = self.publisher("telescope/residual")
         self.pub_m1e = self.publisher("telescope/m1_error")
         self.pub_ngs = self.publisher("telescope/ngs_residual") if r.hbdm else None
-        # The commands that answer a frame, from the manifest: topic -> (per, apply)
-        apply = {"m1/command": self.model.apply_m1, "hbdm/command": self.model.apply_hbdm}
+        # The commands that answer a frame, from the manifest: topic -> (per, the corrector it drives)
         self.commands = {}
         for topic in self.manifest.consumed_by(self.NAME, r, {}):
-            self.commands[topic.name] = (topic.per, apply[topic.name])
+            self.commands[topic.name] = (topic.per, self.model.corrector(topic.applies or ""))
             self.subscribe(topic.name, lambda msg, name=topic.name: self._on_command(name, msg))
         self.waiting: dict[tuple[str, int], str] = {}
         self.producers = {t: self.manifest.topic(t).producers[0] for t in self.commands}
