@@ -1,9 +1,9 @@
-"""Shared fixtures: every ROS process a test starts stays on loopback and on its own domain.
+"""Shared fixtures and helpers: every ROS process a test starts stays on loopback and on its own domain.
 
-Test tiers (markers registered in pyproject.toml): a test is ``graph`` when its module's code uses
-ROS (see :func:`module_uses_ros`) or it takes ``ros_env`` or ``ros_context``, ``browser`` when its
-module says so, and ``unit`` otherwise.  A tier marker set on a test or module by hand wins, so a
-ROS-free test in a ROS module can say ``@pytest.mark.unit``.  ``make test-fast`` runs ``-m unit``.
+Test tiers (markers registered in pyproject.toml): every test module declares its tier with
+``pytestmark = pytest.mark.unit | graph | browser`` (docs/testing.md).  Collection fails for a module that
+declares none, and for a ``unit`` module whose code uses ROS (:func:`module_uses_ros`: rclpy, the
+``ros_env`` / ``ros_context`` fixtures, graph runs).  ``make test-fast`` runs ``-m unit``.
 """
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import itertools
 import os
 import re
 import shutil
+import socket
 import subprocess
 import tokenize
 from pathlib import Path
@@ -32,17 +33,42 @@ _domain_ids = itertools.count(os.getpid() % _DOMAIN_BLOCK)
 
 
 def fresh_ros_env() -> dict[str, str]:
-    """A copy of the environment with a new ROS_DOMAIN_ID (100-201) and loopback-only discovery."""
+    """A copy of the environment with a new ROS_DOMAIN_ID (100-201), loopback-only discovery and unbuffered
+    Python output."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(100 + _WORKER * _DOMAIN_BLOCK + next(_domain_ids) % _DOMAIN_BLOCK)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("MPLBACKEND", "Agg")
+    env.setdefault("PYTHONUNBUFFERED", "1")  # a child's lines reach the test as it prints them
     return env
 
 
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     return fresh_ros_env()
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for a server a test starts)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_bag(path: Path, types: dict[str, str], messages, *, qos: dict | None = None, custom: dict | None = None,
+              **writer_args):
+    """A bag written with the project's writer: ``types`` topic -> msgtype (one connection each, in order),
+    ``messages`` (topic, log time ns, CDR bytes), ``qos`` topic -> offered profile, ``custom`` custom_data."""
+    from wavedriver_sim.bag.write import BagWriter
+
+    with BagWriter(path, **writer_args) as w:
+        for key, value in (custom or {}).items():
+            w.set_custom_data(key, value)
+        conns = {topic: w.add_connection(topic, msgtype, offered_qos_profiles=[(qos or {})[topic]] if topic in
+                                         (qos or {}) else ()) for topic, msgtype in types.items()}
+        for topic, t_ns, data in messages:
+            w.write(conns[topic], t_ns, data)
+    return w
 
 
 @pytest.fixture
@@ -76,6 +102,34 @@ def lantern_cache(tmp_path_factory) -> Path:
     base = tmp_path_factory.getbasetemp()
     path = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "lantern-cache"
     path.mkdir(exist_ok=True)
+    return path
+
+
+def replay_bag(path: Path, n: int, frame_ns: int, **writer_args) -> Path:
+    """A bag to replay, written from rclpy messages: residual frames 0..n-1 stamped (k+1) frames (KEEP_ALL
+    lockstep QoS), a latched scenario string at 0 and a recorded /clock every frame."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+    from wavedriver_msgs.msg import ModalCoefficients
+
+    lockstep = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    types = {"/telescope/residual": "wavedriver_msgs/msg/ModalCoefficients",
+             "/wavedriver/scenario": "std_msgs/msg/String", "/clock": "rosgraph_msgs/msg/Clock"}
+    messages = [("/wavedriver/scenario", 0, serialize_message(String(data='{"seed": 5}')))]
+    for k in range(n):
+        t = (k + 1) * frame_ns
+        m = ModalCoefficients(frame=k, basis="b", coefficients=[k * 1e-12, 1e-12])
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 1_000_000_000)
+        c = Clock()
+        c.clock.sec, c.clock.nanosec = divmod(t, 1_000_000_000)
+        messages += [("/clock", t, serialize_message(c)), ("/telescope/residual", t, serialize_message(m))]
+    write_bag(path, types, messages, qos={"/telescope/residual": lockstep, "/wavedriver/scenario": latched,
+                                          "/clock": lockstep}, **writer_args)
     return path
 
 
@@ -123,10 +177,18 @@ def module_uses_ros(path: Path) -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
-    """Give every test one tier marker, unless the test or its module already carries one."""
+    """Every test module declares exactly one tier (``pytestmark``); a unit module must not use ROS."""
+    checked: dict[Path, str] = {}
     for item in items:
-        if any(item.get_closest_marker(tier) for tier in TIERS):
-            continue
-        fixtures = getattr(item, "fixturenames", ())
-        ros = "ros_env" in fixtures or "ros_context" in fixtures or module_uses_ros(Path(item.path))
-        item.add_marker(pytest.mark.graph if ros else pytest.mark.unit)
+        path = Path(item.path)
+        if path not in checked:
+            marks = getattr(item.module, "pytestmark", [])
+            marks = marks if isinstance(marks, list) else [marks]
+            tiers = [m.name for m in marks if m.name in TIERS]
+            if len(tiers) != 1:
+                raise pytest.UsageError(f"{path.name}: declare one test tier, pytestmark = pytest.mark.<tier> with "
+                                        f"<tier> one of {', '.join(TIERS)} (found {tiers or 'none'})")
+            if tiers[0] == "unit" and module_uses_ros(path):
+                raise pytest.UsageError(f"{path.name} uses ROS (rclpy, ros_env, ros_context or graph runs) but "
+                                        "declares the unit tier: declare pytest.mark.graph")
+            checked[path] = tiers[0]

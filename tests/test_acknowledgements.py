@@ -20,6 +20,8 @@ from std_msgs.msg import UInt32  # noqa: E402
 from conftest import fresh_ros_env  # noqa: E402
 from wavedriver_sim.graph.node import await_acknowledgements  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 N = 50
 # A plain rclpy reader in its own process: reports its match, then, once the writer has gone, what it got.
 READER = textwrap.dedent("""

@@ -7,6 +7,8 @@ import pytest
 from wavedriver_sim.atomic_file import replace_atomically, save_figure_atomic, write_text_atomic
 from wavedriver_wfs.cache_dir import save_npz_atomic
 
+pytestmark = pytest.mark.unit
+
 
 def test_text_is_written_and_replaced_leaving_no_temporary(tmp_path):
     path = tmp_path / "sub" / "result.json"

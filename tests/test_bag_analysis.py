@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import write_bag
 from wavedriver_sim.bag import read as bag_io
 from wavedriver_sim.bag.analysis import analyse, analysis_band, summary
-from wavedriver_sim.bag.write import BagWriter
 from wavedriver_sim.cli.main import main as cli_main
 from wavedriver_sim.graph.messages import typestore
 from wavedriver_sim.physics.disturbances import generate_modal_series
+
+pytestmark = pytest.mark.unit
 
 N_SEG, BASE, M1, PL = 6, 100.0, 10.0, 5.0
 N = 4000  # base frames: 40 s
@@ -33,40 +35,38 @@ def _header(store, t_ns: int):
     return store.types["std_msgs/msg/Header"](stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id="pupil")
 
 
-def write_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, scenario_in_metadata=True,
-              custom: dict | None = None):
+def synthetic_bag(path, streams: dict, scenario: dict | None, *, shuffle_seed=None, scenario_in_metadata=True,
+                  custom: dict | None = None):
     """streams: topic -> (msgtype, rate_hz, values (n, m) [, noiseless (n, m)]).  shuffle_seed: write
     each stream's frames in a random order (bag timestamps follow write order, not frame order).
     custom: more custom_data entries of the bag."""
     store = typestore()
-    with BagWriter(path) as w:
-        for key, value in (custom or {}).items():
-            w.set_custom_data(key, value)
-        if scenario is not None:
-            text = json.dumps(scenario)
-            if scenario_in_metadata:
-                w.set_custom_data(bag_io.SCENARIO_KEY, text)
-            stype = "wavedriver_msgs/msg/Scenario"
-            c = w.add_connection("/scenario", stype)
-            w.write(c, 0, store.serialize_cdr(store.types[stype](header=_header(store, 0), name="test",
-                                                                  parameters_json=text), stype))
-        conns, events = {}, []
-        for topic, (msgtype, rate, values, *rest) in streams.items():
-            conns[topic] = w.add_connection(topic, msgtype)
-            n = values.shape[0]
-            frames = np.arange(n) if shuffle_seed is None else np.random.default_rng(shuffle_seed).permutation(n)
-            events += [((i + 1) / rate, topic, int(k)) for i, k in enumerate(frames)]
-        for i, (_, topic, k) in enumerate(sorted(events)):  # interleaved in time, as a recorder writes
-            msgtype, rate, values, *rest = streams[topic]
-            header = _header(store, int(round((k + 1) * 1e9 / rate)))
-            if msgtype == W + "WfsMeasurement":
-                msg = store.types[msgtype](header=header, sensor_id=topic, wfs_type="linear", frame=k,
-                                           basis="b", first_mode=0, coefficients=values[k],
-                                           noiseless_coefficients=rest[0][k] if rest else np.zeros(0),
-                                           photons_per_frame=1e6, exposure_time=1 / rate, photon_noise=True)
-            else:
-                msg = store.types[msgtype](header=header, frame=k, basis="b", first_mode=0, coefficients=values[k])
-            w.write(conns[topic], i * 1000 + 1, store.serialize_cdr(msg, msgtype))
+    types, messages, custom = {}, [], dict(custom or {})
+    if scenario is not None:
+        text = json.dumps(scenario)
+        if scenario_in_metadata:
+            custom[bag_io.SCENARIO_KEY] = text
+        stype = types["/scenario"] = "wavedriver_msgs/msg/Scenario"
+        messages.append(("/scenario", 0, store.serialize_cdr(store.types[stype](
+            header=_header(store, 0), name="test", parameters_json=text), stype)))
+    events = []
+    for topic, (msgtype, rate, values, *rest) in streams.items():
+        types[topic] = msgtype
+        n = values.shape[0]
+        frames = np.arange(n) if shuffle_seed is None else np.random.default_rng(shuffle_seed).permutation(n)
+        events += [((i + 1) / rate, topic, int(k)) for i, k in enumerate(frames)]
+    for i, (_, topic, k) in enumerate(sorted(events)):  # interleaved in time, as a recorder writes
+        msgtype, rate, values, *rest = streams[topic]
+        header = _header(store, int(round((k + 1) * 1e9 / rate)))
+        if msgtype == W + "WfsMeasurement":
+            msg = store.types[msgtype](header=header, sensor_id=topic, wfs_type="linear", frame=k,
+                                       basis="b", first_mode=0, coefficients=values[k],
+                                       noiseless_coefficients=rest[0][k] if rest else np.zeros(0),
+                                       photons_per_frame=1e6, exposure_time=1 / rate, photon_noise=True)
+        else:
+            msg = store.types[msgtype](header=header, frame=k, basis="b", first_mode=0, coefficients=values[k])
+        messages.append((topic, i * 1000 + 1, store.serialize_cdr(msg, msgtype)))
+    write_bag(path, types, messages, custom=custom)
 
 
 def sines(n: int, bins, amps_m, n_modes: int) -> np.ndarray:
@@ -98,7 +98,7 @@ def synthetic(tmp_path_factory):
         "/pl_wfs/measurement": (W + "WfsMeasurement", PL, pl_clean + pl_noise, pl_clean),
     }
     path = tmp_path_factory.mktemp("bags") / "synthetic"
-    write_bag(path, streams, SCENARIO, shuffle_seed=5)  # frames out of order
+    synthetic_bag(path, streams, SCENARIO, shuffle_seed=5)  # frames out of order
     return path, dict(dist=dist, res=res, m1_err=m1_err, lgs_noise=lgs_noise, pl_noise=pl_noise)
 
 
@@ -116,7 +116,7 @@ def test_the_topic_table_comes_from_the_manifest_recorded_in_the_bag(synthetic, 
     streams = {"/science/disturbance": (W + "ModalCoefficients", BASE, d["dist"]),
                "/science/residual": (W + "ModalCoefficients", BASE, d["res"]),
                "/telescope/residual": (W + "ModalCoefficients", BASE, 100 * d["res"])}  # not the run's residual
-    write_bag(tmp_path / "user", streams, SCENARIO, custom={MANIFEST_KEY: yaml.safe_dump(graph)})
+    synthetic_bag(tmp_path / "user", streams, SCENARIO, custom={MANIFEST_KEY: yaml.safe_dump(graph)})
     topics = bag_topics(tmp_path / "user")
     assert (topics.closed_loop, topics.open_loop) == ("/science/residual", "/science/disturbance")
     hb = analyse(bag_io.read_bag(tmp_path / "user", topics.names()), topics=topics).loops["hbdm"]
@@ -214,7 +214,7 @@ def test_m1_only_bag_and_scenario_from_topic(tmp_path):
     m1e = res[:, :N_SEG]
     sc = {**SCENARIO, "base_rate_hz": M1, "hbdm": False}
     path = tmp_path / "m1only"
-    write_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", M1, dist),
+    synthetic_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", M1, dist),
                      "/telescope/residual": (W + "ModalCoefficients", M1, res),
                      "/telescope/m1_error": (W + "ModalCoefficients", M1, m1e)}, sc, scenario_in_metadata=False)
     a = analyse(bag_io.read_bag(path))
@@ -237,7 +237,7 @@ def test_truncated_mcap_is_analysed_as_far_as_it_goes(tmp_path, capsys):
     n = 3000  # 2 x 3000 messages of 40 modes: ~2 MB, i.e. two of rosbags' 1 MiB chunks
     res = rng.standard_normal((n, 40)) * 7e-12
     bag = tmp_path / "killed"
-    write_bag(bag, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, res * 10),
+    synthetic_bag(bag, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, res * 10),
                     "/telescope/residual": (W + "ModalCoefficients", BASE, res)}, SCENARIO)
     (bag / "metadata.yaml").unlink()
     mcap = next(bag.glob("*.mcap"))
@@ -348,7 +348,7 @@ def test_analyze_reports_the_global_piston_in_json_and_text(tmp_path, capsys):
     _, piston_c, res = _with_piston(rng, n, 8e-12, 90e-12)
     _, _, dist = _with_piston(rng, n, 50e-12, 200e-12)
     path = tmp_path / "piston"
-    write_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
+    synthetic_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
                      "/telescope/residual": (W + "ModalCoefficients", BASE, res)}, SCENARIO)
     assert cli_main(["analyze", str(path), "--out", str(tmp_path / "o"), "--json", "--no-plots"]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -370,7 +370,7 @@ def test_tip_tilt_focus_loop_on_its_own_frames(tmp_path):
     dist = rng.standard_normal((n, N_SEG + 3)) * 50e-12
     ngs = 0.5 * dist[:, N_SEG:].reshape(-1, ratio, 3).mean(axis=1)
     path = tmp_path / "ttf"
-    write_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
+    synthetic_bag(path, {"/telescope/disturbance": (W + "ModalCoefficients", BASE, dist),
                      "/telescope/residual": (W + "ModalCoefficients", BASE, dist * 0.1),
                      "/telescope/ngs_residual": (W + "ModalCoefficients", PL, ngs)}, SCENARIO)
     a = analyse(bag_io.read_bag(path))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import fresh_ros_env
+from conftest import fresh_ros_env, write_bag
 
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
@@ -27,7 +27,8 @@ from rosbags.rosbag2 import Reader
 from wavedriver_sim.bag.write import BagWriteError, BagWriter
 from wavedriver_sim.graph.messages import typestore
 
-DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
+pytestmark = pytest.mark.graph
+
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
@@ -94,15 +95,12 @@ def _messages(n: int, n_modes: int = 40, seed: int = 1):
 
 
 def _write(path: Path, messages, **kwargs) -> BagWriter:
-    with BagWriter(path, **kwargs) as w:
-        conns = {topic: w.add_connection(topic, msgtype, offered_qos_profiles=[QOS.get(topic, DATA_QOS)])
-                 for topic, msgtype in TYPES.items()}
-        for topic, t, msg in messages:
-            w.write(conns[topic], t, msg if isinstance(msg, bytes) else serialize_message(msg))
-        first = messages[0][2]
-        w.set_custom_data("wavedriver_scenario",
-                          first if isinstance(first, str) else getattr(first, "parameters_json", ""))
-    return w
+    first = messages[0][2]
+    scenario = first if isinstance(first, str) else getattr(first, "parameters_json", "")
+    return write_bag(path, TYPES, [(topic, t, msg if isinstance(msg, bytes) else serialize_message(msg))
+                                   for topic, t, msg in messages],
+                     qos={topic: QOS.get(topic, DATA_QOS) for topic in TYPES},
+                     custom={"wavedriver_scenario": scenario}, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +193,7 @@ def _rclpy_type_hashes(types: dict[str, str]) -> dict[str, str]:
     """The RIHS01 hash rclpy reports for each topic's type (a publisher per topic, its endpoint info)."""
     import rclpy
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    rclpy.init(context=context, domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
     try:
         node = rclpy.create_node("type_hash_probe", context=context)
         for topic, msgtype in types.items():

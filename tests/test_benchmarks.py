@@ -2,9 +2,13 @@
 import re
 import subprocess
 import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+import pytest
+
+from conftest import REPO
+
+pytestmark = pytest.mark.graph
+
 GRAPH_BENCHMARK = [sys.executable, str(REPO / "benchmarks" / "graph.py")]
 
 

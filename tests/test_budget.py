@@ -14,6 +14,8 @@ from wavedriver_sim.cli.main import main as cli_main
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics.conventions import BAND_MIN_HZ
 
+pytestmark = pytest.mark.unit
+
 PAPER = b.BudgetParams()
 
 

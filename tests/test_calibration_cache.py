@@ -12,6 +12,8 @@ from wavedriver_sim.atomic_file import temporary_path
 from wavedriver_wfs.calibration import cache as calibration_cache
 from wavedriver_wfs.calibration.cache import entry_path, frame_sensor
 
+pytestmark = pytest.mark.unit
+
 SENSOR = ("zwfs", "circular", "ttf", 12)
 
 

@@ -8,6 +8,8 @@ import pytest
 
 from wavedriver_sim import code_version as cv
 
+pytestmark = pytest.mark.unit
+
 
 def test_the_version_hashes_every_source_once_per_process(monkeypatch):
     first = cv.code_version()

@@ -15,6 +15,8 @@ from wavedriver_control.model import budget
 from wavedriver_control.model.loop_sim import LoopTiming, simulate
 from wavedriver_sim.errors import InputError
 
+pytestmark = pytest.mark.unit
+
 
 def _ar2_series(a1, a2, q, n, rng, n_modes=1):
     x = np.zeros((n + 200, n_modes))

@@ -4,8 +4,12 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
+
 from wavedriver_sim.graph import dds_env
 from wavedriver_sim.graph.launch import plan
+
+pytestmark = pytest.mark.unit
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 

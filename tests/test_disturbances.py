@@ -6,6 +6,8 @@ from scipy import signal
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics import disturbances as d
 
+pytestmark = pytest.mark.unit
+
 DT = 0.01  # 100 Hz subframes, as the paper
 
 

@@ -8,6 +8,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.unit
+
 CHILD = textwrap.dedent("""
     import ctypes, signal, sys, time
     from wavedriver_sim.graph.exit_deadline import exit_deadline

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import fresh_ros_env
+from conftest import REPO, free_port, fresh_ros_env, replay_bag
 
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
@@ -30,21 +30,11 @@ from mcap_ros2._dynamic import generate_dynamic  # noqa: E402
 from wavedriver_sim.errors import InputError  # noqa: E402
 from wavedriver_sim.graph.foxglove import check_port_free, layout  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
+pytestmark = pytest.mark.graph
+
 SUBPROTOCOL = "foxglove.sdk.v1"
 RESIDUAL = "/telescope/residual"
-
-
-def _env() -> dict[str, str]:
-    return {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "PYTHONUNBUFFERED": "1"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+FRAME_NS = 10_000_000
 
 
 async def _subscribe(port: int, topic: str, n: int, timeout: float = 40.0) -> tuple[dict, list[tuple[int, bytes]]]:
@@ -84,13 +74,11 @@ def _decode(channel: dict, payloads) -> list:
 
 
 def test_play_serves_the_bag_live(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_play import FRAME_NS, _bag
-
-    bag = _bag(tmp_path / "bag", n=300)
-    port = _free_port()
-    play = subprocess.Popen([str(ROOT / "wavedriver"), "play", str(bag), "--foxglove", "--foxglove-port", str(port),
-                             "--delay", "4"], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bag = replay_bag(tmp_path / "bag", 300, FRAME_NS)
+    port = free_port()
+    play = subprocess.Popen([str(REPO / "wavedriver"), "play", str(bag), "--foxglove", "--foxglove-port", str(port),
+                             "--delay", "4"], env=fresh_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
     try:
         channel, got = asyncio.run(_subscribe(port, RESIDUAL, 50))
     finally:
@@ -127,11 +115,11 @@ PUBLISHER = textwrap.dedent("""
 
 
 def test_bridge_node_serves_a_live_topic():
-    port = _free_port()
-    env = _env()
+    port = free_port()
+    env = fresh_ros_env()
     pub = subprocess.Popen([sys.executable, "-c", PUBLISHER], env=env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
-    bridge = subprocess.Popen([str(ROOT / "install/lib/wavedriver_sim/foxglove_bridge"), "--ros-args",
+    bridge = subprocess.Popen([str(REPO / "install/lib/wavedriver_sim/foxglove_bridge"), "--ros-args",
                                "-r", "__ns:=/run2", "-p", f"port:={port}",
                                "-p", "topics:=['telescope/residual:wavedriver_msgs/msg/ModalCoefficients']"],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -149,23 +137,20 @@ def test_bridge_node_serves_a_live_topic():
 
 
 def test_port_in_use_is_refused_naming_it_before_anything_starts(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_play import _bag
-
-    bag = _bag(tmp_path / "bag", n=3)
+    bag = replay_bag(tmp_path / "bag", 3, FRAME_NS)
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
         with pytest.raises(InputError, match=f"port {port} on 127.0.0.1 is already in use"):
             check_port_free("127.0.0.1", port)
-        result = subprocess.run([str(ROOT / "wavedriver"), "play", str(bag), "--foxglove", "--foxglove-port",
-                                 str(port)], env=_env(), capture_output=True, text=True, timeout=60)
+        result = subprocess.run([str(REPO / "wavedriver"), "play", str(bag), "--foxglove", "--foxglove-port",
+                                 str(port)], env=fresh_ros_env(), capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and f"port {port}" in result.stderr and "Traceback" not in result.stderr
         assert "played" not in result.stdout
-        bridge = subprocess.run([str(ROOT / "install/lib/wavedriver_sim/foxglove_bridge"), "--ros-args",
+        bridge = subprocess.run([str(REPO / "install/lib/wavedriver_sim/foxglove_bridge"), "--ros-args",
                                  "-p", f"port:={port}", "-p", "topics:=['/x:std_msgs/msg/String']"],
-                                env=_env(), capture_output=True, text=True, timeout=60)
+                                env=fresh_ros_env(), capture_output=True, text=True, timeout=60)
         assert bridge.returncode == 2 and f"port {port}" in bridge.stderr
     check_port_free("127.0.0.1", port)  # free again
 
@@ -202,9 +187,9 @@ GRAPH_TYPES = {  # the graph's topics as the recorder records them
 
 
 def test_shipped_layout_is_installed_and_names_real_fields():
-    shipped = json.loads((ROOT / "src/wavedriver_sim/config/foxglove_layout.json").read_text())
+    shipped = json.loads((REPO / "src/wavedriver_sim/config/foxglove_layout.json").read_text())
     assert shipped == layout()
-    installed = ROOT / "install/share/wavedriver_sim/config/foxglove_layout.json"
+    installed = REPO / "install/share/wavedriver_sim/config/foxglove_layout.json"
     assert json.loads(installed.read_text()) == shipped
     panels = shipped["configById"]
     tab = panels[shipped["layout"]]

@@ -11,6 +11,8 @@ from wavedriver_wfs.sensors.frame import GAUSSIAN_MIN_COUNTS, FrameSensor, photo
 from wavedriver_wfs.sensors.registry import make_sensor
 from wavedriver_wfs.studies.noise import linear_theory_sigma
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def zwfs():

@@ -19,6 +19,8 @@ from wavedriver_control.model.budget import BudgetParams, open_loop_wfe_pm, outp
 from wavedriver_sim.bag.read import iter_raw  # noqa: E402
 from wavedriver_sim.graph.messages import typestore  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 GAIN, LEAK = 0.5, 0.99
 
 

@@ -16,6 +16,8 @@ from wavedriver_sim.errors import InputError  # noqa: E402
 from wavedriver_sim.graph.messages import typestore  # noqa: E402
 from wavedriver_sim.physics.disturbances import generate_modal_series  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 TS, TAU = 0.1, 1.5e-3  # m1_only: 10 Hz M1 loop, 1.5 ms latency
 IDENTIFY = 300
 M1_RUN = ["m1_only", "--duration", "90"]

@@ -30,6 +30,8 @@ from wavedriver_sim.bag.read import iter_raw  # noqa: E402
 from wavedriver_sim.graph import manifest  # noqa: E402
 from wavedriver_sim.graph.messages import typestore  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NODES = ("recorder", "lgs_spacecraft", "lgs_wfs", "pl_wfs", "m1_metrology_loop", "hbdm_loop", "telescope")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL)

@@ -34,7 +34,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO, free_port
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.browser
 
@@ -136,12 +137,6 @@ def listening_addresses(pid: int, port: int) -> list[ipaddress.IPv4Address | ipa
             raw = b"".join(raw[i:i + 4][::-1] for i in range(0, width // 2, 4))
             found.append(ipaddress.ip_address(raw))
     return found
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_http(url: str, timeout: float, server: subprocess.Popen) -> None:
@@ -256,7 +251,7 @@ def _drive_gui(profile: Path, shots: Path) -> dict:
     """Start the gui server and headless Chromium, press the Ts slider; what the page and /proc showed."""
     from wavedriver_control.cli.gui import SLIDERS, slider_rect
 
-    port, debug_port = _free_port(), _free_port()
+    port, debug_port = free_port(), free_port()
     env = _gui_env()
     # default --address: the test checks what the gui binds when the user says nothing
     server = subprocess.Popen([sys.executable, "-m", "wavedriver_sim.cli", "gui", "--no-browser", "--port", str(port)],
@@ -343,7 +338,7 @@ def _open_browser_and_fetch(tmp_path: Path) -> tuple[str, int]:
     fake_browser = tmp_path / "fake_browser"
     fake_browser.write_text(f"#!/bin/sh\necho \"$1\" > {record}\n")
     fake_browser.chmod(0o755)
-    port = _free_port()
+    port = free_port()
     server = subprocess.Popen([sys.executable, "-m", "wavedriver_sim.cli", "gui", "--port", str(port)],
                               env=dict(_gui_env(), BROWSER=str(fake_browser)),
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

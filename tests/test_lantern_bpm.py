@@ -44,6 +44,8 @@ from wavedriver_wfs.lantern.transfer import (
     transfer_matrix,
 )
 
+pytestmark = pytest.mark.unit
+
 WL = 545e-9
 FIBRE = StepIndexFibre(4e-6, 1.4584, 1.4530)  # V = 5.78 at 545 nm: 10 guided mode orientations
 

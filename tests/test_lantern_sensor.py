@@ -14,6 +14,8 @@ from wavedriver_wfs.lantern.transfer import BPMNumerics
 from wavedriver_wfs.sensors import registry
 from wavedriver_wfs.sensors.base import WavefrontSensor
 
+pytestmark = pytest.mark.unit
+
 COARSE = BPMNumerics(**LANTERN_TEST_NUMERICS)
 
 

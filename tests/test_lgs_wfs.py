@@ -13,6 +13,8 @@ from wavedriver_wfs.sensors.registry import make_sensor
 from wavedriver_wfs.sensors.zwfs import ZernikeWFS
 from wavedriver_wfs.studies.noise import linear_theory_sigma
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def eac1_sensors():

@@ -14,6 +14,8 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn  # noqa: E40
 from conftest import fresh_ros_env  # noqa: E402
 from wavedriver_sim.graph.launch.manager import GraphFailure, LifecycleManager  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 def test_a_stop_signal_inside_rclpy_becomes_the_launchers_keyboard_interrupt(monkeypatch):
     """Python runs a signal handler inside pybind11's argument conversion of an executor call: its

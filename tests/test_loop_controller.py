@@ -12,6 +12,8 @@ from wavedriver_control.controllers.integrator import LeakyIntegrator
 from wavedriver_control.controllers.loop import LoopController, load_nn, loop_timing
 from wavedriver_sim.errors import InputError
 
+pytestmark = pytest.mark.unit
+
 TS, TAU = 0.01, 1.5e-3  # 100 Hz loop, 1.5 ms latency
 IDENTIFY = 300
 N_MODES, N_FRAMES = 4, 1200

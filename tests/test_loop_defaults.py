@@ -10,6 +10,8 @@ import pytest
 from wavedriver_control.model import loop_defaults as ld
 from wavedriver_control.model.budget import discrete_stability, noise_psd, open_loop_wfe_pm, output_wfe_pm
 
+pytestmark = pytest.mark.graph
+
 OLD_DEFAULTS = {"hbdm_ttf": (0.3, 0.999)}  # the default scenario's tip/tilt/focus pair before these defaults
 
 

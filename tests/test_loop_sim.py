@@ -8,6 +8,8 @@ from wavedriver_control.model.loop_sim import LoopTiming, noise_rms_from_psd, si
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics.disturbances import generate_modal_series
 
+pytestmark = pytest.mark.unit
+
 
 def test_subframe_weights_fractional_latency():
     w = LoopTiming(0.1, 10, 1.5e-3).subframe_weights()

@@ -4,16 +4,17 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
+from conftest import REPO
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest
 from wavedriver_sim.graph.scenario import SHARED, rates
 
-REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.unit
+
 
 
 def _shared(**values):

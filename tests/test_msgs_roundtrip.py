@@ -7,6 +7,8 @@ import textwrap
 
 import pytest
 
+pytestmark = pytest.mark.graph
+
 pytest.importorskip("rclpy")
 
 SAMPLES = textwrap.dedent(

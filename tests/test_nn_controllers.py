@@ -12,6 +12,8 @@ from wavedriver_control.model.loop_sim import LoopTiming, simulate
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics.disturbances import generate_modal_series
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def torch():

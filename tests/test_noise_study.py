@@ -9,6 +9,8 @@ from wavedriver_sim.errors import InputError
 from wavedriver_wfs.sensors.registry import make_sensor
 from wavedriver_wfs.studies.noise import StudyConfig, noise_point, pupil_photons, simulate_noiseless
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def zwfs():

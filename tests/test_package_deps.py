@@ -14,7 +14,10 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
+
+pytestmark = pytest.mark.graph
+
 SRC = REPO / "src"
 PYTHON_PACKAGES = ("wavedriver_sim", "wavedriver_wfs", "wavedriver_control")
 # What each package may import from the workspace: msgs <- sim <- wfs, sim <- control.

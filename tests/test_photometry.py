@@ -5,6 +5,8 @@ import pytest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics import photometry as ph
 
+pytestmark = pytest.mark.unit
+
 
 def test_v_zero_point_hand_calculation():
     # Bessell, Castelli & Plez 1998, A&A 333, 231, Table A2 (V): f_lambda = 363.1e-11

@@ -4,7 +4,6 @@ and truncated bags."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -12,26 +11,18 @@ from pathlib import Path
 
 import pytest
 
-from conftest import fresh_ros_env
+from conftest import REPO, fresh_ros_env, replay_bag
 
 pytest.importorskip("rclpy")
 pytest.importorskip("wavedriver_msgs.msg")
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
 
 from wavedriver_sim.bag.play import Pacer, QosSpec, namespaced  # noqa: E402
-from wavedriver_sim.bag.write import BagWriter  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-DOMAIN_ID = int(fresh_ros_env()["ROS_DOMAIN_ID"])  # this file's own, in the tests' range (100-201)
+pytestmark = pytest.mark.graph
+
 FRAME_NS = 10_000_000
 N = 150  # 1.5 s of bag time
-LOCKSTEP = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
 LISTENER = textwrap.dedent("""
     import json, sys, time
     import rclpy
@@ -66,41 +57,13 @@ LISTENER = textwrap.dedent("""
 """)
 
 
-def _bag(path: Path, n: int = N, **kwargs) -> Path:
-    """Residual frames 0..n-1 stamped (k+1) frames, the scenario (latched) at 0, and a recorded /clock."""
-    from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import String
-    from wavedriver_msgs.msg import ModalCoefficients
-
-    with BagWriter(path, **kwargs) as w:
-        res = w.add_connection("/telescope/residual", "wavedriver_msgs/msg/ModalCoefficients",
-                               offered_qos_profiles=[LOCKSTEP])
-        scn = w.add_connection("/wavedriver/scenario", "std_msgs/msg/String", offered_qos_profiles=[LATCHED])
-        clk = w.add_connection("/clock", "rosgraph_msgs/msg/Clock", offered_qos_profiles=[LOCKSTEP])
-        w.write(scn, 0, serialize_message(String(data='{"seed": 5}')))
-        for k in range(n):
-            t = (k + 1) * FRAME_NS
-            m = ModalCoefficients(frame=k, basis="b", coefficients=[k * 1e-12, 1e-12])
-            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 1_000_000_000)
-            c = Clock()
-            c.clock.sec, c.clock.nanosec = divmod(t, 1_000_000_000)
-            w.write(clk, t, serialize_message(c))
-            w.write(res, t, serialize_message(m))
-    return path
-
-
-def _env() -> dict[str, str]:
-    return {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "PYTHONUNBUFFERED": "1"}
-
-
 def _play(*args, env=None, timeout=60) -> subprocess.CompletedProcess:
-    return subprocess.run([str(ROOT / "wavedriver"), "play", *map(str, args)], env=env or _env(),
+    return subprocess.run([str(REPO / "wavedriver"), "play", *map(str, args)], env=env or fresh_ros_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 
 def _listen_while_playing(bag: Path, namespace: str, *play_args) -> tuple[dict, subprocess.CompletedProcess]:
-    env = _env()
+    env = fresh_ros_env()
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, namespace, str(N)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -116,7 +79,7 @@ def _listen_while_playing(bag: Path, namespace: str, *play_args) -> tuple[dict, 
 
 @pytest.mark.parametrize("namespace", ["", "run1"])
 def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namespace):
-    bag = _bag(tmp_path / "bag")
+    bag = replay_bag(tmp_path / "bag", N, FRAME_NS)
     args = ("--namespace", namespace) if namespace else ()
     seen, played = _listen_while_playing(bag, namespace, *args)
     frames = [f for f, _, _ in seen["got"]]
@@ -132,7 +95,7 @@ def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namesp
 
 def test_truncated_bag_plays_as_far_as_it_goes(tmp_path):
     from wavedriver_sim.bag import read as bag_io
-    bag = _bag(tmp_path / "cut", n=3000, chunk_size=16 * 1024)
+    bag = replay_bag(tmp_path / "cut", 3000, FRAME_NS, chunk_size=16 * 1024)
     (bag / "metadata.yaml").unlink()
     mcap = next(bag.glob("*.mcap"))
     mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
@@ -155,11 +118,11 @@ def test_bad_input_exits_2_naming_it(tmp_path, damage):
         (bag / "bad_0.mcap").write_bytes(b"this is no bag" * 20)
         expect = "bad_0.mcap is not an MCAP file"
     elif damage == "topic":
-        _bag(bag, n=3)
+        replay_bag(bag, 3, FRAME_NS)
         args += ["--topics", "/nope"]
         expect = "/nope not in bag"
     elif damage == "rate":
-        _bag(bag, n=3)
+        replay_bag(bag, 3, FRAME_NS)
         args += ["--rate", "-1"]
         expect = "--rate -1 must be >= 0"
     result = _play(*args)

@@ -17,6 +17,8 @@ from std_msgs.msg import Int64  # noqa: E402
 
 from wavedriver_sim.graph.rclpy_ext import PolledSubscription  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 

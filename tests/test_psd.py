@@ -6,6 +6,8 @@ from scipy import signal
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics import psd as P
 
+pytestmark = pytest.mark.unit
+
 DT = 0.1  # 0.1 s frames: Nyquist 5 Hz
 
 

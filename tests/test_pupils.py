@@ -6,6 +6,8 @@ from wavedriver_sim.errors import InputError
 from wavedriver_wfs.sensors.pupils import hex_segment_pitch, keystone_ring_radii, make_basis, make_pupil, segment_basis
 from wavedriver_wfs.sensors.static_wfe import make_static_wfe
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("name,n_seg", [("eac1", 37), ("eac3", 34)])
 def test_segment_count_and_extent(name, n_seg):

@@ -17,9 +17,11 @@ pytest.importorskip("wavedriver_msgs.msg")
 
 from rosbags.rosbag2 import Reader  # noqa: E402
 
+from conftest import REPO
 from wavedriver_sim.bag import read as bag_io  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.graph
+
 SCENARIO = {"seed": 7, "base_rate_hz": 100.0, "n_segment_modes": 2}
 
 # A stand-in telescope written with plain rclpy (no project code): drives the recorder's lifecycle
@@ -97,7 +99,7 @@ TOPICS = "topics:=['telescope/residual','scenario','run_status']"
 
 def _recorder_cmd(bag: Path, frames: int, *extra: str, installed: bool = False) -> list[str]:
     """The recorder of a run of ``frames`` frames at 100 Hz (M1 loop only), recording residual, scenario, status."""
-    exe = [str(ROOT / "install/lib/wavedriver_sim/recorder")] if installed else [
+    exe = [str(REPO / "install/lib/wavedriver_sim/recorder")] if installed else [
         sys.executable, "-m", "wavedriver_sim.bag.recorder"]
     return [*exe, "--ros-args", "-p", f"bag_path:={bag}", "-p", TOPICS, "-p", "use_sim_time:=true",
             "-p", "hbdm_rate_hz:=0.0", "-p", "m1_rate_hz:=100.0", "-p", f"duration_s:={frames / 100}", *extra]

@@ -25,6 +25,8 @@ from wavedriver_sim.batch.reproduce import (
 from wavedriver_sim.cli.reproduce import plot_ratios, report_markdown
 from wavedriver_sim.errors import InputError
 
+pytestmark = pytest.mark.graph
+
 # The row ids issue 15 asks for, in its table's order.
 ISSUE_ROWS = (
     "budget-defaults", "budget-min-rate", "budget-f0-1hz-ts", "budget-ts-0.1-f0",

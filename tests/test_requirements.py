@@ -13,6 +13,8 @@ from wavedriver_control.model.budget import BudgetParams
 from wavedriver_sim.cli.main import main as cli_main
 from wavedriver_sim.errors import InputError
 
+pytestmark = pytest.mark.unit
+
 BRIGHT = BudgetParams(mv=-15.0)          # noise negligible: the paper's "all other variables free"
 
 

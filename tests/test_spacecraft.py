@@ -5,6 +5,8 @@ import pytest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics import spacecraft as sc
 
+pytestmark = pytest.mark.unit
+
 D = 6.0
 
 

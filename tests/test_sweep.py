@@ -20,6 +20,8 @@ from wavedriver_sim.batch.sweep import grid_points, parse_grid, parse_seeds
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph.launch.plan import BLAS_THREAD_VARS
 
+pytestmark = pytest.mark.graph
+
 SWEEP = [sys.executable, "-m", "wavedriver_sim.cli.sweep"]
 ONE_BLAS_THREAD = dict.fromkeys(BLAS_THREAD_VARS, "1")
 GRID = ["m1_only", "--grid", "m1_metrology_loop.gain=0.5,1.1", "--duration", "5"]

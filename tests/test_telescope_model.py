@@ -7,6 +7,8 @@ import pytest
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.physics.telescope_model import TelescopeConfig, TelescopeModel
 
+pytestmark = pytest.mark.unit
+
 
 def config(**changes) -> TelescopeConfig:
     base = dict(n_segment_modes=6, base_rate_hz=100.0, subframes=10, m1_ratio=5, hbdm=True, tau_s=1.5e-3,

@@ -15,6 +15,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from wavedriver_sim.graph import rclpy_ext  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 
 class Follower(rclpy_ext.ClockOnDemand, Node):
     pass

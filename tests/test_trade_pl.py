@@ -23,6 +23,8 @@ from wavedriver_wfs.studies.trade_pl import (
     run_study,
 )
 
+pytestmark = pytest.mark.unit
+
 COARSE = BPMNumerics(**LANTERN_TEST_NUMERICS)
 FINE = BPMNumerics(grid_size=160, pixel=0.96e-6, step=6e-6, absorber_width=8e-6)
 SHORT = (("taper_length", 1.5e-3),)

@@ -12,11 +12,13 @@ import pytest
 pytest.importorskip("rclpy")
 from ament_index_python.packages import get_package_prefix  # noqa: E402
 
+from conftest import REPO
 from wavedriver_sim.graph.manifest import load as load_manifest  # noqa: E402
+
+pytestmark = pytest.mark.graph
 
 NODES = load_manifest().nodes
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("spec", NODES, ids=lambda s: f"{s.package}/{s.executable}")

@@ -185,7 +185,7 @@ def message_definition(msgtype: str) -> str:
 
 @cache
 def type_hash(msgtype: str) -> str:
-    """RIHS01 type hash of ``msgtype`` (rosbags' ``hash_rihs01``; tests/test_wire.py checks it against the
+    """RIHS01 type hash of ``msgtype`` (rosbags' ``hash_rihs01``; tests/test_messages.py checks it against the
     type-description .json that rosidl installs)."""
     _split(msgtype)
     try:

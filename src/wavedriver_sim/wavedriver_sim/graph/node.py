@@ -251,7 +251,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         return getattr(self, "_sim_logger", None) or super().get_logger()
 
     def destroy_node(self) -> None:
-        self._time_source.detach_node()  # its /clock subscription goes before the node
+        rclpy_ext.detach_time_source(self)  # its /clock subscription goes before the node
         self._destroy_endpoints()  # rclpy's destroy_node does not know the polled subscriptions
         super().destroy_node()
 

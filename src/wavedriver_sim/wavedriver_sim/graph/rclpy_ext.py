@@ -39,6 +39,49 @@ from rosgraph_msgs.msg import Clock
 
 from wavedriver_sim.graph.messages import cdr_leading_stamp_ns
 
+#: (owner, attribute) of rclpy that this module uses beyond its public API.  An owner is ``module:object``
+#: (an attribute path inside the module); ``()`` at its end: an instance made with no arguments.
+INTERNALS: tuple[tuple[str, str], ...] = (
+    ("rclpy.impl.implementation_singleton:rclpy_implementation.Subscription", "take_message"),
+    ("rclpy.impl.implementation_singleton:rclpy_implementation.Subscription", "get_topic_name"),
+    ("rclpy.impl.implementation_singleton:rclpy_implementation.Subscription", "get_publisher_count"),
+    ("rclpy.impl.implementation_singleton:rclpy_implementation.Subscription", "destroy_when_not_in_use"),
+    ("rclpy.qos:QoSProfile", "get_c_qos_profile"),
+    ("rclpy.event_handler:SubscriptionEventCallbacks", "create_event_handlers"),
+    ("rclpy.node:Node", "handle"),
+    ("rclpy.time_source:TimeSource", "_subscribe_to_clock_topic"),
+    ("rclpy.time_source:TimeSource", "_get_node"),
+    ("rclpy.time_source:TimeSource", "_on_parameter_event"),
+    ("rclpy.time_source:TimeSource", "ros_time_is_active"),
+    ("rclpy.time_source:TimeSource()", "_clock_sub"),
+    ("rclpy.time_source:TimeSource()", "_associated_clocks"),
+    ("rclpy.time_source:TimeSource()", "_last_time_set"),
+)
+NODE_INTERNALS = ("_time_source",)  # attributes of a live rclpy Node (where rclpy keeps its TimeSource)
+
+
+def _owner(path: str) -> Any:
+    import importlib
+
+    module, _, attributes = path.partition(":")
+    obj: Any = importlib.import_module(module)
+    for name in attributes.removesuffix("()").split("."):
+        obj = getattr(obj, name, None)
+        if obj is None:
+            return None
+    return obj() if attributes.endswith("()") else obj
+
+
+def missing_internals(node: Node | None = None) -> list[str]:
+    """The entries of :data:`INTERNALS` (and, given a live ``node``, :data:`NODE_INTERNALS`) that the installed
+    rclpy lacks, as ``owner.attribute``; [] when everything this module relies on is there."""
+    owners = {path: _owner(path) for path in dict.fromkeys(p for p, _ in INTERNALS)}
+    missing = [f"{path}.{attribute}" for path, attribute in INTERNALS
+               if owners[path] is None or not hasattr(owners[path], attribute)]
+    if node is not None:
+        missing += [f"rclpy.node:Node.{a}" for a in NODE_INTERNALS if not hasattr(node, a)]
+    return missing
+
 
 class PolledSubscription:
     """Subscription of ``node`` to ``topic`` (relative names resolve as rclpy's) read by take/take_all.
@@ -143,6 +186,12 @@ class ClockOnDemand:
         if isinstance(source, OnDemandTimeSource):
             source.refresh()
         return super().get_clock()  # type: ignore[misc]
+
+
+def detach_time_source(node: Node) -> None:
+    """Take ``node``'s /clock subscription away before the node is destroyed (its own TimeSource's or the
+    shared one's attachment to it)."""
+    node._time_source.detach_node()
 
 
 def install(node: Node) -> None:

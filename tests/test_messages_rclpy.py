@@ -4,24 +4,11 @@ from __future__ import annotations
 import array
 import itertools
 
-import numpy as np
 import pytest
 
 from wavedriver_sim.graph import manifest, messages
 
-
-@pytest.mark.unit
-def test_float64s_makes_any_real_array_a_float64_field():
-    """The encoder writes an array's bytes as they are, so an int or float32 array must become float64 first."""
-    ModalCoefficients = messages.message("wavedriver_msgs/msg/ModalCoefficients")
-    for values in ([1, 2, 3], np.arange(1, 4), np.arange(1, 4, dtype=np.float32), np.arange(1.0, 7.0)[::2] / 1):
-        msg = ModalCoefficients(header=messages.header(1_500_000_000, "pupil"), frame=7, basis="b", first_mode=2,
-                                coefficients=messages.float64s(values))
-        out = messages.decode(messages.encode(msg), msg.__msgtype__)
-        assert out.coefficients.dtype == np.float64
-        np.testing.assert_array_equal(out.coefficients, np.asarray(values, dtype=float))
-        assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (1, 500_000_000, "pupil")
-        assert (out.frame, out.basis, out.first_mode) == (7, "b", 2)
+pytestmark = pytest.mark.graph
 
 
 def _fill(msg, counter) -> None:
