@@ -7,6 +7,8 @@ telescope's own log: time from frame 0 to the last frame), and the whole wall ti
 with ``--mode both`` the two modes alternate run by run.
 ``--recording-cost`` also runs each mode without the recorder (``launch --no-record``), the runs
 alternating, and prints the real-time factor recorded / not recorded.
+``--json`` prints the figures as one JSON document on stdout (the run-by-run lines go to stderr), with the
+machine and the date: docs/performance.md is written from it.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
 shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV: the
 machine's speed drifts by tens of percent within minutes, so only runs interleaved like this compare two
@@ -15,7 +17,9 @@ codes.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import platform
 import re
 import signal
 import statistics
@@ -107,6 +111,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="runs per mode (the VM's timings scatter)")
     parser.add_argument("--recording-cost", action="store_true",
                         help="also run each mode without the recorder and print recorded / not recorded")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON (lines on stderr)")
     parser.add_argument("--against", metavar="REV",
                         help="also run commit REV (built in a temporary worktree), alternating with this tree, "
                              "and print this tree / REV")
@@ -114,16 +119,33 @@ def main() -> None:
     if args.repeat < 1 or args.duration <= 0:
         parser.error("--repeat must be >= 1 and --duration > 0")
     extra = [a for s in args.overrides for a in ("--set", s)]
+    out = sys.stderr if args.json else sys.stdout
     if args.against is None:
-        measure(args, extra, {THIS: None})
-        return
-    with reference_tree(args.against) as env:
-        measure(args, extra, {THIS: None, args.against: env})
+        doc = measure(args, extra, {THIS: None}, out)
+    else:
+        with reference_tree(args.against) as env:
+            doc = measure(args, extra, {THIS: None, args.against: env}, out)
+    if args.json:
+        print(json.dumps(doc, indent=1))
 
 
-def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[str, str] | None]) -> None:
-    """Run every mode ``args.repeat`` times, each run on every tree in turn, and print the figures."""
-    print(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
+def machine() -> dict:
+    """What the figures were measured on: cores, CPU model, kernel, Python; and the date (UTC)."""
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
+    return {"cores": os.cpu_count(), "cpu": cpu, "kernel": platform.release(), "python": platform.python_version(),
+            "date": time.strftime("%Y-%m-%d", time.gmtime())}
+
+
+def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[str, str] | None], out) -> dict:
+    """Run every mode ``args.repeat`` times, each run on every tree in turn, print the figures to ``out`` and
+    return them as a JSON document."""
+    def say(text: str) -> None:
+        print(text, file=out, flush=True)
+
+    doc: dict = {"machine": machine(), "scenario": args.scenario, "duration_s": args.duration, "runs": [],
+                 "summary": []}
+    say(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
     modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
     records = (True, False) if args.recording_cost else (True,)
     factors: dict[tuple[str, bool, bool], list[float]] = {}
@@ -135,36 +157,49 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
             for tree, env in (list(trees.items()) if i % 2 == 0 else list(trees.items())[::-1]):
                 r = run_once(args.scenario, args.duration, composed, extra, record, env)
                 factors.setdefault((tree, composed, record), []).append(r["sim_s"] / r["steady_s"])
+                doc["runs"].append({"tree": tree, "mode": _mode(composed), "recorded": record,
+                                    "ms_per_frame": 1e3 * r["steady_s"] / r["frames"],
+                                    "real_time_factor": r["sim_s"] / r["steady_s"],
+                                    "real_time_factor_with_startup": r["sim_s"] / r["total_s"],
+                                    "startup_shutdown_s": r["total_s"] - r["steady_s"]})
                 label = ("composed (one process)" if composed else "separate processes    ") + \
                     _qualifiers(record, tree, trees)
-                print(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
-                      f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
-                      f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s "
-                      "start-up/shutdown)", flush=True)
+                say(f"{label}: {1e3 * r['steady_s'] / r['frames']:.2f} ms per lockstep frame, "
+                    f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
+                    f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s "
+                    "start-up/shutdown)")
     if args.repeat > 1:  # the VM's speed scatters: the spread says how far one figure can be trusted
         for (tree, composed, record), values in factors.items():
             label = _mode(composed) + _qualifiers(record, tree, trees)
-            print(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
-                  f"({min(values):.1f}-{max(values):.1f}x)")
+            doc["summary"].append({"tree": tree, "mode": _mode(composed), "recorded": record, "runs": len(values),
+                                   "median": statistics.median(values), "min": min(values), "max": max(values)})
+            say(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
+                f"({min(values):.1f}-{max(values):.1f}x)")
     if args.recording_cost:
         for tree in trees:
             for composed in modes:
                 with_rec, without = (statistics.mean(factors[(tree, composed, r)]) for r in (True, False))
-                print(f"recording cost, {_mode(composed)}{_qualifiers(True, tree, trees)}: real-time factor "
-                      f"{with_rec:.1f}x recorded / {without:.1f}x not = {with_rec / without:.3f} "
-                      f"(mean of {args.repeat})")
+                doc.setdefault("recording_cost", []).append({"tree": tree, "mode": _mode(composed),
+                                                             "recorded_over_unrecorded": with_rec / without})
+                say(f"recording cost, {_mode(composed)}{_qualifiers(True, tree, trees)}: real-time factor "
+                    f"{with_rec:.1f}x recorded / {without:.1f}x not = {with_rec / without:.3f} "
+                    f"(mean of {args.repeat})")
     if len(trees) > 1:
         reference = list(trees)[1]
         for composed in modes:
             for record in records:
                 ours, theirs = factors[(THIS, composed, record)], factors[(reference, composed, record)]
                 pairs = ", ".join(f"{a / b:.2f}" for a, b in zip(ours, theirs))
-                print(f"{_mode(composed)}{'' if record else ', no recorder'}: this tree / "
-                      f"{reference} = {statistics.median(ours) / statistics.median(theirs):.2f} (medians; "
-                      f"run by run {pairs})")
-        if args.repeat < 3:  # see README, Speed: one pair of the same commit gave 0.89
-            print("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
-                  "machine; use --repeat 3 or more)")
+                ratio = statistics.median(ours) / statistics.median(theirs)
+                doc.setdefault("against", []).append({"reference": reference, "mode": _mode(composed),
+                                                      "recorded": record, "median_ratio": ratio,
+                                                      "pair_ratios": [a / b for a, b in zip(ours, theirs)]})
+                say(f"{_mode(composed)}{'' if record else ', no recorder'}: this tree / "
+                    f"{reference} = {ratio:.2f} (medians; run by run {pairs})")
+        if args.repeat < 3:  # docs/performance.md: one pair of the same commit gave 0.89
+            say("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
+                "machine; use --repeat 3 or more)")
+    return doc
 
 
 def _mode(composed: bool) -> str:

@@ -29,3 +29,17 @@ def test_graph_benchmark_refuses_a_bad_repeat_before_running(ros_env):
                           timeout=60, cwd=REPO)
     assert proc.returncode == 2 and "--repeat must be >= 1" in proc.stderr
     assert "real-time factor" not in proc.stdout
+
+
+def test_graph_benchmark_json_holds_the_runs_and_the_machine(ros_env):
+    import json
+
+    proc = subprocess.run([*GRAPH_BENCHMARK, "--scenario", "m1_only", "--duration", "10", "--mode", "composed",
+                           "--json"], env=ros_env, capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert "real-time factor" in proc.stderr  # the run's line goes to stderr
+    assert doc["machine"]["cores"] >= 1 and re.fullmatch(r"\d{4}-\d\d-\d\d", doc["machine"]["date"])
+    (run,) = doc["runs"]
+    assert run["mode"] == "composed" and run["recorded"] and run["real_time_factor"] > run[
+        "real_time_factor_with_startup"] > 0
