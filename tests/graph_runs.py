@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from conftest import REPO
 from wavedriver_sim.bag.read import read_bag
 from wavedriver_sim.physics.psd import band_integral, one_sided_psd
 
-REPO = Path(__file__).resolve().parents[1]
 LAUNCH = [sys.executable, "-m", "wavedriver_sim.cli", "launch"]
 # The lantern's BPM is not needed to test the graph: the ZWFS NGS sensor stands in (fast to build).
 FAST_NGS = ["--set", "pl_wfs.wfs=zwfs", "--set", "pl_wfs.zwfs_pixels_per_pupil=8"]
