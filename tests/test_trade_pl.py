@@ -159,3 +159,26 @@ def test_pl_wfs_node_declares_lantern_parameters():
                       ({"flux": "paper"}, "pl_wfs.flux")):
         with pytest.raises(InputError, match=word):
             validate(TABLE, bad, "pl_wfs")
+
+
+def test_the_loop_limit_from_the_white_noise_level_is_unbiased_where_the_cumulative_crossing_is_not():
+    """At the mV 9 noise (310 pm per mode, 6000 frames of 0.1 s, 3 modes) the band where white noise reaches
+    sigma_10 is (10 pm / 310 pm)^2 x 5 Hz.  The fitted level gives it within 2 % (median of 60 series); the
+    crossing of one periodogram's cumulative integral from 1/600 Hz falls a few bins in, and comes out biased
+    high by tens of percent: why the report uses the level."""
+    from wavedriver_sim.physics.conventions import BAND_MIN_HZ, SIGMA_10_M
+    from wavedriver_sim.physics.psd import mode_average, one_sided_psd
+    from wavedriver_wfs.studies.trade_pl import integrated_noise_limit, white_noise_level
+
+    sigma, dt = 310e-12, 0.1
+    truth = (SIGMA_10_M / sigma) ** 2 * 0.5 / dt
+    rng = np.random.default_rng(7)
+    level, crossing = [], []
+    for _ in range(60):
+        f, psd = one_sided_psd(rng.standard_normal((6000, 3)) * sigma, dt)
+        mean = mode_average(psd)
+        level.append(SIGMA_10_M**2 / white_noise_level(f, mean, BAND_MIN_HZ))
+        crossing.append(integrated_noise_limit(f, mean, SIGMA_10_M, BAND_MIN_HZ))
+    assert np.median(level) == pytest.approx(truth, rel=0.02)
+    assert np.percentile(level, 16) > 0.95 * truth and np.percentile(level, 84) < 1.05 * truth
+    assert np.median(crossing) > 1.2 * truth

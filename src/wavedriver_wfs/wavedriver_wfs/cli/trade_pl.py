@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"magnitude of the noisy-image figure (default {DEFAULT.image_mv:g})")
     parser.add_argument("--loop-mv", type=float, default=DEFAULT.loop_mv,
                         help=f"star of the loop-rate argument (default {DEFAULT.loop_mv:g})")
+    parser.add_argument("--loop-draws", type=int, default=DEFAULT.loop_draws,
+                        help="photon-noise realisations of the series behind the loop limit's spread "
+                             f"(default {DEFAULT.loop_draws})")
     add_lantern_arguments(parser, multiple=True,
                           f_number_help=f"injection f-number of the main PL curves (default: the paper's "
                                         f"{DEFAULT.f_number:g})")
@@ -69,7 +72,8 @@ def config_from_args(args: argparse.Namespace) -> PlTradeConfig:
         require(step > 0, f"--fine-bpm-step-um must be > 0, got {step * 1e6:g}")
         fine = with_pixel(numerics, pixel, step)
     return PlTradeConfig(frames=args.frames, mv_min=args.mv_min, mv_max=args.mv_max, mv_step=args.mv_step,
-                         image_mv=args.image_mv, loop_mv=args.loop_mv, f_number=options.f_number, f_numbers=f_numbers,
+                         image_mv=args.image_mv, loop_mv=args.loop_mv, loop_draws=args.loop_draws,
+                         f_number=options.f_number, f_numbers=f_numbers,
                          pl_pixels_per_pupil=args.pl_pixels_per_pupil,
                          zwfs_pixels_per_pupil=args.zwfs_pixels_per_pupil, zwfs_sim_pixels=args.zwfs_sim_pixels,
                          zwfs_wavelength_nm=args.zwfs_wavelength_nm, path=args.path, seed=args.seed,

@@ -120,14 +120,20 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
             details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm")}),
         Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: the band where the noise reaches sigma_10",
-            PAPER_PL["loop_f10_hz"], number(loop["f_integrated_noise_reaches_sigma10_hz"]), "Hz",
-            f"frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth {_fmt(loop['max_0dB_bandwidth_hz'])} Hz "
-            f"(paper {PAPER_PL['loop_frame_rate_hz']:g} / {PAPER_PL['loop_bandwidth_hz']:g} Hz): they follow from the "
-            f"mV 9 sigma_n above ({'converged' if conv['converged'] else 'ill-conditioned'})", cmd,
+            PAPER_PL["loop_f10_hz"], number(loop["f10_hz"]), "Hz",
+            f"derived from the mV 9 row: (10 pm / sigma_n)^2 x {_fmt(loop['nyquist_hz'])} Hz with the fitted "
+            f"white-noise level (sigma_n {_fmt(loop['sigma_n_to_nyquist_pm'])} pm; 16-84 % over "
+            f"{loop['draws']} noise realisations {_fmt(loop['f10_spread_hz'][0])}-"
+            f"{_fmt(loop['f10_spread_hz'][1])} Hz); frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth "
+            f"{_fmt(loop['max_0dB_bandwidth_hz'])} Hz (paper {PAPER_PL['loop_frame_rate_hz']:g} / "
+            f"{PAPER_PL['loop_bandwidth_hz']:g} Hz), so it differs from the paper exactly as the mV 9 row does", cmd,
             paper_text=f"{PAPER_PL['loop_f10_hz']:g} / {PAPER_PL['loop_frame_rate_hz']:g} / "
                        f"{PAPER_PL['loop_bandwidth_hz']:g} Hz",
             tolerance=relative(0.25),
-            ours_paper_convention=number(inc_loop["f_integrated_noise_reaches_sigma10_hz"]), convention=flux),
+            ours_paper_convention=number(inc_loop["f10_hz"]), convention=flux,
+            details={"f10_spread_hz": loop["f10_spread_hz"], "draws": loop["draws"],
+                     "f10_cumulative_crossing_hz": loop["f10_cumulative_crossing_hz"],
+                     "sigma_n_to_nyquist_pm": loop["sigma_n_to_nyquist_pm"]}),
         Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
             PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
             f"set by the simulation's resolution, as the paper says; the achromatic PL gives "

@@ -99,6 +99,7 @@ class PlTradeConfig:
     mv_step: float = 1.0
     image_mv: float = 3.0              # magnitude of the noisy-image figure
     loop_mv: float = 9.0               # star of the loop-rate argument and of the convergence check
+    loop_draws: int = 16               # photon-noise realisations of the series for the loop limit's spread
     f_number: float = PAPER["f_number"]  # injection f-number of the main PL curves
     f_numbers: tuple[float, ...] = DEFAULT_F_NUMBERS  # f-numbers scanned for throughput and sigma_n
     pl_pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL  # pupil samples across for the lantern injection
@@ -124,6 +125,7 @@ class PlTradeConfig:
         require(self.zwfs_pixels_per_pupil >= 1,
                 f"zwfs-pixels-per-pupil must be >= 1, got {self.zwfs_pixels_per_pupil}")
         require(self.flux in FLUX_MODES, f"--flux must be one of {', '.join(FLUX_MODES)}; got {self.flux!r}")
+        require(self.loop_draws >= 1, f"loop-draws must be >= 1, got {self.loop_draws}")
         require(0 < self.convergence_tolerance < 1,
                 f"convergence tolerance must be in (0, 1), got {self.convergence_tolerance}")
         _ = self.lantern_options  # validates presets, overrides and f-number (InputError naming the flag)
@@ -336,23 +338,44 @@ def blank_crossing(res: dict, reason: str) -> None:
     res["excluded_from_crossing"] = reason
 
 
-def loop_rate(mv: float, seed: int, sensor, run) -> dict:
-    """Part 4: the paper's loop-rate argument computed from the measured noise PSD for a star of V = ``mv``."""
+def white_noise_level(f: np.ndarray, psd: np.ndarray, f_min: float = BAND_MIN_HZ) -> float:
+    """The level (m^2/Hz) of a white PSD fitted to ``psd`` over [f_min, f_max]: its mean over the band's bins,
+    the least-squares constant and an unbiased estimate of the level for any number of bins."""
+    return float(np.mean(psd[f >= f_min]))
+
+
+def loop_rate(mv: float, seed: int, sensor, run, draws: int = 1) -> dict:
+    """Part 4: the paper's loop-rate argument for a star of V = ``mv``, from the noise level.
+
+    The mode-mean noise PSD of each of ``draws`` photon-noise realisations of the series is fitted with a
+    white level S; the band where that noise reaches sigma_10 is f10 = sigma_10^2 / S = (sigma_10 / sigma_n)^2
+    f_max, with sigma_n the noise integrated to f_max (Nyquist).  The median over the draws is the figure and
+    the 16-84 % range its Monte-Carlo spread; the frame rate 2 f10 and the 0 dB bandwidth a tenth of it follow
+    as in the paper.  ``f10_cumulative_crossing_hz``: where the first draw's own cumulative integral from f_min
+    crosses sigma_10^2 (a few bins of a single periodogram: a noisy estimator, kept for comparison).
+    """
     config = run.config
     photons = pupil_photons(sensor, mv, config)
-    pt = noise_point(sensor, run, photons, np.random.default_rng([seed, 4]))
     nyquist = 0.5 / config.frame_time
-    f10 = integrated_noise_limit(pt.f, pt.noise_psd, SIGMA_10_M, config.f_min)
-    flat_f10 = (SIGMA_10_M / pt.sigma_n) ** 2 * nyquist  # paper's flat-PSD scaling
+    points = [noise_point(sensor, run, photons, np.random.default_rng([seed, 4, k])) for k in range(draws)]
+    levels = np.array([white_noise_level(pt.f, pt.noise_psd, config.f_min) for pt in points])
+    f10s = SIGMA_10_M**2 / levels
+    f10 = float(np.median(f10s))
+    pt = points[0]
     frame_rate = 2 * f10
     floor = detected_ideal_limit(sensor, photons, config)
+    sigma_n = float(np.median([p.sigma_n for p in points]))
     return {"sensor": sensor.name, "mv": mv, "modes_sensed": int(sensor.reconstructor.linear.n_kept),
-            "sigma_n_to_nyquist_pm": pt.sigma_n * PM,
-            "sigma_n_total_pm": pt.sigma_n_total * PM, "per_mode_pm": (pt.per_mode * PM).tolist(),
-            "ideal_limit_pm": floor["ideal_limit_pm"], "ratio_to_ideal": pt.sigma_n * PM / floor["ideal_limit_pm"],
-            "nyquist_hz": nyquist,
-            "noise_psd_level_pm2_hz": float(np.mean(pt.noise_psd[pt.f >= config.f_min]) * PM**2),
-            "f_integrated_noise_reaches_sigma10_hz": f10, "flat_psd_estimate_hz": flat_f10,
+            "sigma_n_to_nyquist_pm": sigma_n * PM,
+            "sigma_n_total_pm": float(np.median([p.sigma_n_total for p in points])) * PM,
+            "per_mode_pm": (np.median([p.per_mode for p in points], axis=0) * PM).tolist(),
+            "ideal_limit_pm": floor["ideal_limit_pm"], "ratio_to_ideal": sigma_n * PM / floor["ideal_limit_pm"],
+            "nyquist_hz": nyquist, "draws": draws,
+            "noise_psd_level_pm2_hz": float(np.median(levels)) * PM**2,
+            "f10_hz": f10, "f10_spread_hz": [float(np.percentile(f10s, 16)), float(np.percentile(f10s, 84))],
+            "f10_from": f"(sigma_10 / sigma_n)^2 x {nyquist:g} Hz with the fitted white-noise level, median of "
+                        f"{draws} noise realisations",
+            "f10_cumulative_crossing_hz": integrated_noise_limit(pt.f, pt.noise_psd, SIGMA_10_M, config.f_min),
             "max_frame_rate_hz": frame_rate, "max_0dB_bandwidth_hz": frame_rate / 10,
             "timescale_of_bandwidth_s": 10 / frame_rate}
 
@@ -617,10 +640,11 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
                           out / "trade_pl_images.png")
     for preset, info in presets.items():
         ach = f"{preset}/pl-achromatic"
-        info["loop_rate"] = loop_rate(config.loop_mv, config.seed, sensors[ach], runs[ach])
+        info["loop_rate"] = loop_rate(config.loop_mv, config.seed, sensors[ach], runs[ach], config.loop_draws)
         opt = next((k for k in sensors if k.startswith(f"{ach}@")), None)
         info["loop_rate_optimal_f"] = (
-            None if opt is None else loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt]) | {"sensor": opt})
+            None if opt is None else loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt],
+                                               config.loop_draws) | {"sensor": opt})
         info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt)
     sweep_figure(sweep, presets, out / "trade_pl_sigma_n.png")
     head = presets[first]
