@@ -90,3 +90,31 @@ def test_cli_json_and_plot(tmp_path):
     assert at2["frame_rate_hz"] > 10.0 and d["m1_limit_ts_s"] == 0.1
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         assert cli_main(["requirements", "--target", "-1"]) == 2
+
+
+def test_end_to_end_reports_each_tuning_rule_with_its_own_verdict():
+    """``requirements --end-to-end`` runs the budget's refine pair and its grid pair at every rate; a rate that
+    only the grid pair meets makes the two rules' slowest rates and claim verdicts differ (graph results here
+    are stand-ins: which pair meets at which rate)."""
+    from wavedriver_control.studies import requirements_e2e as e2e
+
+    study = e2e.Study(f0s=(1.0,), rates=(40.0, 50.0, 100.0), gains=(0.7,), leaks=(0.999,), wfe_in_pm=100.0,
+                      alpha=-2.0, tau_s=1.5e-3, mv=-15.0, beta=0.5, target_pm=10.0, duration_s=30.0)
+    budgets = {(1.0, r): {rule: e2e.budget_pair(study.budget(1.0, r), rule) for rule in ("grid", "refine")}
+               for r in study.rates}
+    meets = {("budget", 40.0): False, ("budget", 50.0): False, ("budget", 100.0): True,
+             ("budget_grid", 40.0): False, ("budget_grid", 50.0): True, ("budget_grid", 100.0): True}
+    points = []
+    for rate in study.rates:
+        for pair, rule in (("budget", "refine"), ("budget_grid", "grid")):
+            b = budgets[(1.0, rate)][rule]
+            points.append({"params": {"f0_hz": 1.0, "m1_loop": False, "rate_hz": rate, "pair": pair,
+                                      "gain": round(min(b["gain"], 2.0), 6), "leak": round(b["leak"], 6)},
+                           "status": "ok", "error": None,
+                           "extra": {"closed_wfe_pm": 8.0 if meets[(pair, rate)] else 12.0}})
+    doc = e2e.assemble(study, budgets, points, {(1.0, "grid"): 45.0, (1.0, "refine"): 60.0})
+    case = next(c for c in doc["cases"] if not c["m1_loop"])
+    assert case["min_rate_hz_end_to_end"] == 100.0 and case["min_rate_hz_end_to_end_grid_pair"] == 50.0
+    claim = next(c for c in doc["claims"] if c.get("f0_hz") == 1.0)
+    assert claim["end_to_end"].startswith("does not hold") and claim["end_to_end_grid_pair"].startswith("holds")
+    assert "1D grid pair" in e2e.text_report(doc)

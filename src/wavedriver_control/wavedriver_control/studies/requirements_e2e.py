@@ -8,8 +8,10 @@ the M1 commands stay zero) and HBDM + M1 (the scenario's M1 loop).
 For each f0 and case, every HBDM rate on the rate grid is run through the graph (one composed
 launch per point on the dask engine, :mod:`wavedriver_sim.batch.sweep`) with
 
-- the 1D budget's optimal leaky integrator for that rate and noise (``refine``: exact discrete
-  stability, since the graph loop is discrete; the ``grid`` pair is listed beside it), and
+- the 1D budget's optimal leaky integrator for that rate and noise under both tuning rules: ``refine``
+  (exact discrete stability, since the graph loop is discrete) and ``grid`` (the paper's GUI rule, whose
+  margins are read off the continuous model: its pair can keep a gain margin of about 1.3 only), each
+  giving its own slowest rate and claim verdict, and
 - every pair of a small gain x leak grid.  The time-domain-tuned pair is the best run among the
   pairs that keep the 1D rule's margins on the exact discrete loop (gain margin > 2.5, phase
   margin > 45 deg), so it is compared with the 1D optimum on equal terms; the best run of any
@@ -218,7 +220,8 @@ def plan(study: Study, out: Path) -> tuple[list, dict]:
             budgets[(f0, rate)] = b
             progress.update(1)
             pairs = [(p, g, lk) for p, g, lk in
-                     [("budget", b["refine"]["gain"], b["refine"]["leak"])] +
+                     [("budget", b["refine"]["gain"], b["refine"]["leak"]),
+                      ("budget_grid", b["grid"]["gain"], b["grid"]["leak"])] +
                      [("tuning", g, lk) for g in study.gains for lk in study.leaks] if g is not None]
             for m1_loop in (False, True):
                 for pair, gain, leak in pairs:
@@ -269,21 +272,24 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
                           "discrete_margins": margins(1.0 / rate, study.tau_s, r["params"]["gain"],
                                                       r["params"]["leak"])} for r in runs]
                 ref = b["refine"]
-                budget_run = next((t for t in table if t["gain"] == _r6(min(ref["gain"] or -1, HBDM_GAIN_MAX))
-                                   and t["leak"] == _r6(ref["leak"] or -1)), None) if ref["gain"] is not None else None
+                budget_run, grid_run = (_run_of(table, b[rule]) for rule in ("refine", "grid"))
                 measured = [t for t in table if t["segment_wfe_pm"] is not None]
                 robust = [t for t in measured if t["discrete_margins"]["meets_1d_margins"]]
                 tuned = _best(robust)
                 tuned_any = _best(measured)
                 wfe_b = None if budget_run is None else budget_run["segment_wfe_pm"]
+                wfe_g = None if grid_run is None else grid_run["segment_wfe_pm"]
                 rows.append({
                     "rate_hz": rate, "budget_grid": b["grid"], "budget_refine": ref,
                     "end_to_end": {"gain": None if budget_run is None else budget_run["gain"],
                                    "leak": None if budget_run is None else budget_run["leak"], "segment_wfe_pm": wfe_b,
                                    "segment_wfe_with_global_piston_pm": None if budget_run is None
                                    else budget_run["segment_wfe_with_global_piston_pm"]},
+                    "end_to_end_grid_pair": None if grid_run is None else {
+                        k: grid_run[k] for k in ("gain", "leak", "segment_wfe_pm", "discrete_margins")},
                     "end_to_end_tuned": tuned, "end_to_end_tuned_any_margin": tuned_any,
                     "meets_end_to_end": None if wfe_b is None else wfe_b <= study.target_pm,
+                    "meets_end_to_end_grid_pair": None if wfe_g is None else wfe_g <= study.target_pm,
                     "meets_end_to_end_tuned": None if tuned is None else tuned["segment_wfe_pm"] <= study.target_pm,
                     "meets_end_to_end_tuned_any_margin": None if tuned_any is None
                     else tuned_any["segment_wfe_pm"] <= study.target_pm,
@@ -291,9 +297,12 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
                 })
             rates = [r["rate_hz"] for r in rows]
             e2e, e2e_fail = _slowest_meeting(rates, [r["meets_end_to_end"] for r in rows])
+            e2e_grid, e2e_grid_fail = _slowest_meeting(rates, [r["meets_end_to_end_grid_pair"] for r in rows])
             tuned_hz, tuned_fail = _slowest_meeting(rates, [r["meets_end_to_end_tuned"] for r in rows])
             any_margin, _ = _slowest_meeting(rates, [r["meets_end_to_end_tuned_any_margin"] for r in rows])
             cases.append({"f0_hz": f0, "m1_loop": m1_loop, "min_rate_hz_end_to_end": e2e,
+                          "min_rate_hz_end_to_end_grid_pair": e2e_grid,
+                          "fastest_failing_below_grid_pair_hz": e2e_grid_fail,
                           "min_rate_hz_end_to_end_tuned": tuned_hz,
                           "min_rate_hz_end_to_end_tuned_any_margin": any_margin,
                           "min_rate_hz_budget_grid": budget_min[(f0, "grid")],
@@ -306,6 +315,14 @@ def assemble(study: Study, budgets: dict, points: Sequence[dict], budget_min: di
         "gains": study.gains, "leaks": study.leaks, "scenario": SCENARIO,
         "segment_residual": "closed-loop /telescope/residual segment modes, global piston (mean segment piston) "
                             "projected out, per-mode rms over n_segment_modes - 1, 1/duration..Nyquist"}}
+
+
+def _run_of(table: Sequence[dict], pair: dict) -> dict | None:
+    """The graph run of a 1D pair (its gain capped at the node's range), None if that rule found no stable pair."""
+    if pair["gain"] is None:
+        return None
+    gain, leak = _r6(min(pair["gain"], HBDM_GAIN_MAX)), _r6(pair["leak"])
+    return next((t for t in table if t["gain"] == gain and t["leak"] == leak), None)
 
 
 def _best(runs: Sequence[dict]) -> dict | None:
@@ -357,6 +374,8 @@ def claims(cases: Sequence[dict], study: Study) -> list[dict]:
         out.append({"claim": text, "f0_hz": f0, "claimed_rate_hz": rate,
                     "end_to_end": _verdict(rate, case["min_rate_hz_end_to_end"], case["fastest_failing_below_hz"],
                                            study.rates),
+                    "end_to_end_grid_pair": _verdict(rate, case["min_rate_hz_end_to_end_grid_pair"],
+                                                     case["fastest_failing_below_grid_pair_hz"], study.rates),
                     "end_to_end_tuned": _verdict(rate, case["min_rate_hz_end_to_end_tuned"],
                                                  case["fastest_failing_below_tuned_hz"], study.rates),
                     "budget_grid_hz": case["min_rate_hz_budget_grid"],
@@ -403,13 +422,16 @@ def text_report(doc: dict) -> str:
         lines.append("")
         lines.append(f"f0 = {c['f0_hz']:g} Hz, {'HBDM + M1' if c['m1_loop'] else 'HBDM alone (M1 off)'}:")
         lines.append(f"  {'rate':>6} {'1D grid':>8} {'1D refine':>9} {'refine g/l':>13} {'graph':>7} "
-                     f"{'(w/ piston)':>11} {'tuned':>7} {'tuned g/l':>12} {'any margin':>10} {'g/l':>11}   [pm rms]")
+                     f"{'(w/ piston)':>11} {'grid pair':>9} {'tuned':>7} {'tuned g/l':>12} {'any margin':>10} "
+                     f"{'g/l':>11}   [pm rms]")
         for r in c["rates"]:
             e, t, ref = r["end_to_end"], r["end_to_end_tuned"] or {}, r["budget_refine"]
+            grid_pair = r["end_to_end_grid_pair"] or {}
             a = r["end_to_end_tuned_any_margin"] or {}
             lines.append(f"  {r['rate_hz']:6g} {_f(r['budget_grid']['wfe_pm']):>8} {_f(ref['wfe_pm']):>9} "
                          f"{_f(ref['gain']) + '/' + _f(ref['leak'], '.4g'):>13} {_f(e['segment_wfe_pm']):>7} "
-                         f"{_f(e['segment_wfe_with_global_piston_pm']):>11} {_f(t.get('segment_wfe_pm')):>7} "
+                         f"{_f(e['segment_wfe_with_global_piston_pm']):>11} {_f(grid_pair.get('segment_wfe_pm')):>9} "
+                         f"{_f(t.get('segment_wfe_pm')):>7} "
                          f"{_f(t.get('gain')) + '/' + _f(t.get('leak'), '.4g'):>12} {_f(a.get('segment_wfe_pm')):>10} "
                          f"{_f(a.get('gain')) + '/' + _f(a.get('leak'), '.4g'):>11}")
             for run_ in r["runs"]:
@@ -417,7 +439,8 @@ def text_report(doc: dict) -> str:
                     lines.append(f"         run g {run_['gain']:g} l {run_['leak']:g} failed: "
                                  f"{(run_['error'] or '').splitlines()[0]}")
         lines.append(f"  slowest rate meeting sigma_10: end to end {_f(c['min_rate_hz_end_to_end'])} Hz "
-                     f"(1D pair), {_f(c['min_rate_hz_end_to_end_tuned'])} Hz (tuned), "
+                     f"(1D refine pair), {_f(c['min_rate_hz_end_to_end_grid_pair'])} Hz (1D grid pair), "
+                     f"{_f(c['min_rate_hz_end_to_end_tuned'])} Hz (tuned), "
                      f"{_f(c['min_rate_hz_end_to_end_tuned_any_margin'])} Hz (tuned, any margin); 1D model: grid "
                      f"{_f(c['min_rate_hz_budget_grid'], '.4g')} Hz, refine {_f(c['min_rate_hz_budget_refine'], '.4g')}"
                      " Hz")
@@ -429,8 +452,9 @@ def text_report(doc: dict) -> str:
     for cl in doc["claims"]:
         lines.append(f"  {cl['claim']}:")
         if "end_to_end" in cl:
-            lines.append(f"    end to end, 1D pair: {cl['end_to_end']}")
-            lines.append(f"    end to end, tuned:   {cl['end_to_end_tuned']}")
+            lines.append(f"    end to end, 1D refine pair: {cl['end_to_end']}")
+            lines.append(f"    end to end, 1D grid pair:   {cl['end_to_end_grid_pair']}")
+            lines.append(f"    end to end, tuned:          {cl['end_to_end_tuned']}")
             lines.append(f"    1D model: grid {_f(cl['budget_grid_hz'], '.4g')} Hz, refine "
                          f"{_f(cl['budget_refine_hz'], '.4g')} Hz")
         else:
