@@ -182,3 +182,14 @@ def test_the_loop_limit_from_the_white_noise_level_is_unbiased_where_the_cumulat
     assert np.median(level) == pytest.approx(truth, rel=0.02)
     assert np.percentile(level, 16) > 0.95 * truth and np.percentile(level, 84) < 1.05 * truth
     assert np.median(crossing) > 1.2 * truth
+
+
+def test_the_3px_zwfs_gap_comes_from_coarse_optics():
+    """The 3 px ZWFS detector fixed, its photon-noise sigma_n at mV 3 settles once the optics are simulated on
+    24 px or more (within 3 %), and only a coarse optical grid (6 px) raises it toward the paper's ~22 pm."""
+    from wavedriver_wfs.studies.trade_pl import PlTradeConfig, zwfs_sampling_scan
+
+    rows = {r["sim_pixels_per_pupil"]: r for r in zwfs_sampling_scan(PlTradeConfig(frames=1000), (6, 24, 48))}
+    assert rows[24]["sigma_n_pm"] == pytest.approx(rows[48]["sigma_n_pm"], rel=0.03)
+    assert rows[6]["sigma_n_pm"] > 1.15 * rows[48]["sigma_n_pm"]
+    assert rows[6]["mv_at_sigma10"] < rows[48]["mv_at_sigma10"] - 0.3

@@ -106,7 +106,11 @@ def _pl_rows(run: StudyRun) -> list[Row]:
                      "at_sensitivity_optimum": {k: v for k, v in comp.items() if k.startswith("pl-dispersed@")}}),
         Row("zwfs-3px-sigma10-mv", "mV where the 3 px achromatic ZWFS reaches sigma_10 on tip/tilt/focus",
             PAPER_PL["zwfs_mv_at_sigma10"], number(comp["zwfs_mv_at_sigma10"]), "mag",
-            "3 detector pixels across the pupil (a 48 px simulation binned), 545 nm", cmd, tolerance=absolute(0.5)),
+            _zwfs_reason(doc, PAPER_PL["zwfs_sigma_n_mv3_pm"]), cmd, tolerance=absolute(0.5),
+            ours_paper_convention=_coarsest(doc, "mv_at_sigma10"),
+            convention=f"the optics simulated on the coarsest grid of the scan "
+                       f"({_coarsest(doc, 'sim_pixels_per_pupil')} px across the pupil) before the 3 px detector",
+            details={"sampling_scan_mv3": doc["zwfs"].get("sampling_scan_mv3")}),
         Row("pl-zwfs-mv3", "sigma_n per mode at mV 3: dispersed PL (the 3 px ZWFS in the reason)",
             PAPER_PL["pl_sigma_n_mv3_pm"], number(comp["pl-dispersed_sigma_n_mv3_pm"]), "pm",
             f"{where}, port loss kept; ZWFS ours {_fmt(comp['zwfs_sigma_n_mv3_pm'])} pm, paper "
@@ -140,6 +144,24 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             f"{_fmt(comp['nonlinearity_rmse_pm'].get('pl-achromatic'))} pm ({conditioned.split(':')[0]})", cmd,
             tolerance=relative(0.5), details={"by_sensor": comp["nonlinearity_rmse_pm"]}),
     ]
+
+
+def _zwfs_reason(doc: dict, paper_mv3_pm: float) -> str:
+    """The cause of the 3 px ZWFS gap, from the study's scan of the optics' sampling (detector fixed)."""
+    scan = doc["zwfs"].get("sampling_scan_mv3") or []
+    if not scan:
+        return "3 detector pixels across the pupil (a 48 px simulation binned), 545 nm"
+    by = ", ".join(f"{r['sim_pixels_per_pupil']} px {_fmt(r['sigma_n_pm'])} pm" for r in scan)
+    finest, coarsest = scan[-1], scan[0]
+    return (f"the optics' sampling: the same 3 px detector at mV 3 gives {by} (linearised photon noise), converged "
+            f"at mV {_fmt(finest['mv_at_sigma10'])}; only coarse optics approach the paper: "
+            f"{coarsest['sim_pixels_per_pupil']} px gives {_fmt(coarsest['sigma_n_pm'])} pm (mV "
+            f"{_fmt(coarsest['mv_at_sigma10'])}) against its ~{paper_mv3_pm:g} pm")
+
+
+def _coarsest(doc: dict, key: str) -> Any:
+    scan = doc["zwfs"].get("sampling_scan_mv3") or []
+    return number(scan[0][key]) if scan else None
 
 
 def _fmt(value: Any) -> str:

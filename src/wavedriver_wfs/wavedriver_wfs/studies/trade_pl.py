@@ -74,6 +74,7 @@ from wavedriver_wfs.studies.noise import (
     NoiselessRun,
     StudyConfig,
     fit_mv,
+    linear_theory_sigma,
     mv_at,
     noise_point,
     pupil_photons,
@@ -557,6 +558,32 @@ def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: di
     return out
 
 
+ZWFS_SAMPLING_SCAN = (6, 9, 12, 24, 48, 96)  # optics px across the pupil for the ZWFS sampling scan
+
+
+def zwfs_sampling_scan(config: PlTradeConfig, sim_pixels=ZWFS_SAMPLING_SCAN, mv: float = 3.0) -> list[dict]:
+    """The achromatic ZWFS with its detector fixed (``zwfs_pixels_per_pupil``) against the sampling of the optics
+    simulated before the detector bins them: linearised photon-noise sigma_n (pm, mode mean to Nyquist) at
+    ``mv`` and the mV where it reaches sigma_10 (sigma_n scales as 10^(0.2 mV) in the photon-noise limit)."""
+    from wavedriver_wfs.sensors.pupils import make_basis, make_pupil
+    from wavedriver_wfs.sensors.registry import OPTICAL_SENSORS
+
+    study = StudyConfig(frames=config.frames)
+    rows = []
+    for n in sim_pixels:
+        if n % config.zwfs_pixels_per_pupil:
+            continue
+        pupil = make_pupil("circular", n)
+        fine = OPTICAL_SENSORS["zwfs"](pupil, make_basis(pupil, "ttf"), wavelength=config.zwfs_wavelength_nm * 1e-9,
+                                       svd_cutoff=DEFAULT_SVD_CUTOFF)
+        sensor = BinnedDetectorSensor(fine, config.zwfs_pixels_per_pupil)
+        photons = pupil_photons(sensor, mv, study)
+        sigma = linear_theory_sigma(sensor.reconstructor, sensor.reference_image, photons, study.white_noise_band)
+        rows.append({"sim_pixels_per_pupil": n, "sigma_n_pm": sigma * PM,
+                     "mv_at_sigma10": mv + 5 * np.log10(SIGMA_10_M / sigma)})
+    return rows
+
+
 def _zwfs(config: PlTradeConfig) -> BinnedDetectorSensor:
     fine = make_sensor("zwfs", pupil="circular", modes="ttf", pixels_per_pupil=config.zwfs_sim_pixels,
                        wavelength=config.zwfs_wavelength_nm * 1e-9, svd_cutoff=DEFAULT_SVD_CUTOFF)
@@ -620,6 +647,9 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     t_lantern = time.monotonic() - t0
     zwfs = _zwfs(config)
     sensors["zwfs"] = zwfs
+    sampling = zwfs_sampling_scan(config)
+    _log("  3 px ZWFS at mV 3 vs the optics' sampling: " + ", ".join(
+        f"{r['sim_pixels_per_pupil']} px {r['sigma_n_pm']:.1f} pm" for r in sampling))
     t0 = time.monotonic()
     checked = [(p, tuple(dict.fromkeys(
         [config.f_number] + ([] if presets[p]["sensitivity_optimum"]["pl-achromatic"]["f_number"] is None
@@ -655,7 +685,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "pl_pixels_per_pupil": config.pl_pixels_per_pupil,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
                  "sim_pixels_per_pupil": config.zwfs_sim_pixels,
-                 "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape)},
+                 "wavelength_nm": config.zwfs_wavelength_nm, "detector_shape": list(zwfs.shape),
+                 "sampling_scan_mv3": sampling},
         "most_sensitive_f_numbers": {n: v["f_number"] for n, v in head["sensitivity_optimum"].items()},
         "lantern": {**head["checks"], "preset": first, "geometry": head["geometry"]},
         "presets": presets,
