@@ -113,6 +113,14 @@ class LoopController:
         self._issued[0] = command
         return command
 
+    def hold(self, command: np.ndarray) -> None:
+        """The command actually applied instead of the last one returned (a stroke clip): the integrator's state
+        and the issued history take it (anti-windup); the LQG's bumpless correction sees it through the history."""
+        command = np.asarray(command, dtype=float)
+        self._issued[0] = command
+        if isinstance(self.active, LeakyIntegrator):
+            self.active.set_state(command)
+
     def _switch_to_lqg(self) -> None:
         from wavedriver_control.controllers.lqg import LQGController
 

@@ -27,6 +27,7 @@ from wavedriver_sim.scenario import run_frames
 
 N_TTF = 3  # Zernike tip, tilt, focus appended after the segment modes
 MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
+DRIFT_STREAM = 7  # the drift signs' random stream: default_rng((seed, DRIFT_STREAM)), apart from the disturbance's
 
 
 def basis_names(pupil: str) -> tuple[str, str]:
@@ -53,6 +54,8 @@ class TelescopeConfig:
     psd_form: str = "gui"
     band_max_hz: float = 5.0  # the input WFE is normalised over [1/600 s, band_max_hz]
     ngs_ratio: int = 0        # base frames per NGS (photonic-lantern) frame; 0: no NGS sensor
+    segment_drift_m_per_s: float = 0.0  # linear drift of every segment mode, m/s (sign per mode: seeded)
+    hbdm_stroke_m: float = 0.0  # HBDM range per segment mode, m (its commands are clipped to +-range); 0: none
 
     @property
     def n_modes(self) -> int:
@@ -109,7 +112,9 @@ class TelescopeModel:
     """Advance the wavefront a base frame at a time and take corrector commands.
 
     ``step()`` returns the frame just simulated; ``apply_m1`` / ``apply_hbdm`` schedule the
-    command answering a given frame (it takes effect ``tau_s`` after that frame's end).
+    command answering a given frame (it takes effect ``tau_s`` after that frame's end).  With
+    ``segment_drift_m_per_s`` every segment mode also drifts linearly (a slow thermal drift of the
+    segments), and with ``hbdm_stroke_m`` the HBDM's segment modes stop at +-stroke.
     """
 
     def __init__(self, config: TelescopeConfig):
@@ -119,6 +124,7 @@ class TelescopeModel:
         require(c.m1_ratio >= 1, f"m1_ratio must be >= 1, got {c.m1_ratio}")
         require(c.ngs_ratio >= 0, f"ngs_ratio must be >= 0, got {c.ngs_ratio}")
         require(c.tau_s >= 0, f"tau_s must be >= 0 s, got {c.tau_s}")
+        require(c.hbdm_stroke_m >= 0, f"hbdm_stroke_m must be >= 0 m (0: unlimited), got {c.hbdm_stroke_m}")
         require(c.n_frames >= 1, f"duration_s={c.duration_s} is shorter than one M1 frame")
         self.config = c
         self.n_sub = c.subframes
@@ -130,11 +136,16 @@ class TelescopeModel:
         # Synthesised a batch of modes at a time: the double-precision spectrum and series of all
         # modes at once would take ~20x the float32 result (12 GB for 10 min at 1 kHz, 10 subframes).
         self.disturbance = np.empty((n_samples, c.n_modes), dtype=np.float32)
+        drift = self.drift_rates()
+        t_mid = (np.arange(n_samples) + 0.5) * c.subframe_dt  # a subframe's mean of a ramp: its mid-time value
         for lo in range(0, c.n_modes, MODES_PER_BATCH):
             hi = min(lo + MODES_PER_BATCH, c.n_modes)
-            self.disturbance[:, lo:hi] = generate_modal_series(
+            batch = generate_modal_series(
                 hi - lo, n_samples, c.subframe_dt, wfe[lo:hi], c.f0_hz, c.alpha, form=c.psd_form,
                 f_max=band_max, rng=rng)
+            if np.any(drift[lo:hi]):
+                batch += t_mid[:, None] * drift[None, lo:hi]
+            self.disturbance[:, lo:hi] = batch
         self.m1 = _HeldCommand(c.n_segment_modes)
         self.hbdm = _HeldCommand(c.n_modes)
         self.frame = 0
@@ -144,6 +155,16 @@ class TelescopeModel:
     @property
     def n_frames(self) -> int:
         return self.config.n_frames
+
+    def drift_rates(self) -> np.ndarray:
+        """Drift rate of every mode (n_modes,) m/s: +-segment_drift_m_per_s on the segment modes (sign drawn from
+        the run's seed, its own stream), 0 on tip/tilt/focus."""
+        c = self.config
+        out = np.zeros(c.n_modes)
+        if c.segment_drift_m_per_s:
+            signs = np.random.default_rng((c.seed, DRIFT_STREAM)).choice((-1.0, 1.0), c.n_segment_modes)
+            out[:c.n_segment_modes] = c.segment_drift_m_per_s * signs
+        return out
 
     @property
     def done(self) -> bool:
@@ -194,4 +215,8 @@ class TelescopeModel:
         command = np.asarray(command, dtype=float)
         require(command.shape == (self.config.n_modes,),
                 "HBDM command has {} modes, expected {}", command.size, self.config.n_modes)
+        if self.config.hbdm_stroke_m > 0:  # the mirror cannot go further: its segment modes stop at the range
+            stroke = self.config.hbdm_stroke_m
+            command = np.r_[np.clip(command[:self.config.n_segment_modes], -stroke, stroke),
+                            command[self.config.n_segment_modes:]]
         self.hbdm.schedule(self._apply_at((frame + 1) * self.n_sub), command)

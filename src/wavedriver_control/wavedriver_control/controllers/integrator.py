@@ -49,6 +49,10 @@ class LeakyIntegrator(Controller):
     def reset(self):
         self._command = np.zeros(self.n_modes)
 
+    def set_state(self, command) -> None:
+        """Make ``command`` the last command (the next is leak * command + gain * m): e.g. the clipped one."""
+        self._command = np.array(command, dtype=float).reshape(self.n_modes)
+
     @property
     def state(self):
         return {"gain": self.gain.copy(), "leak": self.leak.copy(), "command": self._command.copy()}
