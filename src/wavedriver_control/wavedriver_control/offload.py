@@ -38,29 +38,34 @@ class PositionAverage:
     """Mean HBDM position over each M1 frame of ``ratio`` base frames, from the commands as they are issued.
 
     Base frame k holds sum_p wbar[p-1] c_{k-p}; once c_k is issued the position of frame k+1 is known, so the
-    mean over an M1 frame is complete after the command of its second-to-last base frame.
+    mean over an M1 frame is complete after the command of its second-to-last base frame (with one base frame
+    per M1 frame, the first M1 frame, before any command, comes with the first).
     """
 
     def __init__(self, n_modes: int, ratio: int, wbar: np.ndarray):
-        require(ratio >= 2, f"the offload needs at least 2 base frames per M1 frame, got {ratio}")
+        require(ratio >= 1, f"ratio must be >= 1 base frame per M1 frame, got {ratio}")
         self.ratio, self.wbar = ratio, np.asarray(wbar, dtype=float)
         self._history = np.zeros((len(self.wbar), n_modes))  # c_k, c_{k-1}, ...
         self._sum = np.zeros(n_modes)  # base frame 0 holds nothing
         self._next = 1  # the base frame whose position the next command completes
 
-    def add(self, frame: int, command: np.ndarray) -> tuple[int, np.ndarray] | None:
-        """Account the command c_frame; (M1 frame, mean position) when that M1 frame's mean is complete."""
+    def add(self, frame: int, command: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """Account the command c_frame; the (M1 frame, mean position) pairs this completes (in frame order)."""
         require(frame + 1 == self._next, f"HBDM commands must come in frame order: got {frame}, "
                 f"expected {self._next - 1}")
+        done = []
+        if frame == 0 and self.ratio == 1:
+            done.append((0, self._sum.copy()))
+            self._sum = np.zeros_like(self._sum)
         self._history[1:] = self._history[:-1]
         self._history[0] = command
         self._sum += self.wbar @ self._history
         k = self._next
         self._next += 1
-        if (k + 1) % self.ratio:
-            return None
-        mean, self._sum = self._sum / self.ratio, np.zeros_like(self._sum)
-        return (k + 1) // self.ratio - 1, mean
+        if (k + 1) % self.ratio == 0:
+            done.append(((k + 1) // self.ratio - 1, self._sum / self.ratio))
+            self._sum = np.zeros_like(self._sum)
+        return done
 
 
 class HbdmSegmentStage:
@@ -75,7 +80,7 @@ class HbdmSegmentStage:
         self.compensation, self.stroke_m = compensation, stroke_m
         n = controller.n_modes
         self.m1 = np.zeros(n)  # the M1 command in effect (split)
-        self.average = PositionAverage(n, ratio, controller.timing.plant_weights()) if ratio >= 2 else None
+        self.average = PositionAverage(n, ratio, controller.timing.plant_weights())
 
     def needs_m1(self, frame: int) -> int | None:
         """The M1 frame whose command this base frame's HBDM command needs (split, at an M1 frame end), else None."""
@@ -84,8 +89,8 @@ class HbdmSegmentStage:
         return None
 
     def step(self, frame: int, measured: np.ndarray, noiseless: np.ndarray | None = None,
-             m1_command: np.ndarray | None = None) -> tuple[np.ndarray, tuple[int, np.ndarray] | None]:
-        """(HBDM segment command, (M1 frame, mean HBDM position) when complete) for base frame ``frame``.
+             m1_command: np.ndarray | None = None) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """(HBDM segment command, the (M1 frame, mean HBDM position) pairs it completes) for base frame ``frame``.
 
         ``m1_command``: with split, the M1 command answering the M1 frame that ends with this base frame.
         """
@@ -99,8 +104,7 @@ class HbdmSegmentStage:
             if np.any(clipped != command):
                 self.controller.hold(clipped + self.m1 if self.compensation == "split" else clipped)
             command = clipped
-        offload = self.average.add(frame, command) if self.average is not None else None
-        return command, offload
+        return command, self.average.add(frame, command)
 
 
 class M1Stage:

@@ -429,11 +429,122 @@ def evaluate(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture | 
         m1_margins=m1_margins(design, gains, arch) if margins else None)
 
 
-def check_gains(gains: TwoStageGains) -> None:
-    for name in ("hbdm_gain", "m1_gain"):
-        require(getattr(gains, name) >= 0, f"{name} must be >= 0, got {getattr(gains, name)}")
-    for name in ("hbdm_leak", "m1_leak"):
-        require(0 <= getattr(gains, name) <= 1, f"{name} must be in [0, 1], got {getattr(gains, name)}")
+# --------------------------------------------------------------------------- joint tuning
+M1_LEAK = 1.0  # the M1 loop is a pure integrator: with a leak it would hand a fixed share of any drift to the HBDM
+PARETO_M1_GAINS = (0.01, 0.03, 0.1, 0.3, 0.6)  # M1 gains at which the unsplit pairs' HBDM is re-tuned (scan)
+
+
+def hbdm_alone(design: TwoStageDesign) -> TwoStageResult:
+    """The HBDM alone (M1 off) at its single-loop optimum: ``loop_defaults.sampled_optimum`` of its design inputs
+    (this model with M1 off is that sampled model; the tests check it)."""
+    from wavedriver_control.loop_defaults import rounded, sampled_optimum
+
+    g, lk = rounded(sampled_optimum(design.input_design()))
+    return evaluate(design, TwoStageGains(g, lk), Architecture("off"))
+
+
+def retune_hbdm(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture) -> TwoStageResult:
+    """The HBDM's (gain, leak) minimising the pair's residual at this M1 (gain, leak), within the margins.
+
+    Nelder-Mead on (gain, log10(1 - leak)) from ``gains``; unstable points (either loop below the budget's
+    margins, or the lifted loop not stable) are refused by an infinite cost.
+    """
+    from scipy.optimize import minimize
+
+    def cost(p):
+        g, lk = float(p[0]), 1.0 - 10.0 ** float(p[1])
+        if g <= 0 or not 0.0 <= lk <= 1.0:
+            return math.inf
+        r = evaluate(design, replace(gains, hbdm_gain=g, hbdm_leak=lk), arch)
+        return r.residual_pm if r.stable else math.inf
+
+    x0 = [gains.hbdm_gain, math.log10(max(1.0 - gains.hbdm_leak, 1e-6))]
+    best = minimize(cost, x0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-4, "maxiter": 200,
+                                                               "initial_simplex": [x0, [x0[0] * 0.97, x0[1]],
+                                                                                   [x0[0], x0[1] - 0.1]]})
+    g, lk = float(best.x[0]), 1.0 - 10.0 ** float(best.x[1])
+    return evaluate(design, replace(gains, hbdm_gain=g, hbdm_leak=lk), arch)
+
+
+def max_m1_gain(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture, hi: float = 2.0) -> float:
+    """Largest M1 gain (M1 leak as in ``gains``) whose pair is stable with the budget's margins (bisection)."""
+    def ok(g):
+        return evaluate(design, replace(gains, m1_gain=g), arch).stable
+
+    lo = 0.0
+    if ok(hi):
+        return hi
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def tune(design: TwoStageDesign = TwoStageDesign()) -> dict:
+    """The joint tuning of every architecture (JSON-ready; see :data:`TUNED` and the module docstring).
+
+    Objective 1, the segment residual (the science), over all four gains; objective 2, at the residual optimum, the
+    HBDM's stroke rms.  The M1 leak is :data:`M1_LEAK` (drift).
+
+    * off: the HBDM's single-loop optimum (:func:`hbdm_alone`).
+    * metrology, offload (no compensation): the residual grows with the M1 gain at every M1 gain scanned, the HBDM
+      re-tuned at each (:data:`PARETO_M1_GAINS`): the joint optimum is M1 gain 0, i.e. M1 off; the scan is returned.
+    * metrology+split, offload+split: the residual is the HBDM-alone loop's whatever the M1 does, so the HBDM keeps
+      its single-loop optimum; the HBDM stroke falls as the M1 gain rises up to the budget's margins
+      (:func:`max_m1_gain`), where the M1 gain is set (rounded down to 3 decimals).
+    """
+    alone = hbdm_alone(design)
+    base = alone.gains
+    out: dict = {"design": asdict(design), "m1_leak": M1_LEAK, "architectures": {"off": alone.summary()}}
+    for name in ("metrology", "offload"):
+        arch = Architecture(name)
+        scan = [retune_hbdm(design, replace(base, m1_gain=g, m1_leak=M1_LEAK), arch).summary()
+                for g in PARETO_M1_GAINS]
+        best = min([alone.summary(), *scan], key=lambda r: r["residual_pm"])
+        out["architectures"][name] = {**best, "architecture": name, "scan": scan,
+                                      "optimum_is_m1_off": best["gains"]["m1_gain"] == 0.0}
+    for name in ("metrology+split", "offload+split"):
+        arch = Architecture.parse(name)
+        g_max = max_m1_gain(design, replace(base, m1_leak=M1_LEAK), arch)
+        g = math.floor(g_max * 1000) / 1000
+        result = evaluate(design, replace(base, m1_gain=g, m1_leak=M1_LEAK), arch)
+        out["architectures"][name] = {**result.summary(), "m1_gain_margin_limit": g_max}
+    return out
+
+
+# tune() of the default design, rounded as written in the scenarios: python -m wavedriver_control.two_stage
+TUNED = {
+    "offload+split": TwoStageGains(hbdm_gain=1.134, hbdm_leak=0.9862, m1_gain=0.0, m1_leak=M1_LEAK),
+}
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m wavedriver_control.two_stage",
+                                     description="joint tuning of the M1 + HBDM pair per architecture (model)")
+    parser.add_argument("--json", action="store_true", help="print JSON")
+    args = parser.parse_args(argv)
+    doc = tune()
+    if args.json:
+        print(json.dumps(doc, indent=2, default=float))
+        return 0
+    for name, r in doc["architectures"].items():
+        g = r["gains"]
+        print(f"{name:16s} residual {r['residual_pm']:6.2f} pm  HBDM stroke {r['hbdm_stroke_pm']:6.1f} pm  "
+              f"M1 stroke {r['m1_stroke_pm']:5.1f} pm  HBDM g {g['hbdm_gain']:.4f} l {g['hbdm_leak']:.4f}  "
+              f"M1 g {g['m1_gain']:.3f} l {g['m1_leak']:.3f}", file=sys.stdout)
+        for s in r.get("scan", []):
+            g = s["gains"]
+            print(f"{'':18s}M1 g {g['m1_gain']:.3f}: residual {s['residual_pm']:6.2f} pm, HBDM stroke "
+                  f"{s['hbdm_stroke_pm']:6.1f} pm (HBDM re-tuned g {g['hbdm_gain']:.4f} l {g['hbdm_leak']:.4f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
 
 
 __all__ = ["ARCHITECTURES", "Architecture", "InputError", "Lifted", "TwoStageDesign", "TwoStageGains",

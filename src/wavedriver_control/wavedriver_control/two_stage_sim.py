@@ -87,9 +87,8 @@ def simulate(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture | 
             tel.apply_m1(out.m1_frame, m1_now)
             m1_cmd[out.m1_frame] = m1_now
         measured = out.residual[:n_modes] + sigma * rng.standard_normal(n_modes)
-        c, avg = hbdm.step(k, measured, m1_command=m1_now)
-        if avg is not None:
-            offload[avg[0]] = avg[1]
+        c, done = hbdm.step(k, measured, m1_command=m1_now)
+        offload.update(done)
         command[k] = c
         tel.apply_hbdm(k, np.r_[c, zeros_ttf])
     return SimResult(residual, command, m1_cmd, design.hbdm_rate_hz, design.m1_rate_hz)

@@ -129,6 +129,14 @@ topics:
     producer: hbdm_loop
     consumers: [telescope]
     per: base
+  hbdm/offload:
+    # the HBDM's segment-mode position averaged over each M1 frame (m rms; frame = the M1 frame): what the M1
+    # loop integrates in m1_metrology_loop.mode offload (woofer-tweeter offload); published one base frame before
+    # the M1 frame ends (the position of its last base frame is set by the command before it)
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: hbdm_loop
+    consumers: [m1_metrology_loop]
+    per: m1
   hbdm/telemetry:
     type: wavedriver_msgs/msg/LoopTelemetry
     producer: hbdm_loop
@@ -136,9 +144,11 @@ topics:
     every: telemetry
     qos: telemetry
   m1/command:
+    # also read by the HBDM loop: with hbdm_loop.m1_compensation split it applies its total correction minus the
+    # M1 command in effect at the same instant
     type: wavedriver_msgs/msg/ActuatorCommand
     producer: m1_metrology_loop
-    consumers: [telescope]
+    consumers: [telescope, hbdm_loop]
     per: m1
   m1/measurement:
     type: wavedriver_msgs/msg/WfsMeasurement

@@ -29,6 +29,12 @@ square root: a per-mode rms.  ``*_total`` adds the modes' variances instead (qua
 f_min is 1/(10 min), or 1/duration for a run shorter than 10 minutes (no lower bin exists).
 sigma_n comes from the sensor topics (noisy minus noiseless reconstruction, psd.noise_sigma): the
 LGS and PL WFSs for ``hbdm``, the laser metrology (/m1/measurement) for ``m1_metrology``.
+
+Stroke (``Analysis.strokes``, :func:`stroke`): each corrector's segment-mode command (/hbdm/command, /m1/command)
+as a position: rms over modes and frames (the mean included: what the mirror must reach), with the global
+piston projected out as for the WFEs (and kept, ``*_with_global_piston``), the peak |command|, and its drift: the
+rms over modes of each mode's least-squares slope (pm/s) and of its mean over the first and the last tenth of
+the run; with the scenario's ``hbdm_stroke_pm`` > 0, the fraction of HBDM samples at that range.
 """
 from __future__ import annotations
 
@@ -63,8 +69,10 @@ LGS_WFS = _topic("lgs_wfs/measurement")
 PL_WFS = _topic("pl_wfs/measurement")
 M1_METROLOGY = _topic("m1/measurement")
 HBDM_COMMAND = _topic("hbdm/command")
+M1_COMMAND = _topic("m1/command")
 NGS_RESIDUAL = _topic("telescope/ngs_residual")
-TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY, NGS_RESIDUAL)  # what analyse() reads
+TOPICS = (DISTURBANCE, RESIDUAL, M1_ERROR, LGS_WFS, PL_WFS, M1_METROLOGY, NGS_RESIDUAL, HBDM_COMMAND,
+          M1_COMMAND)  # what analyse() reads
 
 
 def bag_namespace(topics) -> str:
@@ -222,12 +230,31 @@ class SensorResult:
     mean_psd: np.ndarray
 
 
+@dataclass(frozen=True)
+class StrokeResult:
+    """A corrector's segment-mode command as a position (m, s): see the module docstring."""
+
+    topic: str
+    rate_hz: float
+    n_frames: int
+    n_modes: int                  # independent modes (the global piston projected out)
+    rms: float                    # over modes and frames, mean included, global piston projected out
+    rms_with_global_piston: float | None
+    peak: float                   # max |command| over modes and frames (piston kept: what one mode reaches)
+    drift_rate: float             # rms over modes of the per-mode least-squares slope, m/s
+    mean_first: float             # rms over modes of the mean over the first tenth of the run
+    mean_last: float              # ... over the last tenth
+    limit: float | None = None    # the range the scenario gives it (m), if any
+    at_limit: float | None = None  # fraction of samples at the range
+
+
 @dataclass
 class Analysis:
     loops: dict[str, LoopResult]
     sensors: dict[str, SensorResult]
     scenario: dict | None
     notes: list[str]
+    strokes: dict[str, StrokeResult] = field(default_factory=dict)
 
 
 def _band_variances(x: np.ndarray, dt: float, band: Band) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -438,11 +465,19 @@ def analyse(bag: Bag, skip_s: float = 0.0) -> Analysis:
             _take_sigma(hb, sensors["lgs_wfs"], LGS_WFS, ("segment",))
         if "pl_wfs" in sensors:
             _take_sigma(hb, sensors["pl_wfs"], PL_WFS, ("ttf",), whole_loop=False)
+    strokes: dict[str, StrokeResult] = {}
+    if n_seg:
+        limit = float((sc or {}).get("hbdm_stroke_pm") or 0.0) * 1e-12
+        for name, topic, rate, lim in (("hbdm", HBDM_COMMAND, base_rate, limit), ("m1", M1_COMMAND, m1_rate, None)):
+            if topic in s and rate and (name != "hbdm" or hbdm_on):
+                st = stroke(s[topic], n_seg, rate, lim)
+                if st is not None:
+                    strokes[name] = st
     if not loops and not sensors:
         raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
-    return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes)
+    return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes)
 
 
 def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice, base_rate: float, rate: float,
@@ -474,6 +509,31 @@ def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice
     except InputError as exc:
         notes.append(f"loop {name} not analysed: {exc}")
         return None
+
+
+def stroke(stream: ModalStream, n_seg: int, rate_hz: float, limit: float | None = None) -> StrokeResult | None:
+    """Stroke figures of a corrector's command stream over its first ``n_seg`` (segment) modes; None if too short."""
+    if stream.n_frames < 10 or stream.n_modes < n_seg:
+        return None
+    x = np.asarray(stream.values[:, :n_seg], dtype=float)
+    try:
+        kept, _ = split_global_piston(x, n_seg)
+        dof, with_piston = n_seg - 1, float(np.sqrt(np.mean(x**2)))
+    except InputError:
+        kept, dof, with_piston = x, n_seg, None
+    t = stream.frame / rate_hz
+    slope = np.polyfit(t - t.mean(), kept, 1)[0]  # (n_modes,) m/s
+    tenth = max(1, stream.n_frames // 10)
+    at = None
+    if limit:
+        at = float(np.mean(np.abs(x) >= limit * (1 - 1e-9)))
+    return StrokeResult(topic=stream.topic, rate_hz=rate_hz, n_frames=stream.n_frames, n_modes=dof,
+                        rms=float(np.sqrt(np.sum(kept**2) / (stream.n_frames * dof))),
+                        rms_with_global_piston=with_piston, peak=float(np.max(np.abs(x))),
+                        drift_rate=float(np.sqrt(np.sum(slope**2) / dof)),
+                        mean_first=float(np.sqrt(np.sum(kept[:tenth].mean(axis=0) ** 2) / dof)),
+                        mean_last=float(np.sqrt(np.sum(kept[-tenth:].mean(axis=0) ** 2) / dof)),
+                        limit=limit or None, at_limit=at)
 
 
 def _take_sigma(loop: LoopResult, sensor: SensorResult, topic: str, groups, whole_loop: bool = True) -> None:
@@ -527,8 +587,18 @@ def summary(result: Analysis, bag_path: str = "") -> dict:
                       "n_frames": se.n_frames, "n_modes": int(se.per_mode.size),
                       "f_min_hz": se.band.f_min, "f_max_hz": se.band.f_max}
                for name, se in result.sensors.items()}
+    strokes = {name: {"topic": st.topic, "rate_hz": st.rate_hz, "n_frames": st.n_frames, "n_modes": st.n_modes,
+                      "rms_pm": _pm(st.rms), "rms_with_global_piston_pm": _pm(st.rms_with_global_piston),
+                      "peak_pm": _pm(st.peak), "drift_rate_pm_per_s": _pm(st.drift_rate),
+                      "mean_first_tenth_pm": _pm(st.mean_first), "mean_last_tenth_pm": _pm(st.mean_last),
+                      "limit_pm": _pm(st.limit), "fraction_at_limit": st.at_limit}
+               for name, st in result.strokes.items()}
     return {
         "bag": bag_path, "sigma10_pm": _pm(SIGMA_10_M),
+        "stroke_definition": "segment-mode command as a position: rms over modes and frames (mean included), global "
+                             "piston projected out (kept: *_with_global_piston_pm); drift: rms over modes of the "
+                             "per-mode least-squares slope, and of the mean over the first / last tenth of the run",
+        "strokes": strokes,
         "wfe_definition": "per-mode rms: sqrt of the band integral of the mode-averaged one-sided Hann PSD, "
                           "f_min..loop Nyquist; *_total_pm: modes' variances summed",
         "global_piston_convention": GLOBAL_PISTON_CONVENTION,

@@ -97,6 +97,14 @@ def text_summary(doc: dict, out: Path) -> str:
             lines.append(f"  {'':13s}   global piston (left out above; {gp['unit']}): "
                          f"closed {_fmt(gp['closed_loop_pm'])}, open {_fmt(gp['open_loop_pm'])}")
         lines.extend(f"  {'':13s}   note: {n}" for n in lp["notes"])
+    for name, st in doc.get("strokes", {}).items():
+        limit = ""
+        if st["limit_pm"] is not None:
+            limit = f"; range {st['limit_pm']:.4g} pm, at it {100 * st['fraction_at_limit']:.3g} % of the samples"
+        lines.append(f"  stroke {name}: {st['topic']} rms {_fmt(st['rms_pm'])} (with the global piston "
+                     f"{_fmt(st['rms_with_global_piston_pm'])}), peak {_fmt(st['peak_pm'])}, drift "
+                     f"{st['drift_rate_pm_per_s']:.3g} pm/s, mean first / last tenth {_fmt(st['mean_first_tenth_pm'])} / "
+                     f"{_fmt(st['mean_last_tenth_pm'])}{limit}")
     for name, se in doc["sensors"].items():
         lines.append(f"  sensor {name}: sigma_n {_fmt(se['sigma_n_pm'])} per mode, "
                      f"{_fmt(se['sigma_n_total_pm'])} over {se['n_modes']} modes in quadrature ({se['rate_hz']:g} Hz)")

@@ -34,6 +34,8 @@ SHARED = (
     Param("telemetry_rate_hz", 10.0, "loop telemetry rate, Hz (each message summarises the loop frames since "
           "the last; one per frame for a slower loop)", 1e-3, 5000.0),
     Param("pupil", "eac1", "telescope pupil (sets the segment modes)", choices=tuple(SEGMENT_MODES)),
+    Param("hbdm_stroke_pm", 0.0, "HBDM range per segment mode, pm: the telescope stops the mirror there and the HBDM "
+          "loop clamps its command (anti-windup); 0 = unlimited", 0.0, 1e9),
     Param("wall_timeout_s", 10.0, "wall-clock time the lockstep waits for a command before declaring a stall, s",
           0.5, 3600.0),
     Param("startup_timeout_s", 900.0, "wall-clock time allowed for a node to configure (a cold photonic-lantern "

@@ -12,7 +12,16 @@ with the run's latency tau_s.  The LQG's measurement noise variance is estimated
 mean square of the WFS's noisy minus noiseless reconstructions over the identification window
 (the WFS nodes publish both): the photon noise as it reaches the modes, after the reconstructor.
 What this loop calls pseudo-open loop is its own open loop: the disturbance minus the M1
-correction (the LGS sees the M1 loop's residual), which the M1 loop sets independently of this one.
+correction (the LGS sees the M1 loop's residual), which the M1 loop sets independently of this one
+(with ``m1_compensation`` split the segment controller's output is the total correction, so its
+pseudo-open loop is the disturbance itself).
+
+The segment modes go through :class:`wavedriver_control.offload.HbdmSegmentStage`: with
+``m1_compensation`` split the HBDM applies the controller's total correction minus the M1 command
+in effect from the same instant (it waits for m1/command at each M1 frame end), so the M1 moves the
+correction between the mirrors without touching the residual; the shared ``hbdm_stroke_pm`` clamps the
+command (anti-windup; the telescope stops the mirror at the same range).  Every M1 frame it publishes
+hbdm/offload, its mean segment position over the frame, which the M1 loop integrates in offload mode.
 """
 from __future__ import annotations
 
@@ -31,6 +40,7 @@ from wavedriver_control.nodes.loop_common import (
     loop_timing,
     runtime_gains,
 )
+from wavedriver_control.offload import COMPENSATIONS, HbdmSegmentStage
 from wavedriver_sim import wire
 from wavedriver_sim.nodes.ros_common import GraphNode, run
 from wavedriver_sim.params import Param
@@ -38,12 +48,18 @@ from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 from wavedriver_sim.telescope_model import N_TTF, basis_names
 
 
+ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
+
+
 class HbdmLoop(GraphNode):
     NAME = "hbdm_loop"
     SUMMARY = "high-bandwidth DM loop driven by the LGS WFS (segments) and the PL NGS WFS (tip/tilt/focus)"
     TABLE = (*controller_params("hbdm_segments", what="segment-mode "), IDENTIFY_FRAMES,
              *controller_params("hbdm_ttf", "ttf_", "tip/tilt/focus (per PL frame when ttf_from_pl) "),
-             Param("ttf_from_pl", True, "take tip/tilt/focus from the PL NGS sensor (true) or the LGS WFS (false)"))
+             Param("ttf_from_pl", True, "take tip/tilt/focus from the PL NGS sensor (true) or the LGS WFS (false)"),
+             Param("m1_compensation", "none", "segment modes: none (the controller drives the HBDM) or split (the "
+                   "controller's output is the total correction; the HBDM applies it minus the M1 command in effect, "
+                   "so the M1 only moves the correction from the HBDM to M1)", choices=COMPENSATIONS))
     RUNTIME = ("gain", "leak", "ttf_gain", "ttf_leak")
 
     def configure(self) -> None:
@@ -60,16 +76,22 @@ class HbdmLoop(GraphNode):
         self.ttf = LoopController(p["ttf_controller"], N_TTF, loop_timing(1.0 / ttf_rate, tau),
                                   gain=p["ttf_gain"], leak=p["ttf_leak"], identify_frames=p["identify_frames"],
                                   nn_weights=p["ttf_nn_weights"], logger=log, name=f"{self.NAME} tip/tilt/focus")
+        self.stage = HbdmSegmentStage(self.seg, self.rates.m1_ratio, compensation=p["m1_compensation"],
+                                      stroke_m=p["hbdm_stroke_pm"] * 1e-12)
+        self.segment_basis = basis_names(p["pupil"])[1]
         self.ttf_command = np.zeros(N_TTF)
         self.lgs: dict[int, Any] = {}  # frame -> lgs_wfs/measurement (WfsMeasurement)
         self.pl: dict[int, Any] = {}  # PL frame -> pl_wfs/measurement
+        self.m1: dict[int, np.ndarray] = {}  # M1 frame -> m1/command (used with split)
         self.next_frame = 0
         self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("hbdm/command")
         self.pub_tel = self.publisher("hbdm/telemetry")
+        self.pub_offload = self.publisher("hbdm/offload")
         self.subscribe("lgs_wfs/measurement", self._on_lgs)
         self.subscribe("pl_wfs/measurement", self._on_pl)  # ignored unless ttf_from_pl
+        self.subscribe("m1/command", self._on_m1)  # ignored unless m1_compensation is split
 
     def on_runtime_parameters(self, values: dict) -> None:
         runtime_gains(values, {"": self.seg, "ttf_": self.ttf})
@@ -83,6 +105,11 @@ class HbdmLoop(GraphNode):
             self.pl[msg.frame] = msg
             self._try_step()
 
+    def _on_m1(self, msg) -> None:
+        if self.stage.compensation == "split":
+            self.m1[msg.frame] = np.array(msg.command)
+            self._try_step()
+
     def _try_step(self) -> None:
         """Run every frame whose inputs are all in (frames strictly in order)."""
         while self.next_frame in self.lgs:
@@ -90,10 +117,14 @@ class HbdmLoop(GraphNode):
             pl_frame = (k + 1) // self.rates.pl_ratio - 1 if (k + 1) % self.rates.pl_ratio == 0 else None
             if self.ttf_from_pl and pl_frame is not None and pl_frame not in self.pl:
                 return
+            m1_frame = self.stage.needs_m1(k)
+            if m1_frame is not None and m1_frame not in self.m1:
+                return
             lgs_msg = self.lgs.pop(k)
             lgs, clean = lgs_msg.coefficients, lgs_msg.noiseless_coefficients
             clean = clean if clean.size == lgs.size else None
-            seg_command = self.seg.observe(lgs[:self.n_seg], None if clean is None else clean[:self.n_seg])
+            seg_command, offload = self.stage.step(k, lgs[:self.n_seg], None if clean is None else clean[:self.n_seg],
+                                                   self.m1.pop(m1_frame) if m1_frame is not None else None)
             if not self.ttf_from_pl:
                 self.ttf_command = self.ttf.observe(lgs[self.n_seg:], None if clean is None else clean[self.n_seg:])
             elif pl_frame is not None:
@@ -102,6 +133,10 @@ class HbdmLoop(GraphNode):
             command = np.concatenate((seg_command, self.ttf_command))
             stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
             self.pub_cmd.publish(wire.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
+            for m1_frame_done, mean in offload:
+                self.pub_offload.publish(wire.encode(ModalCoefficients(
+                    header=wire.header(stamp_ns, "pupil"), frame=m1_frame_done, basis=self.segment_basis,
+                    first_mode=0, coefficients=wire.float64s(mean))))
             telemetry = self.telemetry.add(stamp_ns, k, lgs, command)
             if telemetry is not None:
                 self.pub_tel.publish(wire.encode(telemetry))

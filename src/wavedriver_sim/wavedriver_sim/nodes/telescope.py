@@ -42,6 +42,8 @@ class TelescopeNode(GraphNode):
         Param("alpha", -2.0, "disturbance PSD exponent (high-frequency slope 2*alpha for 'gui')", -10.0, -1e-6),
         Param("psd_form", "gui", "disturbance PSD form", choices=("gui", "knee")),
         Param("band_max_hz", 5.0, "upper end of the band the input WFE is normalised over, Hz", 1e-3, 1e5),
+        Param("segment_drift_pm_per_s", 0.0, "linear drift of every segment mode (a slow thermal drift of the "
+              "segments; sign per mode drawn from the seed), pm/s", 0.0, 1e6),
         Param("scenario_name", "", "name of the scenario (recorded with the parameters)"),
     )
 
@@ -53,7 +55,8 @@ class TelescopeNode(GraphNode):
             m1_ratio=r.m1_ratio, hbdm=r.hbdm, tau_s=p["tau_s"], duration_s=p["duration_s"], seed=p["seed"],
             segment_wfe_m=p["segment_wfe_in_pm"] * 1e-12, ttf_wfe_m=p["ttf_wfe_in_pm"] * 1e-12,
             f0_hz=p["f0_hz"], alpha=p["alpha"], psd_form=p["psd_form"], band_max_hz=p["band_max_hz"],
-            ngs_ratio=r.pl_ratio)
+            ngs_ratio=r.pl_ratio, segment_drift_m_per_s=p["segment_drift_pm_per_s"] * 1e-12,
+            hbdm_stroke_m=p["hbdm_stroke_pm"] * 1e-12)
         self.get_logger().info(f"generating {cfg.n_frames * cfg.subframes} subframes x {cfg.n_modes} modes")
         with STOP.interruptible():  # seconds for a long run; writes nothing
             self.model = TelescopeModel(cfg)
