@@ -512,9 +512,10 @@ def tune(design: TwoStageDesign = TwoStageDesign()) -> dict:
     return out
 
 
-# tune() of the default design, rounded as written in the scenarios: python -m wavedriver_control.two_stage
+# tune() of the default design as the default scenario runs it (python -m wavedriver_control.two_stage): the HBDM at
+# its node default (loop_defaults.NODE_DEFAULTS, the single-loop optimum), the M1 gain rounded down to 3 decimals
 TUNED = {
-    "offload+split": TwoStageGains(hbdm_gain=1.134, hbdm_leak=0.9862, m1_gain=0.0, m1_leak=M1_LEAK),
+    "offload+split": TwoStageGains(hbdm_gain=1.134, hbdm_leak=0.9862, m1_gain=0.824, m1_leak=M1_LEAK),
 }
 
 

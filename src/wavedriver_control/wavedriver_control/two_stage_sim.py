@@ -54,8 +54,13 @@ class SimResult:
 
 def simulate(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture | str, *, n_modes: int = 16,
              duration_s: float = 60.0, seed: int = 1, subframes: int = 10, drift_pm_per_s: float = 0.0,
-             stroke_pm: float = 0.0) -> SimResult:
-    """Run the pair for ``duration_s`` on ``n_modes`` segment modes (m rms, SI inside; pm at the arguments)."""
+             stroke_pm: float = 0.0, metrology_drift_pm_per_s: float = 0.0) -> SimResult:
+    """Run the pair for ``duration_s`` on ``n_modes`` segment modes (m rms, SI inside; pm at the arguments).
+
+    ``drift_pm_per_s``: the segments drift (the telescope's ``segment_drift_m_per_s``); ``stroke_pm``: the HBDM's
+    range; ``metrology_drift_pm_per_s``: the metrology itself drifts (a sensor error: every mode's reading grows at
+    that rate, same sign), which only the metrology-driven M1 follows.
+    """
     arch = Architecture.parse(arch) if isinstance(arch, str) else arch
     cfg = TelescopeConfig(
         n_segment_modes=n_modes, base_rate_hz=design.hbdm_rate_hz, subframes=subframes, m1_ratio=design.ratio,
@@ -83,6 +88,7 @@ def simulate(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture | 
         m1_now = None
         if out.m1_frame is not None:  # the M1 loop answers first: the split HBDM needs its command
             metrology = out.m1_error + sigma1 * rng.standard_normal(n_modes)
+            metrology += metrology_drift_pm_per_s * 1e-12 * (out.m1_frame + 1) * design.t1
             m1_now, _ = m1.step(metrology, offload.pop(out.m1_frame, None))
             tel.apply_m1(out.m1_frame, m1_now)
             m1_cmd[out.m1_frame] = m1_now

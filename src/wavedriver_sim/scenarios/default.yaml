@@ -1,7 +1,7 @@
 # The paper's WaveDriver case: EAC1-like pupil, Potier-like input (100 pm rms per mode,
-# f0 = 2 Hz, alpha = -2), M1 laser metrology at 10 Hz, ZWFS LGS WFS at mV -5 driving a
-# 100 Hz high-bandwidth DM, photonic-lantern NGS WFS at mV 5 for tip/tilt/focus, 1.5 ms latency,
-# 10 minutes.  ROS 2 parameter-file format; '/**' holds the parameters every node shares.
+# f0 = 2 Hz, alpha = -2), a 100 Hz high-bandwidth DM driven by a ZWFS LGS WFS at mV -5 and
+# offloaded to the 10 Hz M1 loop, photonic-lantern NGS WFS at mV 5 for tip/tilt/focus, 1.5 ms
+# latency, 10 minutes.  ROS 2 parameter-file format; '/**' holds the parameters every node shares.
 /**:
   ros__parameters:
     duration_s: 600.0
@@ -28,18 +28,24 @@ pl_wfs:
     ngs_mv: 5.0
 m1_metrology_loop:
   ros__parameters:
-    # Detuned from its standalone 1D optimum (the node default g 0.651, l 0.579, see m1_only.yaml): M1
-    # and the HBDM correct the same segment modes in series, and the M1 loop's overshoot between 2 and
-    # 5 Hz is input the HBDM must then remove (60 s runs, HBDM segment residual without the global
-    # piston: 17.3 pm with the node default, 13.6 pm with g 0.3 / l 0.99).  M1 alone still rejects
-    # (87 pm closed, 97 pm open).
+    # Woofer-tweeter offload (python -m wavedriver_control.two_stage, the joint tuning of the pair): the M1 loop
+    # integrates the HBDM's mean segment position over each M1 frame (hbdm/offload) and the HBDM applies its total
+    # correction minus the M1 command (hbdm_loop.m1_compensation split), so the M1 moves the low-frequency part of
+    # the correction from the HBDM to M1 without touching the residual: the segment residual is the HBDM-alone
+    # loop's, and the HBDM's stroke drops (model: 82 pm rms against 100 pm with M1 off).  Gain: the largest with
+    # the budget's margins (gain margin 2.5) on the M1 loop, the HBDM's stroke falling up to it; leak 1: a pure
+    # integrator, so M1 takes all of a drift (drift.yaml).  The previous series pair (M1 on its own metrology,
+    # detuned to 0.3 / 0.99) gave 13.6 pm against 11.1 pm with M1 off (60 s runs, seed 1).
     controller: integrator
-    gain: 0.3
-    leak: 0.99
+    mode: offload
+    gain: 0.824
+    leak: 1.0
     metrology_noise_pm: 1.0
 hbdm_loop:
   ros__parameters:
     # gain/leak (segments, 100 Hz) and ttf_gain/ttf_leak (1 Hz): the node defaults, each sub-loop's 1D
-    # optimum for this scenario's rate, input and WFS noise (python -m wavedriver_control.loop_defaults)
+    # optimum for this scenario's rate, input and WFS noise (python -m wavedriver_control.loop_defaults); with
+    # the split the HBDM's segment loop is the whole loop, so its single-loop optimum is the joint one
     controller: integrator
     ttf_from_pl: true
+    m1_compensation: split

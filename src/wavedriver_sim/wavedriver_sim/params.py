@@ -46,6 +46,8 @@ class Param:
                 raise InputError(f"{where} = {value!r} is outside the allowed range {self.range_text()}")
             return value
         if kind is str:
+            if isinstance(value, bool) and ("on" if value else "off") in self.choices:
+                value = "on" if value else "off"  # YAML 1.1 reads a bare off / on (--set x.mode=off) as a boolean
             if not isinstance(value, str):
                 raise InputError(f"{where} must be a string, got {value!r}")
             if self.choices and value not in self.choices:
