@@ -32,7 +32,8 @@ nearly uncorrelated, and the budget's optimum (g 0.30, l 0) makes the sampled lo
 Loops (scenario 'default'): the M1 metrology loop (segment modes at m1_rate_hz, metrology
 noise), the HBDM segment loop (hbdm_rate_hz, LGS WFS noise) and the HBDM tip/tilt/focus loop
 (pl_rate_hz, photonic-lantern noise).  The HBDM segment loop is designed for the whole segment
-disturbance: the 1D model has no M1 loop in front of it.
+disturbance: the 1D model has no M1 loop in front of it, which is exact when the M1 loop offloads the
+HBDM with the split (:mod:`wavedriver_control.two_stage`: the residual is then the HBDM-alone loop's).
 
 They are written as constants because a loop node knows neither the disturbance (telescope
 parameters) nor its WFS's noise (a photon-noise measurement); they are derived from the inputs in

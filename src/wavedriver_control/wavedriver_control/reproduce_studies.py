@@ -173,11 +173,12 @@ def _hbdm_rows(run: StudyRun) -> list[Row]:
     ours = number(seg["closed_loop_wfe_pm"])
     verdict = "misses" if ours is not None and ours > SIGMA_10_PM else "meets"
     return [Row(
-        "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz after the 10 Hz M1 loop: segment-mode residual "
+        "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz offloaded to the 10 Hz M1 loop: segment-mode residual "
         f"without the global piston", float(budget["output_wfe_pm"]), ours, "pm",
         f"reference: the paper's 1D model at {rate:g} Hz (exact discrete optimum, bright LGS); the graph {verdict} "
-        f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the M1 loop in "
-        f"series and the LGS WFS noise; with the global piston {seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
+        f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the LGS WFS noise "
+        f"and the M1 loop offloading the HBDM (split: the residual is the HBDM-alone loop's); with the global piston "
+        f"{seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
         run.command_text(None), paper_text=f"{budget['output_wfe_pm']:.1f} pm (1D model at {rate:g} Hz)",
         tolerance=relative(0.15),
         details={"open_loop_wfe_pm": seg["open_loop_wfe_pm"], "duration_s": doc["scenario"]["duration_s"]})]

@@ -303,7 +303,7 @@ def output_psds(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture
     nyq = 0.5 * design.hbdm_rate_hz
     idx = [OUTPUTS.index(o) for o in outputs]
     s_noise = 2.0 * design.hbdm_noise_pm**2 * design.tb
-    out = {o: {} for o in outputs}
+    out: dict[str, dict[str, np.ndarray]] = {o: {} for o in outputs}
     for source, kind in (("disturbance", W_D), ("hbdm_noise", W_N)):
         total = np.zeros((f.size, len(idx)))
         for q in range(n):

@@ -87,6 +87,7 @@ def simulate(design: TwoStageDesign, gains: TwoStageGains, arch: Architecture | 
         residual[k] = out.residual[:n_modes]
         m1_now = None
         if out.m1_frame is not None:  # the M1 loop answers first: the split HBDM needs its command
+            assert out.m1_error is not None  # with every M1 frame
             metrology = out.m1_error + sigma1 * rng.standard_normal(n_modes)
             metrology += metrology_drift_pm_per_s * 1e-12 * (out.m1_frame + 1) * design.t1
             m1_now, _ = m1.step(metrology, offload.pop(out.m1_frame, None))

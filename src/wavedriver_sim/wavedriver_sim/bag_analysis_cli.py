@@ -103,8 +103,8 @@ def text_summary(doc: dict, out: Path) -> str:
             limit = f"; range {st['limit_pm']:.4g} pm, at it {100 * st['fraction_at_limit']:.3g} % of the samples"
         lines.append(f"  stroke {name}: {st['topic']} rms {_fmt(st['rms_pm'])} (with the global piston "
                      f"{_fmt(st['rms_with_global_piston_pm'])}), peak {_fmt(st['peak_pm'])}, drift "
-                     f"{st['drift_rate_pm_per_s']:.3g} pm/s, mean first / last tenth {_fmt(st['mean_first_tenth_pm'])} / "
-                     f"{_fmt(st['mean_last_tenth_pm'])}{limit}")
+                     f"{st['drift_rate_pm_per_s']:.3g} pm/s, mean first / last tenth "
+                     f"{_fmt(st['mean_first_tenth_pm'])} / {_fmt(st['mean_last_tenth_pm'])}{limit}")
     for name, se in doc["sensors"].items():
         lines.append(f"  sensor {name}: sigma_n {_fmt(se['sigma_n_pm'])} per mode, "
                      f"{_fmt(se['sigma_n_total_pm'])} over {se['n_modes']} modes in quadrature ({se['rate_hz']:g} Hz)")

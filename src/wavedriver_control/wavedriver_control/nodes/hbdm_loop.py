@@ -47,7 +47,6 @@ from wavedriver_sim.params import Param
 from wavedriver_sim.scenario import n_segment_modes, telemetry_every
 from wavedriver_sim.telescope_model import N_TTF, basis_names
 
-
 ModalCoefficients = wire.message("wavedriver_msgs/msg/ModalCoefficients")
 
 
