@@ -80,7 +80,8 @@ def _double(name: str, value: float) -> Parameter:
 def test_probe_beside_a_running_graph(tmp_path, ros_env):
     """Lifecycle states, sim time everywhere, read-only start-up parameters, a run-time gain, a late subscriber."""
     proc = start(ros_env, tmp_path / "bag", "default", "--duration", "300", "--composed", *FAST_NGS,
-                 "--set", "hbdm_loop.gain=1.0", "--set", "hbdm_loop.leak=0.97", "--set", "hbdm_loop.ttf_gain=0.3")
+                 "--set", "hbdm_loop.gain=1.0", "--set", "hbdm_loop.leak=0.97", "--set", "hbdm_loop.ttf_gain=0.3",
+                 "--set", "hbdm_loop.m1_compensation=none")  # the command is then the integrator's (checked below)
     probe = Probe(ros_env)
     try:
         probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
