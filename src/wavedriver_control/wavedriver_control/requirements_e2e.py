@@ -3,7 +3,8 @@
 Inputs as the paper's limits figure: WFE_in per segment mode (default 100 pm rms over 1/600 s..5 Hz),
 alpha (-2), latency tau (1.5 ms), a bright LGS (ZWFS at mV -15: photon noise negligible), on the
 default scenario; two cases per f0: the HBDM loop alone (M1 off: m1_metrology_loop.gain = 0, so
-the M1 commands stay zero) and HBDM + M1 (the scenario's M1 loop).
+the M1 commands stay zero) and HBDM + M1 (the scenario's M1 loop: it offloads the HBDM with the split, so
+this case's residual is the first's and only the HBDM's stroke differs; see wavedriver_control.two_stage).
 
 For each f0 and case, every HBDM rate on the rate grid is run through the graph (one composed
 launch per point on the dask engine, :mod:`wavedriver_sim.sweep`) with
