@@ -151,4 +151,5 @@ def test_roles_name_the_clock_owner_the_recorder_and_the_analysed_topics():
     assert {r: graph.role_topic(r).name for r in manifest.ANALYSIS_ROLES} == {
         "open_loop": "telescope/disturbance", "closed_loop": "telescope/residual", "m1_error": "telescope/m1_error",
         "ngs_residual": "telescope/ngs_residual", "lgs_measurement": "lgs_wfs/measurement",
-        "pl_measurement": "pl_wfs/measurement", "m1_measurement": "m1/measurement", "hbdm_command": "hbdm/command"}
+        "pl_measurement": "pl_wfs/measurement", "m1_measurement": "m1/measurement", "hbdm_command": "hbdm/command",
+        "m1_command": "m1/command"}

@@ -22,7 +22,7 @@
 #   nodes:  clock (owns /clock and the frames, activated last), recorder (writes the bag, stopped last)
 #   topics: scenario (the run's parameters), status (run_status: progress, COMPLETE, FAILED), and what the
 #           analysis reads: open_loop, closed_loop, m1_error, ngs_residual, lgs_measurement, pl_measurement,
-#           m1_measurement, hbdm_command
+#           m1_measurement, hbdm_command, m1_command
 
 # QoS classes (the nodes, the recorder and the lifecycle manager build their profiles from these):
 #   lockstep   nothing is dropped, a late subscriber gets no backlog
@@ -155,6 +155,14 @@ topics:
     producer: hbdm_loop
     consumers: [telescope]
     per: base
+  hbdm/offload:
+    # the HBDM's segment-mode position averaged over each M1 frame (m rms; frame = the M1 frame): what the M1
+    # loop integrates in m1_metrology_loop.mode offload (woofer-tweeter offload); published one base frame before
+    # the M1 frame ends (the position of its last base frame is set by the command before it)
+    type: wavedriver_msgs/msg/ModalCoefficients
+    producer: hbdm_loop
+    consumers: [m1_metrology_loop]
+    per: m1
   hbdm/telemetry:
     type: wavedriver_msgs/msg/LoopTelemetry
     producer: hbdm_loop
@@ -162,10 +170,13 @@ topics:
     every: telemetry
     qos: telemetry
   m1/command:
+    # also read by the HBDM loop: with hbdm_loop.m1_compensation split it applies its total correction minus the
+    # M1 command in effect at the same instant
     type: wavedriver_msgs/msg/ActuatorCommand
+    role: m1_command
     applies: m1
     producer: m1_metrology_loop
-    consumers: [telescope]
+    consumers: [telescope, hbdm_loop]
     per: m1
   m1/measurement:
     type: wavedriver_msgs/msg/WfsMeasurement

@@ -28,7 +28,7 @@ SCHEDULING = ("normal", "batch")
 NODE_ROLES = ("clock", "recorder")  # each held by exactly one node
 TOPIC_ROLES = ("scenario", "status")  # each held by exactly one topic
 ANALYSIS_ROLES = ("open_loop", "closed_loop", "m1_error", "ngs_residual", "lgs_measurement", "pl_measurement",
-                  "m1_measurement", "hbdm_command")  # at most one topic each
+                  "m1_measurement", "hbdm_command", "m1_command")  # at most one topic each
 RELIABILITY = ("reliable", "best_effort")
 DURABILITY = ("volatile", "transient_local")  # Linux SCHED_OTHER, SCHED_BATCH (separate processes only)
 RECORD_AUTO = "auto"  # recorder.topics entry: the recorded-by-default topics of the run
