@@ -48,12 +48,21 @@ def main() -> None:
           f"at 100 MHz, DSP {100 * p['dsp_fraction']:.2f} %")
     for style in ("parallel", "stream"):
         e = fpga.estimate(p["layers"], 16, 1, style=style)
-        print(f"  ours  111-node {style:8s} R=1: {e.latency_cycles} cycles = {e.latency_s * 1e6:.2f} us, "
-              f"{e.multipliers} multipliers, DSP upper bound {100 * e.dsp_fraction:.0f} %")
+        if e.fits and e.latency_s is not None:
+            print(f"  ours  111-node {style:8s} R=1: {e.latency_cycles} cycles = {e.latency_s * 1e6:.2f} us, "
+                  f"{e.multipliers} multipliers, DSP upper bound {100 * e.dsp_fraction:.0f} %")
+        else:
+            print(f"  ours  111-node {style:8s} R=1: does not fit ({e.multipliers} multipliers, DSP upper bound "
+                  f"{100 * e.dsp_fraction:.0f} %): no latency")
     r = fpga.min_reuse_to_fit(p["layers"])
+    if r is None:
+        print("  ours  111-node parallel: no reuse factor fits the device")
+        return
     e = fpga.estimate(p["layers"], 16, r)
-    print(f"  ours  111-node parallel, all multiplies in DSPs: reuse {r}, {e.latency_cycles} cycles = "
-          f"{e.latency_s * 1e6:.2f} us, DSP {100 * e.dsp_fraction:.0f} %, BRAM {100 * e.bram_fraction:.1f} %")
+    assert e.latency_s is not None
+    print(f"  ours  111-node parallel, all multiplies in DSPs: smallest reuse that fits {r} (per layer "
+          f"{e.layer_reuse_factors}), {e.latency_cycles} cycles = {e.latency_s * 1e6:.2f} us, "
+          f"DSP {100 * e.dsp_fraction:.0f} %, BRAM {100 * e.bram_fraction:.1f} %")
 
 
 if __name__ == "__main__":

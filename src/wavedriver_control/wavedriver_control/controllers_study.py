@@ -218,7 +218,7 @@ def _fpga_report(torch_latency_s) -> dict:
         "paper_111_node": fpga.PAPER_111,
         "ours_111_node_parallel": fpga.estimate(paper_layers, 16, 1).to_dict(),
         "ours_111_node_stream": fpga.estimate(paper_layers, 16, 1, style="stream").to_dict(),
-        "ours_201_256_256_1_parallel_min_reuse": fpga.estimate(ours, 16, fpga.min_reuse_to_fit(ours)).to_dict(),
+        "ours_201_256_256_1_parallel_min_reuse": fpga.estimate(ours, 16, fpga.min_reuse_to_fit(ours) or 1).to_dict(),
         "cpu_latency_numpy_s": {"111_node": fpga.cpu_latency_numpy(paper_layers),
                                 "201_256_256_1": fpga.cpu_latency_numpy(ours)},
         "cpu_latency_torch_observe_s": torch_latency_s,

@@ -107,13 +107,23 @@ def _controllers_rows(run: StudyRun) -> list[Row]:
     paper_cycles = fp["paper_111_node"]["latency_cycles"]
     ours = fp["ours_111_node_parallel"]
     stream = fp["ours_111_node_stream"]
+    # At reuse factor 1 the design does not fit (our model: one DSP per 16-bit product), so it has no
+    # latency; ours is the latency at the smallest reuse factor that fits.
+    fits = ours.get("fits", True)
+    cycles = ours["latency_cycles"] if fits else ours.get("fit_latency_cycles")
+    fit_text = ("fits the XCU200" if fits else
+                f"needs {ours['dsps']} DSPs ({100 * ours['dsp_fraction']:.0f} % of the XCU200): it does not fit and "
+                f"has no latency; ours is the smallest reuse factor that fits, {ours.get('fit_reuse_factor')} "
+                f"({ours.get('fit_dsps')} DSPs)")
+    stream_cycles = stream["latency_cycles"] if stream.get("fits", True) else stream.get("fit_latency_cycles")
     rows.append(Row(
         "fpga-cycles", "latency of the 111-node network at ap_fixed<16,6>, reuse factor 1", paper_cycles,
-        number(ours["latency_cycles"]), "cycles",
-        f"our analytic pipeline-depth model (fully parallel; a streaming schedule gives {stream['latency_cycles']} "
-        f"cycles); the paper's figure is a rule4ml estimate, not a synthesis", cmd, tolerance=relative(0.25),
-        details={"stream_cycles": stream["latency_cycles"],
-                                             "dsps": ours["dsps"]}))
+        number(cycles), "cycles",
+        f"our analytic pipeline-depth model (fully parallel; a streaming schedule at the same reuse factor gives "
+        f"{stream_cycles} cycles); at reuse factor 1 the design {fit_text}; the paper's figure is a rule4ml estimate, "
+        f"not a synthesis", cmd, tolerance=relative(0.25),
+        details={"stream_cycles": stream_cycles, "dsps": ours["dsps"], "fits": fits,
+                 "fit_reuse_factor": ours.get("fit_reuse_factor"), "fit_dsps": ours.get("fit_dsps")}))
     return rows
 
 
