@@ -11,9 +11,10 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ],
     package_data={PACKAGE: ["py.typed"]},
-    # pip-only dependencies (the rest are rosdep keys in package.xml); torch for the NN controller
+    # pip-only dependencies (the rest are rosdep keys in package.xml); torch for the NN controller,
+    # rule4ml for the FPGA predictions (controllers/rule4ml_estimate.py; tools/install_fpga.sh)
     install_requires=["setuptools", "control"],
-    extras_require={"nn": ["torch"]},
+    extras_require={"nn": ["torch"], "fpga": ["rule4ml==0.2.0"]},
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
