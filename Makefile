@@ -6,8 +6,10 @@ SHELL := /bin/bash
 .ONESHELL:
 .SHELLFLAGS := -euo pipefail -c
 ENV := set +u; source tools/env.sh; set -u
-# Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers.
+# Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers; FPGA=1 adds rule4ml
+# (TensorFlow, ~2.6 GB) for the FPGA predictions of the NN controller (off by default: its tests skip).
 NN ?= 1
+FPGA ?= 0
 PYTEST_ARGS ?=
 # pytest-xdist processes (0: all tests in one process).  Unset, `make test` runs one more than the cores: its
 # graph tests spend part of their time waiting for discovery and child processes (2-core VM: 148.6 s with 2
@@ -26,13 +28,16 @@ ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_TH
 # bytecode, 27.0/27.8/26.3 s with it).
 PYCACHE := unset PYTHONDONTWRITEBYTECODE
 
-.PHONY: env demo lint test test-fast lock clean system-deps torch
+.PHONY: env demo lint test test-fast lock lock-fpga clean system-deps torch fpga
 
 env:
 	@tools/setup_env.sh
 
 torch: env
 	@tools/install_torch.sh "$(NN)"
+
+fpga: torch
+	@tools/install_fpga.sh "$(FPGA)"
 
 system-deps:
 	@tools/system_deps.sh
@@ -54,7 +59,7 @@ lint: env
 	mypy $$library || status=1
 	exit $$status
 
-test: env torch system-deps lint
+test: env torch fpga system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
@@ -63,7 +68,7 @@ test: env torch system-deps lint
 	python -m pytest tests $(call XDIST,$(shell echo $$(($(CORES) + 1)))) $(PYTEST_ARGS)
 
 # The unit tier only (markers assigned in tests/conftest.py): no ROS processes, no browser.
-test-fast: env torch
+test-fast: env torch fpga
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
@@ -77,6 +82,20 @@ lock:
 	.lock-venv/bin/pip install -q "torch==2.13.0" "setuptools<80" 2>&1 | grep -v "is ignored" || true
 	{ echo "# Exact versions of every package in .venv, incl. the optional NN extra (torch)."; \
 	  echo "# Regenerate with: make lock"; .lock-venv/bin/pip freeze --all | grep -v "^pip==" | sed "s/+cpu$$//"; } > constraints.txt
+	rm -rf .lock-venv
+
+# Re-pin the optional extra `fpga`: the same fresh venv plus rule4ml; constraints-fpga.txt gets what it adds
+# to constraints.txt (with constraints.txt as constraints, so a conflict with a pin fails here).
+lock-fpga:
+	@rm -rf .lock-venv && python3 -m venv .lock-venv
+	.lock-venv/bin/pip install -q -r requirements.txt -c constraints.txt 2>&1 | grep -v "is ignored" || true
+	.lock-venv/bin/pip install -q -c constraints.txt "torch==2.13.0" "setuptools<80" 2>&1 | grep -v "is ignored" || true
+	.lock-venv/bin/pip install -q -c constraints.txt "rule4ml==0.2.0" 2>&1 | grep -v "is ignored" || true
+	.lock-venv/bin/python -c "import importlib.metadata as m; m.version('rule4ml')"  # stops here on a conflict
+	{ echo "# Exact versions of the packages the optional extra 'fpga' (rule4ml) adds to .venv, on top of constraints.txt"; \
+	  echo "# (which it leaves unchanged: numpy, scipy, torch, ... keep their pins).  Regenerate with: make lock-fpga"; \
+	  .lock-venv/bin/pip freeze --all | grep -v "^pip==" | sed "s/+cpu$$//" | grep -vxF -f <(grep -v "^#" constraints.txt); \
+	} > constraints-fpga.txt
 	rm -rf .lock-venv
 
 clean:
