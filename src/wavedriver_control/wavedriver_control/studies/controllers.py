@@ -208,6 +208,21 @@ def _run_nn(cfg, timing, d_train, behaviour, sigma_n, rng, out_dir, evaluate) ->
     return info
 
 
+def _rule4ml_report() -> dict:
+    """rule4ml's predictions (the optional extra ``fpga``) for both readings of the paper's network at its settings,
+    Latency strategy, every family; ``available`` False (with the reason) where rule4ml is not installed."""
+    from wavedriver_control.controllers import rule4ml_estimate as r4
+
+    if not r4.available():
+        return {"available": False, "reason": f"rule4ml is not installed (optional extra '{r4.EXTRA}')"}
+    s = r4.PAPER_SETTINGS
+    readings = {name: r4.predict(layers, precision=s["precision"], board=s["board"],
+                                 reuse_factor=r4.PAPER_REUSE_FACTOR, strategy="latency")
+                for name, layers in (("node_counts", r4.PAPER_LAYERS), ("keras_layers", r4.PAPER_LAYERS_KERAS))}
+    return {"available": True, "settings": {**s, "reuse_factor": r4.PAPER_REUSE_FACTOR, "strategy": "latency"},
+            "paper": r4.PAPER_VALUES, **readings}
+
+
 def _fpga_report(torch_latency_s) -> dict:
     from wavedriver_control.controllers import fpga
 
@@ -218,8 +233,9 @@ def _fpga_report(torch_latency_s) -> dict:
         "paper_111_node": fpga.PAPER_111,
         "ours_111_node_parallel": fpga.estimate(paper_layers, 16, 1).to_dict(),
         "ours_111_node_stream": fpga.estimate(paper_layers, 16, 1, style="stream").to_dict(),
-        "ours_201_256_256_1_parallel_min_reuse": fpga.estimate(ours, 16, fpga.min_reuse_to_fit(ours)).to_dict(),
+        "ours_201_256_256_1_parallel_min_reuse": fpga.estimate(ours, 16, fpga.min_reuse_to_fit(ours) or 1).to_dict(),
         "cpu_latency_numpy_s": {"111_node": fpga.cpu_latency_numpy(paper_layers),
                                 "201_256_256_1": fpga.cpu_latency_numpy(ours)},
         "cpu_latency_torch_observe_s": torch_latency_s,
+        "rule4ml": _rule4ml_report(),
     }

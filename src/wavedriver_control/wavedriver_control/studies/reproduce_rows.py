@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -104,17 +105,58 @@ def _controllers_rows(run: StudyRun) -> list[Row]:
            if floor is not None else ""),
         cmd, agrees=none_reach and worst / best <= CONTROLLER_SPREAD_MAX, details={"residual_pm": residuals})]
     fp = doc["fpga"]
-    paper_cycles = fp["paper_111_node"]["latency_cycles"]
     ours = fp["ours_111_node_parallel"]
     stream = fp["ours_111_node_stream"]
-    rows.append(Row(
-        "fpga-cycles", "latency of the 111-node network at ap_fixed<16,6>, reuse factor 1", paper_cycles,
-        number(ours["latency_cycles"]), "cycles",
-        f"our analytic pipeline-depth model (fully parallel; a streaming schedule gives {stream['latency_cycles']} "
-        f"cycles); the paper's figure is a rule4ml estimate, not a synthesis", cmd, tolerance=relative(0.25),
-        details={"stream_cycles": stream["latency_cycles"],
-                                             "dsps": ours["dsps"]}))
+    # At reuse factor 1 the design does not fit (our model: one DSP per 16-bit product), so it has no
+    # latency; ours is the latency at the smallest reuse factor that fits.
+    fits = ours.get("fits", True)
+    cycles = ours["latency_cycles"] if fits else ours.get("fit_latency_cycles")
+    fit_text = ("fits the XCU200" if fits else
+                f"needs {ours['dsps']} DSPs ({100 * ours['dsp_fraction']:.0f} % of the XCU200): it does not fit and "
+                f"has no latency; ours is the smallest reuse factor that fits, {ours.get('fit_reuse_factor')} "
+                f"({ours.get('fit_dsps')} DSPs)")
+    stream_cycles = stream["latency_cycles"] if stream.get("fits", True) else stream.get("fit_latency_cycles")
+    rows.append(_fpga_row(fp, cycles, stream_cycles, fit_text, ours, fits, cmd))
     return rows
+
+
+def _fmt(value: Any) -> str:
+    x = number(value)
+    return "n/a" if x is None else f"{x:.4g}"
+
+
+def _fpga_row(fp: dict, analytic_cycles, stream_cycles, fit_text: str, ours: dict, fits: bool, cmd: str) -> Row:
+    """The paper's FPGA latency against rule4ml's own prediction (the paper's tool) where the extra is installed,
+    else against our analytic model."""
+    paper_cycles = fp["paper_111_node"]["latency_cycles"]
+    analytic = (f"our analytic model: at reuse factor 1 the design {fit_text}: {_fmt(analytic_cycles)} cycles "
+                f"(streaming {_fmt(stream_cycles)})")
+    details: dict[str, Any] = {"analytic_cycles": analytic_cycles, "stream_cycles": stream_cycles,
+                               "dsps": ours["dsps"], "fits": fits, "fit_reuse_factor": ours.get("fit_reuse_factor"),
+                               "fit_dsps": ours.get("fit_dsps")}
+    r4 = fp.get("rule4ml") or {}
+    title = "latency of the 111-node network at ap_fixed<16,6>, reuse factor 1 (XCU200)"
+    if not r4.get("available"):
+        return Row("fpga-cycles", title, paper_cycles, number(analytic_cycles), "cycles",
+                   f"{analytic}; rule4ml, the paper's estimator, is not installed here "
+                   f"({r4.get('reason', 'optional extra fpga')}); the paper's figure is a rule4ml estimate, not a "
+                   "synthesis", cmd, tolerance=relative(0.25), details=details)
+    v1 = {reading: next(r for r in r4[reading] if r["family"] == "v1-mlp")
+          for reading in ("node_counts", "keras_layers")}
+    nodes, keras = v1["node_counts"], v1["keras_layers"]
+    others = ", ".join(f"{r['family']} {_fmt(r['cycles'])}" for r in r4["node_counts"] if r["family"] != "v1-mlp")
+    details |= {"rule4ml": r4}
+    return Row("fpga-cycles", title, paper_cycles, number(nodes["cycles"]), "cycles",
+               f"rule4ml 0.2.0's v1 MLP (rule4ml 0.1.x's predictor), alveo-u200, Latency strategy, ReLU: "
+               f"111-111-111-1 read as node counts gives {_fmt(nodes['cycles'])} cycles, DSP "
+               f"{_fmt(nodes['dsp_pct'])} %, LUT {_fmt(nodes['lut_pct'])} % (paper 3.39 / 46.46 %); four dense layers "
+               f"of 111 give {_fmt(keras['cycles'])} cycles, DSP {_fmt(keras['dsp_pct'])} %, LUT "
+               f"{_fmt(keras['lut_pct'])} %, BRAM {_fmt(keras['bram_pct'])} % (paper 2.01 %); the v2 families: "
+               f"{others}; {analytic}",
+               cmd, tolerance=relative(0.25), ours_paper_convention=number(keras["cycles"]),
+               convention="four dense layers of 111 nodes (a Dense(111) input layer, two hidden, Dense(1)): the "
+                          "reading under which rule4ml gives the paper's cycles, DSP and LUT",
+               details=details)
 
 
 def _m1_commands(out: Path, quick: bool) -> list[list[str]]:
