@@ -17,6 +17,8 @@ setup(
     package_data={PACKAGE: ["py.typed"]},
     # pip-only dependencies (the rest are rosdep keys in package.xml)
     install_requires=["setuptools", "rosbags", "mcap", "zstandard", "foxglove-sdk", "dask", "distributed"],
+    # aot: `wavedriver export --aot` (the Adaptive Optics Telemetry standard); astropy comes with it
+    extras_require={"aot": ["aotpy"]},  # pinned in constraints.txt (3.2.1), installed by `make aot`
     zip_safe=True,
     maintainer="WaveDriver developers",
     maintainer_email="wavedriver-dev@example.org",
@@ -39,6 +41,7 @@ setup(
             "sweep = wavedriver_sim.cli.sweep",
             "play = wavedriver_sim.cli.play",
             "reproduce = wavedriver_sim.cli.reproduce",
+            "export = wavedriver_sim.cli.export",
         ],
     },
 )

@@ -33,5 +33,8 @@ setup(
         "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.batch.reproduce)
             "wfs = wavedriver_wfs.studies.reproduce_rows:studies",
         ],
+        "wavedriver.pupils": [  # pupils and modal bases as arrays (wavedriver_sim.bag.export: the AOT file's modes)
+            "pupils = wavedriver_wfs.sensors.pupils:pupil_and_bases",
+        ],
     },
 )

@@ -75,12 +75,18 @@ class Topics:
                 if getattr(self, role) is not None]
 
 
+def bag_manifest(custom_data: Mapping[str, str]) -> graph_manifest.Manifest:
+    """The graph manifest of a bag's run: the one its recorder kept (``custom_data``), else the installed one
+    (a bag written by other tools)."""
+    text = custom_data.get(MANIFEST_KEY)
+    return graph_manifest.parse(text, Path("<the bag's manifest>")) if text else graph_manifest.load()
+
+
 def topics_of(custom_data: Mapping[str, str], recorded: Iterable[str]) -> Topics:
     """The analysis topics of a bag: from the graph manifest its recorder kept (``custom_data``), else the
     installed manifest (a bag written by other tools); the namespace from the recorder's metadata, else
     from where the closed-loop or M1-error topic is among the ``recorded`` topic names."""
-    text = custom_data.get(MANIFEST_KEY)
-    manifest = graph_manifest.parse(text, Path("<the bag's manifest>")) if text else graph_manifest.load()
+    manifest = bag_manifest(custom_data)
     roles = {}
     for role in graph_manifest.ANALYSIS_ROLES:
         topic = manifest.role_topic(role)

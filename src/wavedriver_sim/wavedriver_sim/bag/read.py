@@ -369,6 +369,21 @@ def _row(msg, msgtype: str) -> tuple:
             int(getattr(msg, "first_mode", 0)))
 
 
+def scenario_of(custom_data: dict[str, str], scenario_text: str | None, notes: list[str]) -> dict | None:
+    """The run's scenario: the bag's custom metadata, else the text of its scenario topic's message
+    (``scenario_text``, None if none was read); None (noted) when neither is there or valid JSON."""
+    sources = ((f"custom_data[{SCENARIO_KEY}]", custom_data.get(SCENARIO_KEY)), ("the scenario topic", scenario_text))
+    for source, text in sources:
+        if text is None:
+            continue
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as exc:
+            notes.append(f"scenario in {source} is not valid JSON ({exc})")
+    notes.append(f"no scenario found (neither bag custom metadata nor a {SCENARIO_TYPE} topic)")
+    return None
+
+
 def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
     """Read a WaveDriver bag: modal streams (types in VECTOR_FIELDS) of ``topics`` (all if None),
     the scenario, and per-topic message counts.  Raises BagError if nothing can be read."""
@@ -398,20 +413,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
     if not read:
         raise BagError(f"bag {path} holds no readable messages" + (f" ({'; '.join(notes)})" if notes else ""))
 
-    scenario = None
     custom = reader.custom_data
-    sources = ((f"custom_data[{SCENARIO_KEY}]", custom.get(SCENARIO_KEY)), ("the scenario topic", scenario_text))
-    for source, text in sources:
-        if text is None:
-            continue
-        try:
-            scenario = json.loads(text)
-            break
-        except json.JSONDecodeError as exc:
-            notes.append(f"scenario in {source} is not valid JSON ({exc})")
-    if scenario is None:
-        notes.append(f"no scenario found (neither bag custom metadata nor a {SCENARIO_TYPE} topic)")
-
+    scenario = scenario_of(custom, scenario_text, notes)
     streams = {}
     for topic, r in rows.items():
         s = _stream(topic, types[topic], r, notes)

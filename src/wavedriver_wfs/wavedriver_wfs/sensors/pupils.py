@@ -19,6 +19,7 @@ illuminated pixels, so a coefficient of c metres gives c metres rms of wavefront
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import hcipy
 import numpy as np
@@ -233,3 +234,55 @@ def pupil_covariance(modes_in: np.ndarray) -> np.ndarray:
     """Pupil-averaged covariance <Z_i Z_j> - <Z_i><Z_j> of modes sampled inside the pupil (n_modes, n_inside)."""
     mean = modes_in.mean(axis=1)
     return modes_in @ modes_in.T / modes_in.shape[1] - np.outer(mean, mean)
+
+
+def segment_centres(pupil: Pupil) -> np.ndarray:
+    """(n_segments, 2) x, y of each segment's centre in m, in segment-index order: the hexagons' lattice points
+    (eac1), the keystones' area centroids (eac3); exact, not the pixels' centroids."""
+    if pupil.name == "eac1":
+        lat = _hex_lattice(3)  # the first 37 cells of the lattice _eac1 indexes, in the same order
+        axes = np.array([[1.0, 0.0], [0.5, np.sqrt(3) / 2]])  # the lattice's unit vectors
+        return hex_segment_pitch(3) * (lat[:, :2] @ axes)
+    if pupil.name == "eac3":
+        edges = keystone_ring_radii() * pupil.diameter / 2
+        out = []
+        for ring, count in enumerate(EAC3_RING_COUNTS):
+            r1, r2, half = edges[ring], edges[ring + 1], np.pi / count
+            radius = 2 / 3 * (r2**3 - r1**3) / (r2**2 - r1**2) * np.sin(half) / half  # annular sector centroid
+            angles = (2 * np.arange(count) + 1) * half
+            out += [(radius * np.cos(a), radius * np.sin(a)) for a in angles]
+        return np.array(out)
+    return np.zeros((pupil.n_segments, 2))
+
+
+def pupil_and_bases(name: str, pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL) -> dict[str, Any]:
+    """A pupil and its modal bases as plain arrays, for tools below this package (declared under the entry-point
+    group ``wavedriver.pupils``: the AOT export of ``wavedriver_sim.bag.export`` reads it).
+
+    Images are (rows = y, columns = x) on the pupil grid (``pixel_m`` square pixels, the grid centred on the
+    optical axis).  Keys: name, diameter_m, pixels_per_pupil, pixel_m, mask (bool), segment_modes and
+    segment_mode_names (piston, tip, tilt per segment, the graph's segment-mode order), ttf_modes and
+    ttf_mode_names (Zernike Noll 2-4), segment_centres_m (n_segments, 2), segment_shape ('hexagon', 'keystone'
+    or None), segment_size_m (diameter of the circle through a hexagon's vertices; None for other shapes),
+    obscuration_m (diameter of the central obscuration, 0 for none).  Modes: unit rms over the pupil.
+    """
+    pupil = make_pupil(name, pixels_per_pupil)
+    shape = pupil.grid.shape
+
+    def images(modes: np.ndarray) -> np.ndarray:
+        return np.asarray(modes).reshape(-1, *shape)
+
+    segments = (segment_basis(pupil) if pupil.n_segments > 1
+                else ModalBasis("segments", (), np.zeros((0, pupil.grid.size))))
+    ttf = make_basis(pupil, "ttf")
+    shapes = {"eac1": "hexagon", "eac3": "keystone"}
+    return {
+        "name": pupil.name, "diameter_m": pupil.diameter, "pixels_per_pupil": pupil.pixels_per_pupil,
+        "pixel_m": float(pupil.grid.delta[0]), "mask": pupil.inside.reshape(shape),
+        "segment_modes": images(segments.modes), "segment_mode_names": segments.names,
+        "ttf_modes": images(ttf.modes), "ttf_mode_names": ("Z2 tip", "Z3 tilt", "Z4 focus"),
+        "segment_centres_m": segment_centres(pupil) if pupil.n_segments > 1 else np.zeros((0, 2)),
+        "segment_shape": shapes.get(pupil.name),
+        "segment_size_m": 2 * hex_segment_pitch(3) / np.sqrt(3) if pupil.name == "eac1" else None,
+        "obscuration_m": pupil.obscuration * pupil.diameter,
+    }
