@@ -6,8 +6,10 @@ SHELL := /bin/bash
 .ONESHELL:
 .SHELLFLAGS := -euo pipefail -c
 ENV := set +u; source tools/env.sh; set -u
-# Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers.
+# Optional extras: NN=1 installs PyTorch (CPU) for the neural-network controllers, AOT=1 aotpy for
+# `wavedriver export --aot` (the Adaptive Optics Telemetry standard).
 NN ?= 1
+AOT ?= 1
 PYTEST_ARGS ?=
 # pytest-xdist processes (0: all tests in one process).  Unset, `make test` runs one more than the cores: its
 # graph tests spend part of their time waiting for discovery and child processes (2-core VM: 148.6 s with 2
@@ -26,13 +28,16 @@ ONE_THREAD := export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_NUM_TH
 # bytecode, 27.0/27.8/26.3 s with it).
 PYCACHE := unset PYTHONDONTWRITEBYTECODE
 
-.PHONY: env demo lint test test-fast lock clean system-deps torch
+.PHONY: env demo lint test test-fast lock clean system-deps torch aot
 
 env:
 	@tools/setup_env.sh
 
 torch: env
 	@tools/install_torch.sh "$(NN)"
+
+aot: env
+	@tools/install_aot.sh "$(AOT)"
 
 system-deps:
 	@tools/system_deps.sh
@@ -54,7 +59,7 @@ lint: env
 	mypy $$library || status=1
 	exit $$status
 
-test: env torch system-deps lint
+test: env torch aot system-deps lint
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
@@ -63,19 +68,19 @@ test: env torch system-deps lint
 	python -m pytest tests $(call XDIST,$(shell echo $$(($(CORES) + 1)))) $(PYTEST_ARGS)
 
 # The unit tier only (markers assigned in tests/conftest.py): no ROS processes, no browser.
-test-fast: env torch
+test-fast: env torch aot
 	@$(ENV)
 	export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( (RANDOM % 100) + 100 ))}
 	$(ONE_THREAD)
 	$(PYCACHE)
 	python -m pytest tests -m unit $(call XDIST,$(CORES)) $(PYTEST_ARGS)
 
-# Re-pin every package: fresh venv from requirements.txt plus the NN extra, freeze into constraints.txt.
+# Re-pin every package: fresh venv from requirements.txt plus the NN and AOT extras, freeze into constraints.txt.
 lock:
 	@rm -rf .lock-venv && python3 -m venv .lock-venv
 	.lock-venv/bin/pip install -q -r requirements.txt 2>&1 | grep -v "is ignored" || true
-	.lock-venv/bin/pip install -q "torch==2.13.0" "setuptools<80" 2>&1 | grep -v "is ignored" || true
-	{ echo "# Exact versions of every package in .venv, incl. the optional NN extra (torch)."; \
+	.lock-venv/bin/pip install -q "torch==2.13.0" "aotpy==3.2.1" "setuptools<80" 2>&1 | grep -v "is ignored" || true
+	{ echo "# Exact versions of every package in .venv, incl. the optional NN extra (torch) and AOT extra (aotpy)."; \
 	  echo "# Regenerate with: make lock"; .lock-venv/bin/pip freeze --all | grep -v "^pip==" | sed "s/+cpu$$//"; } > constraints.txt
 	rm -rf .lock-venv
 

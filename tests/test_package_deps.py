@@ -34,7 +34,7 @@ ROSDEP_KEYS = {
     "mcap_ros2": "mcap-ros2-support", "torch": "python3-torch",
 }
 # Import names whose pip distribution is not installed here to be looked up (optional extras).
-PIP_NAMES = {"torch": "torch"}
+PIP_NAMES = {"torch": "torch", "aotpy": "aotpy"}
 # Modules that need another distribution than their top-level name's: module -> distribution.
 IMPLIED = {"dask.distributed": "distributed"}
 # rclpy.experimental.EventsExecutor is in Jazzy from rclpy 7.1.4 (backport ros2/rclpy#1435).

@@ -23,7 +23,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- pip-only (no system package; setup.py install_requires): rosbags, mcap, zstandard, foxglove-sdk,
-       dask, distributed.  rosbags also has the rosdep pip key below. -->
+       dask, distributed.  rosbags also has the rosdep pip key below.  aotpy (the AOT export) is an optional
+       extra (setup.py extras_require "aot"; no rosdep key). -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

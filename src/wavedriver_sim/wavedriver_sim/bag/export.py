@@ -125,8 +125,10 @@ class Export:
     versions: dict[str, str] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready: what was exported (per stream: frames in the bag, exported, expected), what was left out
-        and why, the stand-ins, and the reader's notes (what a truncated bag lost)."""
+        """JSON-ready: what was exported (per topic of the bag: ``in_bag`` messages, ``exported`` frames,
+        ``expected`` in a complete run, ``missing`` of those, ``exported_as``: where they went), the loops,
+        sensors, correctors and sources written, what was left out and why, the stand-ins, and the reader's notes
+        (what a truncated bag lost)."""
         return {"bag": str(self.bag), "aot": str(self.out), "bytes": self.bytes, **self.versions,
                 "ao_mode": self.ao_mode, "streams": self.streams, "loops": self.loops,
                 "wavefront_sensors": self.wavefront_sensors, "wavefront_correctors": self.wavefront_correctors,
@@ -295,7 +297,7 @@ def _losses(streams: dict[str, Stream], topics: _Topics, notes: list[str]) -> di
     for name, s in streams.items():
         expected = topics.expected.get(name)
         telemetry = s.msgtype == LOOP_TELEMETRY
-        info: dict[str, Any] = {"msgtype": s.msgtype, "frames": s.n, "expected": expected,
+        info: dict[str, Any] = {"msgtype": s.msgtype, "exported": s.n, "expected": expected,
                                 "first_frame": int(s.frame[0]), "last_frame": int(s.frame[-1])}
         if expected is not None and not telemetry and s.msgtype != IMAGE:
             missing = np.setdiff1d(np.arange(expected), s.frame)
@@ -400,7 +402,7 @@ def _ascii(text: str) -> str:
 class _Builder:
     """Builds the aotpy objects; names every image and time uniquely."""
 
-    def __init__(self, aotpy):
+    def __init__(self, aotpy: Any) -> None:
         self.aotpy = aotpy
         self.times: dict[str, Any] = {}
 
@@ -438,9 +440,9 @@ def export_aot(bag: str | Path, out: str | Path, *, force: bool = False,
     _check_out(out, force)
     if not (isinstance(pupil_pixels, int) and 8 <= pupil_pixels <= 512):
         raise InputError(f"--pupil-pixels must be an integer in [8, 512], got {pupil_pixels}")
-    aotpy = require_aotpy()
     notes: list[str] = []
-    reader = BagReader(bag, notes)
+    reader = BagReader(bag, notes)  # a missing or unreadable bag is reported first
+    aotpy = require_aotpy()
     topics, manifest, ns = _find_topics(reader)
     streams, scenario_text = _read(reader, topics, notes)
     scenario = scenario_of(reader.custom_data, scenario_text, notes)
@@ -467,9 +469,9 @@ def export_aot(bag: str | Path, out: str | Path, *, force: bool = False,
     replace_atomically(out, write)
     result = exporter.result(out, system)
     for name, topic in reader.topics.items():  # every topic of the bag, exported or not
-        info = counts.get(name, {"msgtype": topic.msgtype, "frames": 0})
-        result.streams[name] = {**info, "in_bag": topic.count, "exported_as": result.streams.get(name, {}).get(
-            "exported_as", [])}
+        where = result.streams.get(name, {}).get("exported_as", [])
+        info = counts.get(name, {"msgtype": topic.msgtype, "exported": int(bool(where)) if topic.count else 0})
+        result.streams[name] = {"in_bag": topic.count, **info, "exported_as": where}
     result.notes = notes
     result.bytes = out.stat().st_size
     result.versions = {"aot_version": _aot_version(aotpy), "aotpy_version": importlib.metadata.version("aotpy")}
@@ -486,8 +488,8 @@ def _aot_version(aotpy) -> str:
 class _Exporter:
     """One export: the bag's streams -> aotpy objects, and the record of where each went."""
 
-    def __init__(self, aotpy, bag: Path, streams: dict[str, Stream], topics: _Topics, scenario: dict | None,
-                 scenario_text: str | None, notes: list[str], pupil_pixels: int):
+    def __init__(self, aotpy: Any, bag: Path, streams: dict[str, Stream], topics: _Topics, scenario: dict | None,
+                 scenario_text: str | None, notes: list[str], pupil_pixels: int) -> None:
         self.aotpy, self.bag, self.s, self.t = aotpy, bag, streams, topics
         self.sc = scenario or {}
         self.scenario_text = scenario_text
@@ -553,6 +555,10 @@ class _Exporter:
         lgs_source = self.lgs_source() if lgs is not None else None
         ngs = a.NaturalGuideStar("NGS") if pl is not None else None
         metrology = a.RayleighLaserGuideStar("M1 metrology laser") if m1m is not None else None
+        if metrology is not None:
+            self.conventions.append("M1 metrology source: an AOT sensor needs a source; the metrology's internal laser "
+                                    "is written as a 'Rayleigh Laser Guide Star' without distance (AOT has no type "
+                                    "for it)")
         for source, what in ((lgs_source, "the LGS spacecraft's laser"), (ngs, "the natural guide star (PL WFS)"),
                              (metrology, "the M1 laser metrology's internal laser")):
             if source is not None:
@@ -624,10 +630,9 @@ class _Exporter:
         a, st = self.aotpy, self.s.get(self.t.lgs_state or "")
         llt = a.LaserLaunchTelescope("LGS spacecraft")
         lgs = a.RayleighLaserGuideStar("LGS spacecraft laser", laser_launch_telescope=llt)
-        self.conventions.append("sources: AOT has sodium and Rayleigh laser guide stars only; the WaveDriver "
-                                "spacecraft's laser is written as a 'Rayleigh Laser Guide Star' (the LGS at a "
-                                "distance) launched from a laser launch telescope, the spacecraft; the M1 metrology "
-                                "laser (internal) as a Rayleigh LGS without distance")
+        self.conventions.append("LGS: AOT has sodium and Rayleigh laser guide stars only; the WaveDriver spacecraft's "
+                                "laser is written as a 'Rayleigh Laser Guide Star' (the LGS at a distance) launched "
+                                "from a laser launch telescope, the spacecraft")
         if st is None:
             self.lost("LGS spacecraft motion", "no lgs/state messages in the bag")
             return lgs
@@ -716,10 +721,9 @@ class _Exporter:
         self.system.wavefront_correctors.append(dm)
         self.correctors.append({"uid": uid, "what": what, "topic": st.topic, "actuators": n,
                                 "actuators_are": "modes (m rms of wavefront per unit command)"})
-        if not any("correctors:" in c for c in self.conventions):
-            self.conventions.append("correctors: the HBDM and M1 are simulated modally: their actuators are the modes, "
-                                    "COMMANDS in m rms of wavefront per mode (the corrector subtracts them), "
-                                    "INFLUENCE_FUNCTION = the mode maps (wavefront per unit command)")
+        self.conventions.append(f"corrector {uid}: simulated modally: its {n} actuators are the modes, COMMANDS in m "
+                                "rms of wavefront per mode (the corrector subtracts them), INFLUENCE_FUNCTION = the "
+                                "mode maps (wavefront per unit command)")
         return dm
 
     def time_filter(self, prefix: str, f: _Filter | None, loop: str, topic: str | None, kind: str) -> dict:
@@ -830,14 +834,14 @@ class _Exporter:
     def header(self, system) -> None:
         """The export's own cards in the primary header: what is where, the stand-ins, what was left out."""
         md = self.aotpy.Metadatum
-        cards = [md("WDBAG", _ascii(str(self.bag.resolve())), "the WaveDriver bag this file was exported from"),
-                 md("WDSCEN", _ascii(str(self.sc.get("scenario_name", ""))), "scenario name"),
-                 md("WDSEED", self.sc.get("seed"), "the run's seed"),
-                 md("WDTIME", "TIMESTAMPS: simulated s since the run start (end of each frame), not Unix time",
-                    "no wall-clock time is in the bag: no DATE-BEG/DATE-END"),
+        cards = [md("WDBAG", _ascii(f"exported from the WaveDriver bag {self.bag.resolve()}")),
+                 md("WDSCEN", _ascii(str(self.sc.get("scenario_name", "")))),
+                 md("WDSEED", self.sc.get("seed")),
+                 md("WDTIME", "TIMESTAMPS: simulated s since the run start (end of each frame), not Unix time; the "
+                    "bag holds no wall-clock time, so no DATE-BEG/DATE-END"),
                  md("WDUNITS", "measurements, commands, modal coefficients: m rms of wavefront per mode"),
-                 md("WDDELAY", "DELAY = 1 + tau_s x FRAMERATE frames (exposure mid-point to held-command mid-point)",
-                    f"tau_s = {self.sc.get('tau_s')}")]
+                 md("WDDELAY", "DELAY = 1 + tau_s x FRAMERATE frames (exposure mid-point to held-command mid-point), "
+                    f"tau_s = {self.sc.get('tau_s')} s")]
         cards += [md(f"WDCONV{i:02d}", _ascii(text)) for i, text in enumerate(self.conventions, 1)]
         cards += [md(f"WDLOST{i:02d}", _ascii(f"{item['what']}: {item['why']}"))
                   for i, item in enumerate(self.left_out, 1)]
