@@ -337,3 +337,41 @@ def test_m1_only_bag_with_a_gain_change_mid_run(tmp_path, capsys):
     lost = " ".join(f"{i['what']}: {i['why']}" for i in doc["left_out"])
     assert "from 0.6 s on" in lost and "changed during the run" in lost
     assert "/someone/else" in lost and doc["streams"]["/someone/else"]["exported_as"] == []
+
+
+@pytest.mark.parametrize("controller, gain, leak, seg, ttf", [
+    ("integrator", [0.5] * N_SEG + [0.1] * 3, [0.9] * N_SEG + [0.0] * 3, True, True),
+    ("integrator", [0.5] * N_SEG + [7.0] * 3, [0.9] * N_SEG, True, False),  # tip/tilt/focus: LQG (Kalman gains)
+    ("integrator", [0.5] * N_SEG, [0.9] * N_SEG, True, False),  # tip/tilt/focus: NN (nothing)
+    ("lqg", [7.0] * N_SEG + [0.1] * 3, [0.0] * 3, False, True),  # segments: LQG
+    ("nn", [0.1] * 3, [0.0] * 3, False, True),  # segments: NN
+])
+def test_hbdm_telemetry_splits_into_its_two_integrators(controller, gain, leak, seg, ttf):
+    """LoopTelemetry gain/leak are the sub-loops' telemetry_gains concatenated (segments, then tip/tilt/focus):
+    an integrator gives gain and leak per mode, an LQG Kalman gains and no leak, an NN nothing."""
+    from types import SimpleNamespace
+
+    from wavedriver_sim.bag.export import _split_telemetry
+
+    got = _split_telemetry(SimpleNamespace(controller_type=controller, gain=gain, leak=leak), N_SEG, 2)
+    assert (got[0] is not None, got[1] is not None) == (seg, ttf)
+    if seg:
+        np.testing.assert_array_equal(got[0][0], [0.5] * N_SEG)
+        np.testing.assert_array_equal(got[0][1], [0.9] * N_SEG)
+    if ttf:
+        np.testing.assert_array_equal(got[1][0], [0.1] * 3)
+        np.testing.assert_array_equal(got[1][1], [0.0] * 3)
+
+
+def test_the_tip_tilt_focus_source_is_inferred_from_the_hbdm_commands():
+    from wavedriver_sim.bag.export import _ttf_from_pl
+
+    frames = np.arange(400)
+    pl = ((frames + 1) // 100)[:, None] * np.ones(3)  # updated at the frames closing a PL frame (99, 199, ...), held
+    assert _ttf_from_pl(pl, frames, 100, True)[0] is True
+    assert _ttf_from_pl(pl[::2], frames[::2], 100, True)[0] is True  # gaps (a truncated bag): no false change
+    lgs = np.random.default_rng(1).standard_normal((400, 3))
+    assert _ttf_from_pl(lgs, frames, 100, True)[0] is False
+    assert _ttf_from_pl(np.zeros((400, 3)), frames, 100, True)[0] is True  # never changes: the default, said so
+    assert "never change" in _ttf_from_pl(np.zeros((400, 3)), frames, 100, True)[1]
+    assert _ttf_from_pl(pl, frames, 100, False)[0] is False  # no PL in the bag

@@ -95,3 +95,25 @@ def test_static_wfe_rms_and_band():
     high = power[(k > 5) & (k <= 10)].sum()
     assert 1.3 < low / high < 4.0
     np.testing.assert_array_equal(opd, make_static_wfe(p))  # deterministic
+
+
+@pytest.mark.parametrize("name,n_seg,shape", [("eac1", 37, "hexagon"), ("eac3", 34, "keystone")])
+def test_pupil_and_bases_as_arrays(name, n_seg, shape):
+    """What the AOT export reads (entry-point group wavedriver.pupils): images rows = y, columns = x; exact segment
+    centres within a pixel of the pixels' centroids; the bases the graph's segment and tip/tilt/focus modes use."""
+    from wavedriver_wfs.sensors.pupils import pupil_and_bases
+
+    d = pupil_and_bases(name, 48)
+    p = make_pupil(name, 48)
+    mask = d["mask"]
+    assert mask.shape == tuple(p.grid.shape) and mask.sum() == p.inside.sum() and d["segment_shape"] == shape
+    np.testing.assert_array_equal(d["segment_modes"].reshape(3 * n_seg, -1), segment_basis(p).modes)
+    np.testing.assert_array_equal(d["ttf_modes"].reshape(3, -1), make_basis(p, "ttf").modes)
+    x = np.broadcast_to(np.arange(mask.shape[1]) * d["pixel_m"], mask.shape)
+    assert np.corrcoef(d["ttf_modes"][0][mask], x[mask])[0, 1] > 0.999  # tip along the columns
+    centres = d["segment_centres_m"]
+    pixels = np.array([[p.grid.x[p.segment_map == k].mean(), p.grid.y[p.segment_map == k].mean()]
+                       for k in range(n_seg)])
+    assert centres.shape == (n_seg, 2) and np.abs(centres - pixels).max() < d["pixel_m"]
+    assert (d["segment_size_m"] is None) == (shape != "hexagon")
+    assert d["obscuration_m"] == pytest.approx(0.24 * 6.0 if name == "eac3" else 0.0)

@@ -461,6 +461,8 @@ def export_aot(bag: str | Path, out: str | Path, *, force: bool = False,
     unexported = sorted(set(reader.topics) - set(topics.wanted()) - set(topics.truth))
     for name in unexported:
         exporter.lost(name, "not a stream of the AO system (run bookkeeping or a topic of another node)")
+    for name in sorted(set(streams) - set(exporter.where)):
+        exporter.lost(name, "read, but no part of the AO system written refers to it (see the notes)")
     exporter.header(system)
 
     def write(tmp: Path) -> None:
@@ -474,11 +476,11 @@ def export_aot(bag: str | Path, out: str | Path, *, force: bool = False,
         result.streams[name] = {"in_bag": topic.count, **info, "exported_as": where}
     result.notes = notes
     result.bytes = out.stat().st_size
-    result.versions = {"aot_version": _aot_version(aotpy), "aotpy_version": importlib.metadata.version("aotpy")}
+    result.versions = {"aot_version": _aot_version(), "aotpy_version": importlib.metadata.version("aotpy")}
     return result
 
 
-def _aot_version(aotpy) -> str:
+def _aot_version() -> str:
     try:
         return str(importlib.import_module("aotpy.io.fits.compat").latest_version)
     except (ImportError, AttributeError):
@@ -705,7 +707,8 @@ class _Exporter:
                                                  b.time(f"{img.topic} frames", img.stamp, frames),
                                                  WDTOPIC=img.topic, WDNOTE="detector counts (photo-electrons)")
             self.put(img.topic, f"WFS {sid} detector PIXEL_INTENSITIES ({img.n} x {h} x {w})")
-        if photons:
+        flux = np.array([float(m.photons_per_frame) for m in st.msgs])
+        if np.ptp(flux) > 0:
             self.lost(f"{st.topic}: photons_per_frame per frame", "no per-frame flux field for modal sensors; the "
                       "median is the measurements' PHOTONS card")
         return wfs
