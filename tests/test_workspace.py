@@ -44,7 +44,7 @@ def test_cli_lists_its_subcommands():
 def test_cli_help_imports_no_subcommand_module():
     """``wavedriver --help`` reads each subcommand's help line from its source: of the upper packages only the
     ``cli`` package faces (their docstring alone) are imported, no module."""
-    code = ("import sys\nfrom wavedriver_sim.cli.main import main\ntry:\n    main.main(['--help'])\n"
+    code = ("import sys\nfrom wavedriver_sim.cli.main import main\ntry:\n    main(['--help'])\n"
             "except SystemExit:\n    pass\n"
             "print(sorted(m for m, mod in sys.modules.items() if m.split('.')[0] in ('wavedriver_wfs', "
             "'wavedriver_control') and m.count('.') and not hasattr(mod, '__path__')))")
