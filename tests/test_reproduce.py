@@ -32,7 +32,7 @@ ISSUE_ROWS = (
     "budget-defaults", "budget-min-rate", "budget-f0-1hz-ts", "budget-ts-0.1-f0",
     "lgs-wfs-ranking", "lgs-wfs-sigma10-mv", "eac1-vs-eac3", "lowres-zwfs-15z",
     "pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9", "pl-loop-rate-limits",
-    "pl-nonlinearity", "controllers-m1", "fpga-cycles", "graph-m1-only", "graph-hbdm",
+    "pl-nonlinearity", "controllers-m1", "fpga-cycles", "graph-m1-only", "graph-hbdm", "graph-two-stage",
 )
 JSON_KEYS = {"id", "paper", "ours", "unit", "verdict", "reason", "command"}
 
@@ -165,3 +165,21 @@ def test_graph_m1_only_row_from_a_real_run(tmp_path, ros_env, monkeypatch):
     assert 20.0 < row.ours < row.details["open_loop_wfe_pm"]  # the loop corrects, bandwidth error remains
     assert row.ours_paper_convention is not None and row.ours_paper_convention != row.ours  # another gain pair
     assert "m1_metrology_loop.gain=" in row.command and Path(tmp_path / "bag" / "metadata.yaml").exists()
+
+
+def test_graph_hbdm_rows_from_a_real_run(tmp_path, ros_env, monkeypatch):
+    """The default scenario and its M1-off twin (20 s, the same seed) against the rows code: the pair designed
+    as one gives the HBDM-alone residual within 2 % (the split makes them equal), and the HBDM alone follows its
+    model on the loop's own frames within 5 %."""
+    study = next(s for s in control_studies() if s.name == "graph-hbdm")
+    commands = study.commands(tmp_path, True)
+    for launch in (commands[0], commands[2]):
+        launch[launch.index("--duration") + 1] = "20"
+    for key, value in ros_env.items():
+        monkeypatch.setenv(key, value)
+    stdouts = tuple(run_command(c, tmp_path / "log.txt") for c in commands)
+    alone, pair = study.rows(StudyRun(tmp_path, True, tuple(tuple(c) for c in commands), stdouts))
+    assert (alone.id, pair.id) == ("graph-hbdm", "graph-two-stage")
+    assert pair.ours == pytest.approx(pair.paper, rel=0.02) and pair.verdict == "agrees"
+    assert alone.ours == pytest.approx(alone.details["sampled_model_pm"], rel=0.05)
+    assert pair.details["hbdm_stroke_rms_pm"] < pair.details["hbdm_stroke_rms_alone_pm"]  # M1 holds part of it

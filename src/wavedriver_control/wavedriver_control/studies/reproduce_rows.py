@@ -196,9 +196,14 @@ def _m1_rows(run: StudyRun) -> list[Row]:
 
 
 def _hbdm_commands(out: Path, quick: bool) -> list[list[str]]:
+    """The default scenario (the two-stage pair) and the same run with M1 off (the HBDM alone), same seed; the
+    1D model at the HBDM's rate."""
     duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
     return [["launch", "default", "--composed", "--bag", str(out / "bag"), *duration],
             ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["launch", "default", "--composed", "--bag", str(out / "bag_m1_off"), *duration,
+             "--set", "m1_metrology_loop.mode=off"],
+            ["analyze", str(out / "bag_m1_off"), "--json", "--no-plots"],
             ["budget", "--json", "--ts", f"{1.0 / HBDM_RATE_HZ:g}", "--mv", "-15", "--optimizer", "refine"]]
 
 
@@ -206,24 +211,51 @@ def _segment(analysis: dict, loop: str) -> dict:
     return analysis["loops"][loop]["groups"]["segment"]
 
 
+def _stroke(analysis: dict, mirror: str) -> float | None:
+    return number((analysis.get("strokes") or {}).get(mirror, {}).get("rms_pm"))
+
+
 def _hbdm_rows(run: StudyRun) -> list[Row]:
-    doc, budget = run.stdout_json(1), run.stdout_json(2)
-    rate = doc["scenario"]["hbdm_rate_hz"]
+    from wavedriver_control.model.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS, sampled_loop_wfe_pm
+    from wavedriver_control.model.two_stage import TUNED, TwoStageDesign, evaluate
+
+    pair_doc, alone_doc, budget = run.stdout_json(1), run.stdout_json(3), run.stdout_json(4)
+    rate = pair_doc["scenario"]["hbdm_rate_hz"]
     if rate != HBDM_RATE_HZ:
         raise RuntimeError(f"the default scenario's HBDM runs at {rate:g} Hz, the 1D reference at {HBDM_RATE_HZ:g} Hz")
-    seg = _segment(doc, "hbdm")
-    ours = number(seg["closed_loop_wfe_pm"])
-    verdict = "misses" if ours is not None and ours > SIGMA_10_PM else "meets"
-    return [Row(
-        "graph-hbdm", f"WaveDriver graph, HBDM at {rate:g} Hz offloaded to the 10 Hz M1 loop: segment-mode residual "
-        f"without the global piston", float(budget["output_wfe_pm"]), ours, "pm",
-        f"reference: the paper's 1D model at {rate:g} Hz (exact discrete optimum, bright LGS); the graph {verdict} "
-        f"sigma_10 at {rate:g} Hz, where the paper needs {PAPER_MIN_RATE_HZ:g} Hz; the graph adds the LGS WFS noise "
-        f"and the M1 loop offloading the HBDM (split: the residual is the HBDM-alone loop's); with the global piston "
-        f"{seg['closed_loop_wfe_with_global_piston_pm']:.1f} pm",
-        run.command_text(None), paper_text=f"{budget['output_wfe_pm']:.1f} pm (1D model at {rate:g} Hz)",
-        tolerance=relative(0.15),
-        details={"open_loop_wfe_pm": seg["open_loop_wfe_pm"], "duration_s": doc["scenario"]["duration_s"]})]
+    pair, alone = _segment(pair_doc, "hbdm"), _segment(alone_doc, "hbdm")
+    pair_pm, alone_pm = number(pair["closed_loop_wfe_pm"]), number(alone["closed_loop_wfe_pm"])
+    sampled_pm, _ = sampled_loop_wfe_pm(DESIGN_INPUTS["hbdm_segments"], *NODE_DEFAULTS["hbdm_segments"])
+    model = evaluate(TwoStageDesign(), TUNED["offload+split"], "offload+split")
+    model_alone = evaluate(TwoStageDesign(), TUNED["offload+split"], "off")
+    verdict = "misses" if alone_pm is not None and alone_pm > SIGMA_10_PM else "meets"
+    stroke_pair, stroke_alone = _stroke(pair_doc, "hbdm"), _stroke(alone_doc, "hbdm")
+    cmd = run.command_text(None)
+    return [
+        Row("graph-hbdm", f"HBDM alone (M1 off) at {rate:g} Hz in the node graph: segment-mode residual without the "
+            "global piston", float(budget["output_wfe_pm"]), alone_pm, "pm",
+            f"the same loop modelled on its own frames (frame averaging and aliasing, the node's gain and leak) gives "
+            f"{sampled_pm:.2f} pm, the 1D continuous model {budget['output_wfe_pm']:.2f} pm; the graph {verdict} "
+            f"sigma_10 at {rate:g} Hz (the paper needs {PAPER_MIN_RATE_HZ:g} Hz); with the global piston "
+            f"{alone['closed_loop_wfe_with_global_piston_pm']:.1f} pm", cmd,
+            paper_text=f"{budget['output_wfe_pm']:.1f} pm (1D model at {rate:g} Hz)", tolerance=relative(0.15),
+            details={"sampled_model_pm": sampled_pm, "open_loop_wfe_pm": alone["open_loop_wfe_pm"],
+                     "hbdm_stroke_rms_pm": stroke_alone, "duration_s": alone_doc["scenario"]["duration_s"]}),
+        Row("graph-two-stage", "WaveDriver graph (the default scenario): the M1 loop offloading the HBDM, against "
+            "the HBDM alone on the same seed: segment-mode residual", "n/a" if alone_pm is None else alone_pm, pair_pm,
+            "pm",
+            f"the pair designed as one (woofer-tweeter offload, split compensation, gains from the joint tuning): its "
+            f"two-rate model gives {model.residual_pm:.2f} pm against {model_alone.residual_pm:.2f} pm alone; the "
+            f"M1 loop buys HBDM stroke, not residual: HBDM stroke rms {_fmt(stroke_pair)} pm against "
+            f"{_fmt(stroke_alone)} pm alone (model {model.hbdm_stroke_pm:.1f} / {model_alone.hbdm_stroke_pm:.1f} pm); "
+            f"M1 in series on its own metrology and 1D optimum was worse than the HBDM alone (docs/two_stage.md)",
+            cmd, paper_text="a two-stage system designed as one is never worse than its second stage alone "
+                            f"(HBDM alone {_fmt(alone_pm)} pm)", tolerance=relative(0.02),
+            details={"model_pair_pm": model.residual_pm, "model_alone_pm": model_alone.residual_pm,
+                     "hbdm_stroke_rms_pm": stroke_pair, "hbdm_stroke_rms_alone_pm": stroke_alone,
+                     "m1_stroke_rms_pm": _stroke(pair_doc, "m1"),
+                     "with_global_piston_pm": pair["closed_loop_wfe_with_global_piston_pm"]}),
+    ]
 
 
 def studies() -> list[Study]:
@@ -237,6 +269,6 @@ def studies() -> list[Study]:
               weight=2.0, section=40),
         Study("graph-m1-only", ("graph-m1-only",), _m1_commands, _m1_rows, weight=1.0, section=50,
               quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated per run (full: the scenario's 600 s)"),
-        Study("graph-hbdm", ("graph-hbdm",), _hbdm_commands, _hbdm_rows, weight=3.0, section=51,
-              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated (full: the scenario's 600 s)"),
+        Study("graph-hbdm", ("graph-hbdm", "graph-two-stage"), _hbdm_commands, _hbdm_rows, weight=6.0, section=51,
+              quick_note=f"{GRAPH_QUICK_DURATION_S:g} s simulated per run (full: the scenario's 600 s)"),
     ]
