@@ -380,3 +380,28 @@ def test_tip_tilt_focus_loop_on_its_own_frames(tmp_path):
     assert lp.open_wfe == pytest.approx(rms_per_mode(dist[:, N_SEG:].reshape(-1, ratio, 3).mean(axis=1)), rel=0.05)
     no_hbdm = replace(bag_io.read_bag(path), scenario={**SCENARIO, "hbdm": False})
     assert "pl_ttf" not in analyse(no_hbdm).loops
+
+
+def test_a_loop_that_corrects_nothing_is_named_and_its_modes_measured_over_the_requirement_band():
+    """A 1 Hz tip/tilt/focus loop whose closed loop equals its open loop is said to correct nothing, and its
+    modes are also reported over the requirement band (to 5 Hz) from the base-rate residual of the same modes,
+    which its own frames (Nyquist 0.5 Hz) cannot show."""
+    from wavedriver_sim.bag.analysis import compare_loop, requirement_band
+
+    rng = np.random.default_rng(3)
+    base = rng.standard_normal((6000, 3)) * 20e-12          # 100 Hz residual of the 3 modes, white
+    corrected = 0.5 * base                                   # a base-rate loop that halves it
+    ttf = {"all": slice(0, 3), "ttf": slice(0, 3)}
+    hbdm = compare_loop("hbdm", corrected, base, 0.01, ttf)
+    slow = rng.standard_normal((60, 3)) * 30e-12            # the 1 Hz loop's frames: closed = open
+    pl = compare_loop("pl_ttf", slow, slow, 1.0, ttf)
+    loops = {"hbdm": hbdm, "pl_ttf": pl}
+    requirement_band(loops)
+    assert any(n.startswith("ttf: closed/open 1.000") and "corrects nothing" in n for n in pl.notes)
+    assert not any("corrects nothing" in n for n in hbdm.notes)
+    req = pl.requirement_band["ttf"]
+    assert req["f_max_hz"] == pytest.approx(5.0) and req["from"] == hbdm.closed_topic
+    # white: the band to 5 Hz holds (5 - f_min) / 50 Hz of each series' variance
+    share = np.sqrt((5.0 - hbdm.band.f_min) / (50.0 - hbdm.band.f_min))
+    assert req["closed_wfe"] == pytest.approx(rms_per_mode(corrected) * share, rel=0.08)
+    assert req["open_wfe"] == pytest.approx(rms_per_mode(base) * share, rel=0.08)

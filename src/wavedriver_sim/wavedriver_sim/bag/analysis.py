@@ -47,7 +47,7 @@ import numpy as np
 from wavedriver_sim.bag.read import MANIFEST_KEY, Bag, BagReader, ModalStream
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
-from wavedriver_sim.physics.conventions import BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
+from wavedriver_sim.physics.conventions import BAND_MAX_HZ, BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
 from wavedriver_sim.physics.psd import band_integral, noise_sigma, one_sided_psd
 
 GLOBAL_PISTON_CONVENTION = (
@@ -229,6 +229,8 @@ class LoopResult:
     sigma_n_source: str | None = None
     notes: list[str] = field(default_factory=list)
     global_piston: GroupResult | None = None  # the piston alone (1 mode), when it was projected out
+    # group -> the requirement band's figures (m rms; :func:`requirement_band`), beside the loop's own band
+    requirement_band: dict[str, dict] = field(default_factory=dict)
 
     @property
     def closed_wfe(self) -> float:
@@ -505,6 +507,7 @@ def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None) -> Anal
             _take_sigma(hb, sensors["lgs_wfs"], LGS_WFS, ("segment",))
         if "pl_wfs" in sensors:
             _take_sigma(hb, sensors["pl_wfs"], PL_WFS, ("ttf",), whole_loop=False)
+    requirement_band(loops)
     strokes: dict[str, StrokeResult] = {}
     if n_seg:
         limit = float((sc or {}).get("hbdm_stroke_pm") or 0.0) * 1e-12
@@ -518,6 +521,35 @@ def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None) -> Anal
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
     return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes)
+
+
+CORRECTS_NOTHING = 0.02  # a closed/open ratio within this of 1: the loop corrects nothing at this input
+
+
+def requirement_band(loops: dict[str, LoopResult]) -> None:
+    """Each loop's figures over the requirement band [f_min, BAND_MAX_HZ] beside its own [f_min, Nyquist], and a
+    note for each group whose closed/open ratio (own band) is within CORRECTS_NOTHING of 1.
+
+    A loop whose Nyquist frequency is below BAND_MAX_HZ (the 1 Hz tip/tilt/focus loop) has no frames there: its
+    requirement-band figures come from the base-rate residual of the same modes (the ``hbdm`` loop's group)."""
+    for name, lp in loops.items():
+        for g, gr in lp.groups.items():
+            only_group = g == "all" and len(lp.groups) == 2  # 'all' is then its one group again
+            if not only_group and gr.open_wfe > 0 and abs(gr.closed_wfe / gr.open_wfe - 1.0) <= CORRECTS_NOTHING:
+                lp.notes.append(f"{g}: closed/open {gr.closed_wfe / gr.open_wfe:.3f} over its band (to "
+                                f"{lp.band.f_max:.3g} Hz): the loop corrects nothing at this input")
+            source, base = lp, gr
+            if lp.band.f_max < BAND_MAX_HZ * (1 - 1e-9):
+                other = next((o for o in loops.values() if o is not lp and g in o.groups
+                              and o.band.f_max >= BAND_MAX_HZ * (1 - 1e-9) and o.groups[g].n_modes == gr.n_modes), None)
+                if other is None:
+                    continue
+                source, base = other, other.groups[g]
+            f_max = min(BAND_MAX_HZ, source.band.f_max)
+            closed = float(np.sqrt(band_integral(base.f, base.closed_psd, source.band.f_min, f_max)))
+            open_ = float(np.sqrt(band_integral(base.f, base.open_psd, source.band.f_min, f_max)))
+            lp.requirement_band[g] = {"f_min_hz": source.band.f_min, "f_max_hz": f_max, "closed_wfe": closed,
+                                      "open_wfe": open_, "from": source.closed_topic}
 
 
 def _slow_loop(name: str, closed: ModalStream, dist: ModalStream, columns: slice, base_rate: float, rate: float,
@@ -620,6 +652,9 @@ def summary(result: Analysis, bag_path: str = "") -> dict:
             "global_piston": None if lp.global_piston is None else {
                 "closed_loop_pm": _pm(lp.global_piston.closed_wfe), "open_loop_pm": _pm(lp.global_piston.open_wfe),
                 "unit": "pm rms over the pupil"},
+            "requirement_band": {g: {"closed_loop_wfe_pm": _pm(r["closed_wfe"]), "open_loop_wfe_pm": _pm(r["open_wfe"]),
+                                     "f_min_hz": r["f_min_hz"], "f_max_hz": r["f_max_hz"], "from": r["from"]}
+                                 for g, r in lp.requirement_band.items()},
             "notes": lp.notes,
         }
     sensors = {name: {"topic": se.topic, "sigma_n_pm": _pm(se.sigma_n), "sigma_n_total_pm": _pm(se.sigma_n_total),

@@ -89,6 +89,11 @@ def text_summary(doc: dict, out: Path) -> str:
                                f"open {_fmt(gr['open_loop_wfe_with_global_piston_pm'])})")
             lines.append(f"  {'':13s}   {g:8s} ({gr['n_modes']} modes): closed {_fmt(gr['closed_loop_wfe_pm'])}, "
                          f"open {_fmt(gr['open_loop_wfe_pm'])}, sigma_n {_fmt(gr['sigma_n_pm'])}{with_piston}")
+            req = (lp.get("requirement_band") or {}).get(g)
+            if req is not None and abs(req["f_max_hz"] - lp["f_max_hz"]) > 1e-9:
+                lines.append(f"  {'':13s}   {'':8s} requirement band {req['f_min_hz']:.3g}-{req['f_max_hz']:.3g} Hz: "
+                             f"closed {_fmt(req['closed_loop_wfe_pm'])}, open {_fmt(req['open_loop_wfe_pm'])} "
+                             f"({req['from']})")
         if lp.get("global_piston"):
             gp = lp["global_piston"]
             lines.append(f"  {'':13s}   global piston (left out above; {gp['unit']}): "

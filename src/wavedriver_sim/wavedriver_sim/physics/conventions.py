@@ -14,6 +14,7 @@ from __future__ import annotations
 SIGMA_10_M = 10e-12            # the sigma_10 requirement, m rms per mode
 SIGMA_10_PM = SIGMA_10_M * 1e12  # the same in pm rms
 BAND_MIN_HZ = 1.0 / 600.0      # lowest frequency of every band: 1 / (10 minutes), Hz
+BAND_MAX_HZ = 5.0              # top of the requirement band (the paper's 0.1 s frames' Nyquist), Hz
 
 PAPER_1D_NOISE_PSD_PM2_HZ = 8.0  # 1D model's flat one-sided noise PSD at the reference mV and beta, pm^2/Hz
 PAPER_1D_NOISE_MV = -3.0         # its reference V magnitude
