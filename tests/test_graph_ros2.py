@@ -32,6 +32,9 @@ from wavedriver_sim.graph.messages import typestore  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
+# A composed run that outlasts a probe test at any speed (the test stops it with SIGINT); 2 subframes keep its
+# disturbance series small (3000 s x 100 Hz x 2 x 114 modes in float32: 270 MB).
+LONG_RUN = ("default", "--duration", "3000", "--set", "/**.subframes=2")
 NODES = ("recorder", "lgs_spacecraft", "lgs_wfs", "pl_wfs", "m1_metrology_loop", "hbdm_loop", "telescope")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL)
@@ -82,7 +85,7 @@ def _double(name: str, value: float) -> Parameter:
 
 def test_probe_beside_a_running_graph(tmp_path, ros_env):
     """Lifecycle states, sim time everywhere, read-only start-up parameters, a run-time gain, a late subscriber."""
-    proc = start(ros_env, tmp_path / "bag", "default", "--duration", "300", "--composed", *FAST_NGS,
+    proc = start(ros_env, tmp_path / "bag", *LONG_RUN, "--composed", *FAST_NGS,
                  "--set", "hbdm_loop.gain=1.0", "--set", "hbdm_loop.leak=0.97", "--set", "hbdm_loop.ttf_gain=0.3",
                  "--set", "hbdm_loop.m1_compensation=none")  # the command is then the integrator's (checked below)
     probe = Probe(ros_env)
@@ -175,7 +178,7 @@ def test_a_reader_that_never_acknowledges_delays_a_composed_stop_only_by_the_sha
     proc = None
     try:
         assert reader.stdout.readline().strip() == "subscribed"
-        proc = start(ros_env, tmp_path / "bag", "default", "--duration", "300", "--composed", *FAST_NGS)
+        proc = start(ros_env, tmp_path / "bag", *LONG_RUN, "--composed", *FAST_NGS)
         probe = Probe(ros_env)
         try:
             probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
@@ -296,3 +299,47 @@ def test_a_killed_launcher_takes_its_graph_down_and_leaves_a_readable_bag(tmp_pa
         time.sleep(0.2)
     assert not left, f"node processes of {run_dir} outlived their launcher"
     assert read_bag(tmp_path / "bag").streams["/telescope/residual"].n_frames > 0
+
+
+def test_in_process_delivery_records_the_same_bytes_as_dds(tmp_path, ros_env):
+    """A composed run with in-process delivery (the default) and one over DDS (WAVEDRIVER_INPROC=0): the same
+    seed gives the same messages on every topic, byte for byte and in the same order (messages of different
+    topics with the same stamp may interleave otherwise)."""
+    args = ["default", "--duration", "3", *FAST_NGS, "--composed"]
+    bus = launch(ros_env, tmp_path / "bus", *args)
+    dds = launch({**ros_env, "WAVEDRIVER_INPROC": "0"}, tmp_path / "dds", *args)
+    assert bus.returncode == 0 and dds.returncode == 0, (bus.stderr, dds.stderr)
+    def per_topic(bag):
+        out: dict[str, list] = {}
+        for topic, _, t_ns, data in iter_raw(bag):
+            if topic != "/diagnostics":
+                out.setdefault(topic, []).append((t_ns, bytes(data)))
+        return out
+
+    a, b = per_topic(tmp_path / "bus"), per_topic(tmp_path / "dds")
+    assert sum(map(len, a.values())) > 1000 and a == b
+
+
+def test_a_probe_beside_a_composed_graph_receives_every_topic(tmp_path, ros_env):
+    """In-process delivery still publishes on DDS for a reader outside the process: a plain rclpy probe that
+    subscribes to every topic of the run (late, with the topic's own QoS class) receives each of them."""
+    from wavedriver_sim.graph.node import message_class, qos_profile
+
+    proc = start(ros_env, tmp_path / "bag", *LONG_RUN, "--composed", *FAST_NGS)
+    probe = Probe(ros_env)
+    try:
+        probe.spin_until(lambda: any(s.state == RunStatus.RUNNING for s in probe.status), timeout_s=120)
+        graph = manifest.load()
+        wanted = [t for t in graph.topics if t.when.text in ("always", "wavedriver") and t.name != "clock"
+                  and t.producers != ("external",)]
+        got: dict[str, int] = {t.name: 0 for t in wanted}
+        for t in wanted:
+            probe.node.create_subscription(message_class(t.msgtype), "/" + t.name,
+                                           lambda _m, name=t.name: got.__setitem__(name, got[name] + 1),
+                                           qos_profile(graph.qos[t.qos]))
+        probe.spin_until(lambda: all(got.values()), timeout_s=90)
+    finally:
+        probe.close()
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    assert all(got.values()), got

@@ -20,9 +20,9 @@
 #
 # Roles: the parts of the run that other code finds through the manifest, each named once.
 #   nodes:  clock (owns /clock and the frames, activated last), recorder (writes the bag, stopped last)
-#   topics: scenario (the run's parameters), status (run_status: progress, COMPLETE, FAILED), and what the
-#           analysis reads: open_loop, closed_loop, m1_error, ngs_residual, lgs_measurement, pl_measurement,
-#           m1_measurement, hbdm_command, m1_command
+#   topics: clock (/clock, every frame), scenario (the run's parameters), status (run_status: progress,
+#           COMPLETE, FAILED), and what the analysis reads: open_loop, closed_loop, m1_error, ngs_residual,
+#           lgs_measurement, pl_measurement, m1_measurement, hbdm_command, m1_command
 
 # QoS classes (the nodes, the recorder and the lifecycle manager build their profiles from these):
 #   lockstep   nothing is dropped, a late subscriber gets no backlog
@@ -86,6 +86,7 @@ nodes:
 topics:
   clock:
     type: rosgraph_msgs/msg/Clock
+    role: clock
     producer: telescope
     per: base
     qos: clock

@@ -26,7 +26,7 @@ EXTERNAL = "external"  # producer of a topic published by a node outside the gra
 PER = ("base", "m1", "pl", "run", "none")
 SCHEDULING = ("normal", "batch")
 NODE_ROLES = ("clock", "recorder")  # each held by exactly one node
-TOPIC_ROLES = ("scenario", "status")  # each held by exactly one topic
+TOPIC_ROLES = ("clock", "scenario", "status")  # each held by exactly one topic
 ANALYSIS_ROLES = ("open_loop", "closed_loop", "m1_error", "ngs_residual", "lgs_measurement", "pl_measurement",
                   "m1_measurement", "hbdm_command", "m1_command")  # at most one topic each
 RELIABILITY = ("reliable", "best_effort")

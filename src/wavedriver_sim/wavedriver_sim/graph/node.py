@@ -42,7 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph import dds_env, messages, rclpy_ext
+from wavedriver_sim.graph import dds_env, inproc, messages, rclpy_ext
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.graph.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.graph.params import Param, help_text, validate
@@ -269,7 +269,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         for ep, _ in self._endpoints:
             if isinstance(ep, Publisher):
                 self.destroy_lifecycle_publisher(ep)
-            elif isinstance(ep, PolledSubscription):
+            elif isinstance(ep, (PolledSubscription, inproc.LocalSubscription, inproc.LocalQueue)):
                 ep.destroy()
             else:
                 self.destroy_subscription(ep)
@@ -280,28 +280,48 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         """The rclpy profile of ``topic``'s manifest QoS class (what its readers ask for)."""
         return qos_profile(self.manifest.qos[topic.qos])
 
+    def _local(self, topic: graph_manifest.TopicEntry) -> inproc.InProcessBus | None:
+        """The process's in-process bus if ``topic`` is local to it (composed mode), else None (DDS)."""
+        bus = inproc.bus()
+        return bus if bus is not None and bus.is_local(topic.producers) else None
+
     def publisher(self, name: str):
-        """Lifecycle publisher of manifest topic ``name`` (its type and QoS class)."""
+        """Lifecycle publisher of manifest topic ``name`` (its type and QoS class); in a composed process, for a
+        topic local to it, an :class:`~wavedriver_sim.graph.inproc.LocalPublisher` over it."""
         topic = self.manifest.topic(name)
         pub = self.create_lifecycle_publisher(message_class(topic.msgtype), topic.name, offered(self.qos(topic)))
         readers = len(self.manifest.consumers_running(topic, self.rates)) + (topic.name in self.p["recorded_topics"])
         self._endpoints.append((pub, readers))
+        bus = self._local(topic)
+        if bus is not None:
+            return inproc.LocalPublisher(bus, pub, durable=self.manifest.qos[topic.qos].durability != "volatile")
         return pub
 
     def subscribe(self, name: str, callback: Callable, raw: bool = False):
         """Subscription to manifest topic ``name``: the callback gets its :mod:`~wavedriver_sim.graph.messages` message,
-        or with ``raw`` the CDR bytes."""
+        or with ``raw`` the CDR bytes (from the in-process bus for a topic local to a composed process)."""
         topic = self.manifest.topic(name)
         if not raw:
             callback = functools.partial(_decoded, callback, topic.msgtype)
+        bus = self._local(topic)
+        if bus is not None:
+            local = bus.subscribe(self.resolve_topic_name(topic.name), callback)
+            self._endpoints.append((local, 1))
+            return local
         sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, self.qos(topic), raw=True)
         self._endpoints.append((sub, 1))
         return sub
 
-    def polled_subscription(self, name: str, event_callbacks=None) -> PolledSubscription:
+    def polled_subscription(self, name: str, event_callbacks=None) -> PolledSubscription | inproc.LocalQueue:
         """KEEP_ALL subscription to manifest topic ``name`` that the node takes from (raw CDR): its samples wait
-        in the reader, none dropped, until :meth:`PolledSubscription.take_all`."""
+        in the reader, none dropped, until :meth:`PolledSubscription.take_all` (in the in-process bus's queue for
+        a topic local to a composed process)."""
         topic = self.manifest.topic(name)
+        bus = self._local(topic)
+        if bus is not None:
+            queue = bus.queue(self.resolve_topic_name(topic.name))
+            self._endpoints.append((queue, 1))
+            return queue
         sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(self.qos(topic)),
                                  event_callbacks=event_callbacks)
         self._endpoints.append((sub, 1))
@@ -310,12 +330,21 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
     def unmatched(self) -> list[str]:
         """Endpoints still short of their matches: the manifest's minimum, or every compatible one on the graph."""
         out = []
+        bus = inproc.bus()
         for ep, minimum in self._endpoints:
+            if isinstance(ep, (inproc.LocalSubscription, inproc.LocalQueue)):
+                have, want, kind = ep.get_publisher_count(), minimum, "in-process publisher"
+                if have < want:
+                    out.append(f"{ep.topic_name} ({have} of {want} {kind}s)")
+                continue
             if isinstance(ep, Publisher):
                 peers = self.get_subscriptions_info_by_topic(ep.topic_name)
                 compatible = sum(qos_check_compatible(ep.qos_profile, i.qos_profile)[0] == QoSCompatibility.OK
                                  for i in peers)
                 have, kind = ep.get_subscription_count(), "subscriber"
+                if bus is not None:  # readers in this process are on the bus, not on DDS
+                    local = bus.subscriber_count(ep.topic_name)
+                    have, compatible = have + local, compatible + local
             else:
                 peers = self.get_publishers_info_by_topic(ep.topic_name)
                 compatible = sum(qos_check_compatible(i.qos_profile, ep.qos_profile)[0] == QoSCompatibility.OK

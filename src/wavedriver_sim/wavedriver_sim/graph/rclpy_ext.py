@@ -37,6 +37,7 @@ from rclpy.time_source import CLOCK_TOPIC, TimeSource
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock
 
+from wavedriver_sim.graph import inproc
 from wavedriver_sim.graph.messages import cdr_leading_stamp_ns
 
 #: (owner, attribute) of rclpy that this module uses beyond its public API.  An owner is ``module:object``
@@ -145,7 +146,11 @@ class OnDemandTimeSource(TimeSource):
     def _subscribe_to_clock_topic(self) -> None:
         node = self._get_node()
         if self._clock_sub is None and node is not None:
-            self._clock_sub = PolledSubscription(node, Clock, CLOCK_TOPIC, CLOCK_QOS)
+            bus = inproc.bus()
+            if bus is not None and bus.clock_local:  # composed: the clock's producer is in this process
+                self._clock_sub = bus.queue(node.resolve_topic_name(CLOCK_TOPIC), latest=True)
+            else:
+                self._clock_sub = PolledSubscription(node, Clock, CLOCK_TOPIC, CLOCK_QOS)
 
     def _unsubscribe(self) -> None:
         if self._clock_sub is not None:

@@ -3,18 +3,19 @@
 Usage: python -m wavedriver_sim.graph.launch.composed NODE[,NODE...] [--manifest PATH] --ros-args ...
 The same lifecycle nodes with the same parameters and remaps as separate processes, driven by
 the launcher's lifecycle manager through their services; the process ends when every node has
-been shut down (or on SIGINT/SIGTERM: ros_common.StopRequest).  DDS still carries the topics, so the bag is identical.
+been shut down (or on SIGINT/SIGTERM: node.StopRequest).  Messages between the nodes go through the in-process
+bus (graph/inproc.py: DDS only for readers outside the process), so the bag is the same as over DDS.
 """
 from __future__ import annotations
 
 import os
 import sys
 
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph import dds_env, rclpy_ext
+from wavedriver_sim.graph import dds_env, inproc, rclpy_ext
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.graph.node import init_process, shutdown, spin_until, wait_all
 
@@ -29,14 +30,19 @@ def main(argv: list[str] | None = None) -> int:
     names = own[0].split(",")
     dds_env.apply_defaults(os.environ)
     init_process(["composed", *ros_args])
-    executor = EventsExecutor()
     nodes = []
     code = 0
     try:
         graph = graph_manifest.load(own[2] if len(own) == 3 else None)
+        bus = inproc.enable(names, graph.role_topic("clock").producers)
+        # With the bus, the lockstep runs in the bus's drain timer, always due while a run goes: rclpy's
+        # EventsExecutor then serves the nodes' services seconds late, its wait-set executor at once.
+        executor = EventsExecutor() if bus is None else SingleThreadedExecutor()
         for name in names:
             nodes.append(graph.node(name).node_class()())
             executor.add_node(nodes[-1])
+        if bus is not None:
+            bus.attach(nodes[0])
         rclpy_ext.share(nodes)
         spin_until(executor, wait_all([n.done for n in nodes]), nodes[-1])
     except InputError as exc:

@@ -1,0 +1,191 @@
+"""In-process delivery for the composed mode: the rclpy counterpart of rclcpp's intra-process communication.
+
+With every node of the graph in one process (``launch --composed``), a message from one node to another
+need not cross DDS.  :class:`InProcessBus` hands the CDR bytes a graph publisher sends to the subscribers of
+the same process directly, in publication order:
+
+- a topic whose producers all run in this process is *local*: its subscribers and polled readers in the
+  process are bus endpoints (no DDS reader), its publishers keep their DDS writer;
+- a local publisher publishes on DDS too whenever a reader outside the process is matched (a user's probe,
+  Foxglove, the launcher's lifecycle manager), and always for a durable (latched) topic, so a late joiner
+  outside still gets the newest sample from the writer's history;
+- deliveries are queued and run by a steady timer of the node the bus is attached to, a time budget at a
+  time, so the executor still serves timers, services and stop requests between them: a subscriber's
+  callback never runs inside the publisher's ``publish``.
+
+Separate processes (and a composed run with ``WAVEDRIVER_INPROC=0``) keep DDS for everything.  The bytes and
+their order per topic are the same as over DDS, so the bag is the same (tests/test_graph.py).
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from typing import Any
+
+INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separate processes do
+BUDGET_S = 0.01  # steady time one drain may run before the executor gets its turn
+
+
+class LocalQueue:
+    """A polled reader of a local topic (the recorder's, the clock's): samples wait here until taken.
+    ``latest``: only the newest sample is kept (the clock, depth 1)."""
+
+    def __init__(self, bus: InProcessBus, topic: str, latest: bool = False):
+        self.bus, self.topic_name, self.latest = bus, topic, latest
+        self._samples: deque[bytes] = deque(maxlen=1 if latest else None)
+
+    def put(self, data: bytes) -> None:
+        self._samples.append(data)
+
+    def take(self) -> bytes | None:
+        """The oldest sample held (the newest, for ``latest``), or None."""
+        return self._samples.popleft() if self._samples else None
+
+    def take_all(self) -> list[bytes]:
+        out = list(self._samples)
+        self._samples.clear()
+        return out
+
+    def get_publisher_count(self) -> int:
+        return self.bus.publisher_count(self.topic_name)
+
+    def destroy(self) -> None:
+        self.bus.remove(self)
+
+
+class LocalSubscription:
+    """A subscriber of a local topic: ``callback(cdr_bytes)`` runs from the bus's drain, in publication order."""
+
+    def __init__(self, bus: InProcessBus, topic: str, callback: Callable[[bytes], None]):
+        self.bus, self.topic_name, self.callback = bus, topic, callback
+
+    def get_publisher_count(self) -> int:
+        return self.bus.publisher_count(self.topic_name)
+
+    def destroy(self) -> None:
+        self.bus.remove(self)
+
+
+class LocalPublisher:
+    """A graph node's lifecycle publisher of a local topic: ``publish(cdr_bytes)`` delivers in the process and,
+    where a reader outside is matched (or the topic is durable), on DDS; everything else is the DDS publisher's."""
+
+    def __init__(self, bus: InProcessBus, publisher: Any, durable: bool):
+        self.bus, self.dds, self.durable = bus, publisher, durable
+        self.topic_name: str = publisher.topic_name
+        bus.publishers[self.topic_name] = bus.publishers.get(self.topic_name, 0) + 1
+
+    def publish(self, data: bytes) -> None:
+        if not self.dds.is_activated:  # as rclpy's LifecyclePublisher: nothing goes out before activation
+            return
+        self.bus.deliver(self.topic_name, data, self.durable)
+        if self.durable or self.dds.get_subscription_count():
+            self.dds.publish(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.dds, name)
+
+
+class InProcessBus:
+    """The local topics of one process and their endpoints; ``local_nodes``: the graph nodes running in it."""
+
+    def __init__(self, local_nodes: Iterable[str], clock_producers: Iterable[str] = ()):
+        self.local_nodes = frozenset(local_nodes)
+        self.clock_local = self.is_local(clock_producers)  # the time sources then read /clock from the bus
+        self.subscribers: dict[str, list[LocalSubscription]] = {}
+        self.queues: dict[str, list[LocalQueue]] = {}
+        self.publishers: dict[str, int] = {}
+        self.latched: dict[str, bytes] = {}
+        self._pending: deque[tuple[Callable[[bytes], None], bytes]] = deque()
+        self._timer: Any = None
+        self._draining = False
+
+    def is_local(self, producers: Iterable[str]) -> bool:
+        """A topic is local when every one of its producers runs in this process."""
+        producers = set(producers)
+        return bool(producers) and producers <= self.local_nodes
+
+    def attach(self, node: Any) -> None:
+        """Run the deliveries from a steady timer of ``node`` (once, with the first node of the process)."""
+        if self._timer is None:
+            from rclpy.clock import Clock, ClockType
+
+            self._timer = node.create_timer(0.0, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._timer.cancel()
+
+    # --- endpoints ------------------------------------------------------------------------------
+    def subscribe(self, topic: str, callback: Callable[[bytes], None]) -> LocalSubscription:
+        sub = LocalSubscription(self, topic, callback)
+        self.subscribers.setdefault(topic, []).append(sub)
+        if topic in self.latched:
+            self._schedule(callback, self.latched[topic])
+        return sub
+
+    def queue(self, topic: str, latest: bool = False) -> LocalQueue:
+        q = LocalQueue(self, topic, latest)
+        self.queues.setdefault(topic, []).append(q)
+        if topic in self.latched:
+            q.put(self.latched[topic])
+        return q
+
+    def remove(self, endpoint: LocalSubscription | LocalQueue) -> None:
+        table: dict = self.subscribers if isinstance(endpoint, LocalSubscription) else self.queues
+        if endpoint in table.get(endpoint.topic_name, []):
+            table[endpoint.topic_name].remove(endpoint)
+
+    def publisher_count(self, topic: str) -> int:
+        return self.publishers.get(topic, 0)
+
+    def subscriber_count(self, topic: str) -> int:
+        return len(self.subscribers.get(topic, ())) + len(self.queues.get(topic, ()))
+
+    # --- delivery -------------------------------------------------------------------------------
+    def deliver(self, topic: str, data: bytes, durable: bool = False) -> None:
+        if durable:
+            self.latched[topic] = data
+        for q in self.queues.get(topic, ()):
+            q.put(data)
+        for sub in self.subscribers.get(topic, ()):
+            self._schedule(sub.callback, data)
+
+    def _schedule(self, callback: Callable[[bytes], None], data: bytes) -> None:
+        if not self._pending and not self._draining and self._timer is not None:
+            self._timer.reset()
+        self._pending.append((callback, data))
+
+    def _drain(self) -> None:
+        """Run the queued deliveries (and those they cause) for up to BUDGET_S, then leave the rest for the
+        executor's next turn."""
+        self._timer.cancel()
+        pending, deadline = self._pending, time.monotonic() + BUDGET_S
+        self._draining = True
+        try:
+            while pending:
+                callback, data = pending.popleft()
+                callback(data)
+                if time.monotonic() > deadline:
+                    break
+        finally:
+            self._draining = False
+            if pending:
+                self._timer.reset()
+
+
+_BUS: InProcessBus | None = None
+
+
+def enable(local_nodes: Iterable[str], clock_producers: Iterable[str] = ()) -> InProcessBus | None:
+    """The process's bus for the graph nodes ``local_nodes`` (composed mode; ``clock_producers``: the nodes
+    publishing the manifest's clock topic), unless WAVEDRIVER_INPROC=0."""
+    global _BUS
+    if os.environ.get(INPROC_ENV, "1") == "0":
+        return None
+    _BUS = InProcessBus(local_nodes, clock_producers)
+    return _BUS
+
+
+def bus() -> InProcessBus | None:
+    """The process's bus, or None (separate processes, or in-process delivery switched off)."""
+    return _BUS

@@ -1,0 +1,112 @@
+"""The composed mode's in-process bus (graph/inproc.py), with stand-ins for rclpy's publisher and timer."""
+from __future__ import annotations
+
+import pytest
+
+from wavedriver_sim.graph import inproc
+
+pytestmark = pytest.mark.unit
+
+
+class FakeTimer:
+    def __init__(self):
+        self.armed = False
+
+    def cancel(self):
+        self.armed = False
+
+    def reset(self):
+        self.armed = True
+
+
+class FakeNode:
+    def __init__(self):
+        self.timer = FakeTimer()
+
+    def create_timer(self, _period, callback, clock=None):
+        self.callback = callback
+        return self.timer
+
+
+class FakePublisher:
+    def __init__(self, topic: str, outside_readers: int = 0):
+        self.topic_name, self.is_activated, self.outside = topic, False, outside_readers
+        self.sent: list[bytes] = []
+
+    def get_subscription_count(self) -> int:
+        return self.outside
+
+    def publish(self, data: bytes) -> None:
+        self.sent.append(data)
+
+
+def _bus():
+    bus = inproc.InProcessBus(["a", "b"], clock_producers=["a"])
+    node = FakeNode()
+    bus.attach(node)
+    return bus, node
+
+
+def test_locality_follows_the_producers():
+    bus, _ = _bus()
+    assert bus.clock_local and bus.is_local(["a"]) and bus.is_local(["a", "b"])
+    assert not bus.is_local(["a", "external"]) and not bus.is_local([])
+
+
+def test_deliveries_wait_for_the_executor_and_keep_publication_order():
+    bus, node = _bus()
+    got = []
+    pub = inproc.LocalPublisher(bus, FakePublisher("/x"), durable=False)
+    bus.subscribe("/x", lambda d: (got.append(d), d == b"1" and pub.publish(b"3")))
+    queue = bus.queue("/x")
+    pub.publish(b"0")  # not activated yet: nothing goes anywhere, as rclpy's lifecycle publisher
+    pub.dds.is_activated = True
+    pub.publish(b"1")
+    pub.publish(b"2")
+    assert got == [] and node.timer.armed  # never inside publish(): from the executor's timer
+    node.callback()
+    assert got == [b"1", b"2", b"3"] and not node.timer.armed
+    assert queue.take_all() == [b"1", b"2", b"3"] and queue.take() is None
+    assert pub.dds.sent == []  # no reader outside the process: nothing on DDS
+
+
+def test_dds_carries_what_readers_outside_the_process_and_late_joiners_need():
+    bus, node = _bus()
+    outside = inproc.LocalPublisher(bus, FakePublisher("/y", outside_readers=1), durable=False)
+    latched = inproc.LocalPublisher(bus, FakePublisher("/status"), durable=True)
+    for p in (outside, latched):
+        p.dds.is_activated = True
+        p.publish(b"m")
+    assert outside.dds.sent == [b"m"] and latched.dds.sent == [b"m"]
+    late = bus.queue("/status")  # a late local reader gets the newest latched sample
+    assert late.take() == b"m" and bus.queue("/y").take() is None
+
+
+def test_a_long_chain_yields_to_the_executor_within_the_budget(monkeypatch):
+    bus, node = _bus()
+    pub = inproc.LocalPublisher(bus, FakePublisher("/z"), durable=False)
+    pub.dds.is_activated = True
+    now = [0.0]
+    monkeypatch.setattr(inproc.time, "monotonic", lambda: now[0])
+    count = []
+
+    def step(_data):  # each delivery takes 1 ms and publishes the next: a lockstep chain
+        count.append(1)
+        now[0] += 1e-3
+        pub.publish(b"n")
+
+    bus.subscribe("/z", step)
+    pub.publish(b"n")
+    node.callback()
+    first = len(count)
+    assert 0 < first <= round(inproc.BUDGET_S / 1e-3) + 1 and node.timer.armed  # the rest waits for the next turn
+    node.callback()
+    assert len(count) >= 2 * first - 1
+
+
+def test_latest_queue_keeps_the_newest_sample_only():
+    bus, _ = _bus()
+    clock = bus.queue("/clock", latest=True)
+    for data in (b"1", b"2", b"3"):
+        bus.deliver("/clock", data)
+    assert clock.take() == b"3" and clock.take() is None
