@@ -36,5 +36,8 @@ setup(
         "wavedriver.reproduce": [  # studies of `wavedriver reproduce` (wavedriver_sim.batch.reproduce)
             "control = wavedriver_control.studies.reproduce_rows:studies",
         ],
+        "wavedriver.loop_models": [  # modelled loop rejection beside the measured ETF (wavedriver_sim.bag.etf)
+            "integrator = wavedriver_control.model.etf:integrator_etf",
+        ],
     },
 )

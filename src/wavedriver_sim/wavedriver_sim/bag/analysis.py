@@ -44,11 +44,19 @@ from pathlib import Path
 
 import numpy as np
 
-from wavedriver_sim.bag.read import MANIFEST_KEY, Bag, BagReader, ModalStream
+from wavedriver_sim.bag import etf as etf_
+from wavedriver_sim.bag.read import MANIFEST_KEY, TELEMETRY_TYPE, Bag, BagReader, ModalStream, Telemetry
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.physics.conventions import BAND_MAX_HZ, BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
-from wavedriver_sim.physics.psd import band_integral, noise_sigma, one_sided_psd
+from wavedriver_sim.physics.psd import (
+    BinnedPSD,
+    band_integral,
+    effective_series,
+    noise_sigma,
+    one_sided_psd,
+    psd_ratio,
+)
 
 GLOBAL_PISTON_CONVENTION = (
     "segment-mode figures (and 'all') without the global piston (sum of the segment pistons, not sensed by any "
@@ -74,11 +82,16 @@ class Topics:
     hbdm_command: str | None
     m1_command: str | None
     namespace: str = ""
+    hbdm_telemetry: str | None = None  # the LoopTelemetry topics of the commands' producers (the loops' gains)
+    m1_telemetry: str | None = None
 
     def names(self) -> list[str]:
         """The topics' names in the bag (namespace included): what :func:`read_bag` should read."""
-        return [self.namespace + getattr(self, role) for role in graph_manifest.ANALYSIS_ROLES
+        return [self.namespace + getattr(self, role) for role in (*graph_manifest.ANALYSIS_ROLES, *TELEMETRY_ROLES)
                 if getattr(self, role) is not None]
+
+
+TELEMETRY_ROLES = ("hbdm_telemetry", "m1_telemetry")
 
 
 def bag_manifest(custom_data: Mapping[str, str]) -> graph_manifest.Manifest:
@@ -97,6 +110,12 @@ def topics_of(custom_data: Mapping[str, str], recorded: Iterable[str]) -> Topics
     for role in graph_manifest.ANALYSIS_ROLES:
         topic = manifest.role_topic(role)
         roles[role] = None if topic is None else "/" + topic.name
+    for corrector in ("hbdm", "m1"):  # a loop's telemetry: the LoopTelemetry topic of its command's producer
+        command = next((t for t in manifest.topics if t.applies == corrector), None)
+        telemetry = None if command is None else next(
+            (t for t in manifest.topics if t.msgtype == TELEMETRY_TYPE and set(t.producers) & set(command.producers)),
+            None)
+        roles[f"{corrector}_telemetry"] = None if telemetry is None else "/" + telemetry.name
     namespace = custom_data.get("wavedriver_namespace")
     if namespace is None:
         namespace = ""
@@ -209,6 +228,18 @@ class GroupResult:
     sigma_n: float | None = None
     closed_wfe_with_global_piston: float | None = None  # per-mode rms over all n_modes + 1 modes, piston kept
     open_wfe_with_global_piston: float | None = None
+    # how many independent equally weighted modes the mode-averaged PSDs are worth, per frequency (their
+    # confidence bands: physics.psd.effective_series); None: n_modes
+    closed_series: np.ndarray | None = None
+    open_series: np.ndarray | None = None
+
+    def binned(self, band: "Band") -> tuple[BinnedPSD, BinnedPSD]:
+        """(closed, open) PSDs averaged over log-spaced bins over the band, with their confidence bands
+        (physics.psd.log_binned_psd; their band integrals are the WFEs above)."""
+        n = float(self.n_modes)
+        return etf_.binned_pair(self.f, self.closed_psd, self.open_psd, band.f_min, band.f_max,
+                                n if self.closed_series is None else np.minimum(self.closed_series, n),
+                                n if self.open_series is None else np.minimum(self.open_series, n))
 
 
 @dataclass
@@ -286,6 +317,8 @@ class Analysis:
     scenario: dict | None
     notes: list[str]
     strokes: dict[str, StrokeResult] = field(default_factory=dict)
+    etfs: dict[str, etf_.Etf] = field(default_factory=dict)  # "loop/group" -> measured (and modelled) ETF
+    architecture: dict[str, str] = field(default_factory=dict)  # what the loops were, inferred from the bag
 
 
 def _band_variances(x: np.ndarray, dt: float, band: Band) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -302,7 +335,8 @@ def _group_result(name: str, sl: slice, closed: np.ndarray, open_: np.ndarray, d
     n = pc.shape[1] - removed
     return GroupResult(name=name, n_modes=n, f=f, closed_psd=pc.sum(axis=1) / n, open_psd=po.sum(axis=1) / n,
                        closed_wfe=float(np.sqrt(var_c.sum() / n)), open_wfe=float(np.sqrt(var_o.sum() / n)),
-                       closed_wfe_total=float(np.sqrt(var_c.sum())), open_wfe_total=float(np.sqrt(var_o.sum())))
+                       closed_wfe_total=float(np.sqrt(var_c.sum())), open_wfe_total=float(np.sqrt(var_o.sum())),
+                       closed_series=effective_series(pc), open_series=effective_series(po))
 
 
 def compare_loop(name: str, closed: np.ndarray, open_: np.ndarray, dt: float, groups: dict[str, slice],
@@ -405,11 +439,12 @@ def skip_start(stream: ModalStream, skip_s: float) -> ModalStream:
                    noiseless=None if stream.noiseless is None else stream.noiseless[keep])
 
 
-def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None) -> Analysis:
+def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None, *, etfs: bool = True) -> Analysis:
     """Every loop and sensor the bag has data for; InputError if it has none.
 
     skip_s: leave out the first skip_s seconds (simulated) of every stream, e.g. the loops' start-up.
     topics: the topics by role (default: :func:`topics_of` the bag).
+    etfs: also each loop's measured (and modelled) error transfer function (:func:`loop_etfs`).
     """
     sc, s, notes = bag.scenario, bag.streams, list(bag.notes)
     T = topics or topics_of(bag.custom_data, bag.topic_counts)
@@ -520,7 +555,331 @@ def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None) -> Anal
         raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
-    return Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes)
+    result = Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes)
+    if etfs:
+        telemetry = {t[len(ns):]: tel for t, tel in bag.telemetry.items() if t.startswith(ns + "/")} if ns else \
+            dict(bag.telemetry)
+        names = _Names(DISTURBANCE, RESIDUAL, M1_ERROR, NGS_RESIDUAL, LGS_WFS, PL_WFS, M1_METROLOGY, HBDM_COMMAND,
+                       M1_COMMAND, T.hbdm_telemetry, T.m1_telemetry)
+        loop_etfs(result, s, telemetry, names, base_rate, m1_rate, pl_rate, n_seg)
+    return result
+
+
+# ---------------------------------------------------------------------------------------------- the loops' ETFs
+@dataclass(frozen=True)
+class _Names:
+    """The analysis topics as :func:`analyse` names them (a missing role: a name no stream has)."""
+
+    disturbance: str
+    residual: str
+    m1_error: str
+    ngs_residual: str
+    lgs: str
+    pl: str
+    metrology: str
+    hbdm_command: str
+    m1_command: str
+    hbdm_telemetry: str | None
+    m1_telemetry: str | None
+
+
+def _frame_means(stream: ModalStream, columns: slice, ratio: int, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean of ``stream``'s ``columns`` over base frames k*ratio .. (k+1)*ratio - 1 for each slow frame k of
+    ``frames`` that has all of them, those k's positions in ``frames``)."""
+    want = frames[:, None] * ratio + np.arange(ratio)[None, :]
+    pos = np.searchsorted(stream.frame, want)
+    ok = np.all((pos < stream.n_frames) & (stream.frame[np.minimum(pos, stream.n_frames - 1)] == want), axis=1)
+    rows = np.flatnonzero(ok)
+    values = stream.values[pos[rows]][:, :, columns].mean(axis=1)
+    return values, rows
+
+
+def _common(a: ModalStream, b: ModalStream) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(frames both have, their rows in a, in b)."""
+    frames, ia, ib = np.intersect1d(a.frame, b.frame, assume_unique=True, return_indices=True)
+    return frames, ia, ib
+
+
+def _flat_noise(sigma: float | None, band: Band) -> float | None:
+    """The flat PSD (m^2/Hz) of white noise whose band integral is sigma^2."""
+    return None if sigma is None else sigma**2 / (band.f_max - band.f_min)
+
+
+def _ttf_rate(command: ModalStream | None, n_seg: int, base: float, pl_rate: float | None,
+              have_pl: bool) -> tuple[float, str]:
+    """The rate of the HBDM's tip/tilt/focus sub-loop (hbdm_loop.ttf_from_pl is not in the bag): the PL rate when
+    its commands change only at the base frames closing a PL frame, else the base rate; and how it was decided."""
+    if not (pl_rate and have_pl) or command is None or command.n_modes <= n_seg:
+        return base, "tip/tilt/focus sub-loop at the base rate (no PL frames in the bag)"
+    ratio = int(round(base / pl_rate))
+    ttf = command.values[:, n_seg:]
+    changed = np.any(np.diff(ttf, axis=0) != 0, axis=1) & (np.diff(command.frame) == 1)
+    at = command.frame[1:][changed]
+    if ratio > 1 and np.any((at + 1) % ratio != 0):
+        return base, ("tip/tilt/focus sub-loop at the base rate: its commands change at frames that close no PL frame "
+                      "(hbdm_loop.ttf_from_pl false)")
+    return pl_rate, (f"tip/tilt/focus sub-loop at the PL rate {pl_rate:g} Hz: its commands change only at the frames "
+                     "closing a PL frame (hbdm_loop.ttf_from_pl true)")
+
+
+def _architecture(result: Analysis, s: dict[str, ModalStream], n: _Names, hbdm_seg: etf_.Controller | None,
+                  m1: etf_.Controller | None, base: float | None, m1_rate: float | None,
+                  n_seg: int) -> tuple[str | None, str | None]:
+    """(M1 mode: 'off' | 'offload' | 'metrology' | None, HBDM compensation: 'split' | 'none' | None), inferred from
+    the commands (the nodes' modes are not in the bag): which input the recorded integrator explains exactly."""
+    arch = result.architecture
+    mode = comp = None
+    ratio = int(round(base / m1_rate)) if base and m1_rate else 0
+    if n.m1_command in s:
+        c = s[n.m1_command]
+        if not np.any(c.values[:, :n_seg]):
+            mode, arch["m1"] = "off", "M1 loop off: its commands are zero"
+        elif m1 is not None and m1.gain is not None and m1.leak is not None and n.m1_error in s and n.residual in s \
+                and ratio:
+            frames, ic, ie = _common(c, s[n.m1_error])
+            res, rows = _frame_means(s[n.residual], slice(0, n_seg), ratio, frames)
+            fits = {"offload": etf_.integrator_fit(c.values[ic[rows], :n_seg], s[n.m1_error].values[ie[rows]] - res,
+                                                   m1.gain, m1.leak)}
+            if n.metrology in s:
+                fm, icm, imm = _common(c, s[n.metrology])
+                fits["metrology"] = etf_.integrator_fit(c.values[icm, :n_seg], s[n.metrology].values[imm, :n_seg],
+                                                        m1.gain, m1.leak)
+            mode = min(fits, key=lambda k: fits[k])
+            arch["m1"] = (f"M1 loop in {mode} mode: its integrator explains its commands from "
+                          + ("the HBDM's mean position (m1_error - residual)" if mode == "offload" else
+                             "the metrology") + " to " + ", ".join(f"{k} {v:.2g}" for k, v in fits.items())
+                          + " (rms mismatch / rms command)")
+    if hbdm_seg is not None and hbdm_seg.gain is not None and hbdm_seg.leak is not None and n.hbdm_command in s \
+            and n.lgs in s:
+        h = s[n.hbdm_command]
+        frames, ih, il = _common(h, s[n.lgs])
+        cmd = h.values[ih, :n_seg]
+        m1_effect = np.zeros_like(cmd)
+        if mode not in (None, "off") and ratio:
+            c = s[n.m1_command]
+            j = (frames + 1) // ratio - 1  # the M1 frame whose command is in effect from this base frame on
+            pos = np.searchsorted(c.frame, j)
+            ok = (j >= 0) & (pos < c.n_frames) & (c.frame[np.minimum(pos, c.n_frames - 1)] == j)
+            m1_effect[ok] = c.values[pos[ok], :n_seg]
+        lgs = s[n.lgs].values[il, :n_seg]
+        fits = {"none": etf_.integrator_fit(cmd, lgs, hbdm_seg.gain, hbdm_seg.leak)}
+        if mode not in (None, "off"):
+            fits["split"] = etf_.integrator_fit(cmd + m1_effect, lgs, hbdm_seg.gain, hbdm_seg.leak)
+        comp = min(fits, key=lambda k: fits[k])
+        arch["hbdm"] = (f"HBDM segment compensation {comp}: its integrator explains "
+                        + ("its command plus the M1 command in effect (split)" if comp == "split" else
+                           "its command") + " from the LGS WFS to " + ", ".join(f"{k} {v:.2g}" for k, v in fits.items())
+                        + " (rms mismatch / rms command)")
+    return mode, comp
+
+
+def loop_etfs(result: Analysis, s: dict[str, ModalStream], telemetry: dict[str, Telemetry], n: _Names,
+              base: float | None, m1_rate: float | None, pl_rate: float | None, n_seg: int | None) -> None:
+    """Each loop's measured ETF per mode group into ``result.etfs`` (and its model, from the loop's telemetry and
+    the scenario's tau_s, where a loop model is installed: wavedriver_sim.bag.etf), what the loops were in
+    ``result.architecture`` (inferred from the commands).
+
+    - ``hbdm/segment``: residual / disturbance at the base rate; with the split (or M1 off) the HBDM-alone loop's
+      rejection of the disturbance, model: the HBDM segment loop's sampled form with the LGS WFS noise;
+    - ``hbdm/ttf``: the tip/tilt/focus sub-loop seen at the base rate (its continuous form when it runs at the PL rate);
+    - ``pl_ttf/ttf``: the same sub-loop on its own PL frames (sampled form, PL noise);
+    - ``m1_metrology/segment``: the M1 loop's own ETF, its input over what it tracks: in offload mode the HBDM's mean
+      position over each M1 frame (m1_error - residual) over the total correction (disturbance - residual), exact and
+      noiseless; in metrology mode m1_error / disturbance with the metrology noise; the M1 error / disturbance ratio
+      beside it in offload mode (what M1 removes of the disturbance);
+    - ``science/segment`` (no HBDM): the M1 loop seen at the base rate (continuous form).
+    The segment groups are without the global piston (the analysis' convention).
+    """
+    sc, loops, sensors = result.scenario or {}, result.loops, result.sensors
+    notes = result.notes
+    if not loops:
+        return
+    model = etf_.loop_model(notes)
+    result.architecture["loop_model"] = model.entry_point if model is not None else "none installed"
+    tau = sc.get("tau_s")
+    if tau is None:
+        notes.append("ETF models: no tau_s in the scenario; latency taken as 0")
+    tau = float(tau or 0.0)
+    hb_tel = telemetry.get(n.hbdm_telemetry) if n.hbdm_telemetry else None
+    m1_tel = telemetry.get(n.m1_telemetry) if n.m1_telemetry else None
+    hbdm_seg = hbdm_ttf = m1 = None
+    ttf_rate = base
+    if n_seg and base and hb_tel is not None:
+        hbdm_seg = etf_.telemetry_controller("HBDM segment loop", hb_tel, slice(0, n_seg), base, tau, notes)
+        ttf_rate, how = _ttf_rate(s.get(n.hbdm_command), n_seg, base, pl_rate, n.pl in s)
+        result.architecture["hbdm_ttf"] = how
+        hbdm_ttf = etf_.telemetry_controller("HBDM tip/tilt/focus loop", hb_tel, slice(n_seg, n_seg + N_TTF), ttf_rate,
+                                             tau, notes)
+    elif "hbdm" in loops:
+        notes.append("ETF models: no HBDM loop telemetry in the bag (gains and leaks unknown)")
+    if n_seg and m1_rate and m1_tel is not None:
+        m1 = etf_.telemetry_controller("M1 loop", m1_tel, slice(0, n_seg), m1_rate, tau, notes)
+    elif "m1_metrology" in loops:
+        notes.append("ETF models: no M1 loop telemetry in the bag (gain and leak unknown)")
+    mode, comp = _architecture(result, s, n, hbdm_seg, m1, base, m1_rate, n_seg or 0)
+
+    def sigma(sensor: str, group: str) -> float | None:
+        se = sensors.get(sensor)
+        return None if se is None else se.groups.get(group)
+
+    def add(key: str, lp: LoopResult, group: str, title: str, controller, form, noise_sigma=None, extra=None,
+            gr: GroupResult | None = None, closed_label: str | None = None, open_label: str | None = None,
+            etf_notes: tuple[str, ...] = (), series: tuple | None = None):
+        gr = gr if gr is not None else lp.groups.get(group)
+        if gr is None:
+            return
+        c_series, o_series = ((np.minimum(x, gr.n_modes) if x is not None else float(gr.n_modes))
+                              for x in (gr.closed_series, gr.open_series))
+        e = etf_.measure_etf(lp.name, group, title, gr.f, gr.closed_psd, gr.open_psd, lp.band.f_min, lp.band.f_max,
+                             sample_rate_hz=lp.rate_hz, n_modes=gr.n_modes,
+                             closed_label=closed_label or lp.closed_topic, open_label=open_label or lp.open_topic,
+                             closed_series=c_series, open_series=o_series,
+                             controller=controller, form=form, model=model,
+                             noise_psd=_flat_noise(noise_sigma, lp.band), notes=list(etf_notes), series=series)
+        if group == "segment" and lp.global_piston is not None:
+            e.notes.append("without the global piston (the analysis' convention: not sensed, projected out)")
+        if controller is None:
+            e.notes.append("no model: the loop's gain and leak are not in the bag")
+        for label, pair in (extra or {}).items():
+            closed_b, open_b = pair.binned(lp.band) if isinstance(pair, GroupResult) else pair
+            e.extra[label] = psd_ratio(closed_b, open_b)
+        result.etfs[key] = e
+
+    def form_for(controller: etf_.Controller | None, sample_rate: float) -> str | None:
+        if controller is None:
+            return None
+        return "sampled" if abs(controller.rate_hz / sample_rate - 1.0) < 1e-9 else "continuous"
+
+    hb = loops.get("hbdm")
+    if hb is not None:
+        cascade = () if mode in (None, "off") or comp == "split" else (
+            "the M1 loop runs in front of the HBDM without the split: residual / disturbance is the pair's rejection; "
+            "the model is the HBDM alone",)
+        add("hbdm/segment", hb, "segment", f"HBDM segment loop, {hb.rate_hz:g} Hz: residual / disturbance", hbdm_seg,
+            form_for(hbdm_seg, hb.rate_hz), sigma("lgs_wfs", "segment"),
+            series=_series(s.get(n.residual), s.get(n.disturbance), s.get(n.lgs), slice(0, n_seg or 0), n_seg)
+            if n_seg else None, etf_notes=cascade + (
+                ("with the split the residual is the HBDM-alone loop's whatever M1 does (docs/two_stage.md)",)
+                if comp == "split" else ()))
+        ttf_form = form_for(hbdm_ttf, hb.rate_hz)
+        add("hbdm/ttf", hb, "ttf", f"HBDM tip/tilt/focus loop ({ttf_rate or 0:g} Hz) seen at {hb.rate_hz:g} Hz: "
+            "residual / disturbance", hbdm_ttf, ttf_form,
+            sigma("lgs_wfs", "ttf") if ttf_form == "sampled" else None,
+            series=_series(s.get(n.residual), s.get(n.disturbance), s.get(n.lgs), slice(n_seg, n_seg + N_TTF), None)
+            if n_seg and ttf_form == "sampled" else None,
+            etf_notes=("the loop is slower than the series: the model is its continuous form (no aliasing, no noise "
+                       "term); the pl_ttf ETF is the same loop on its own frames",) if ttf_form == "continuous" else ())
+    m1_loop = loops.get("m1_metrology")
+    if m1_loop is not None:
+        if mode == "off":
+            m1_loop.notes.append("M1 loop off (its commands are zero): no ETF")
+        elif mode == "offload" and base and m1_rate:
+            own_series = _m1_own_loop(s, n, base, m1_rate, n_seg or 0, m1_loop)
+            if own_series is not None:
+                own, e_own, u_own = own_series
+                add("m1_metrology/segment", own, "segment",
+                    f"M1 loop, {m1_rate:g} Hz, offload: its own input over what it tracks", m1,
+                    form_for(m1, own.rate_hz), None, extra={"M1 error / disturbance (what M1 removes of it)":
+                                                            m1_loop.groups["segment"]}
+                    if "segment" in m1_loop.groups else None,
+                    series=(e_own, u_own, e_own, None),
+                    etf_notes=("M1 integrates the HBDM's mean position over each M1 frame, which is the total "
+                               "correction it tracks minus its own position: the exact frame-level loop, no sensor "
+                               "noise in it",))
+        else:
+            ratio = int(round(base / m1_rate)) if base and m1_rate else 0
+            add("m1_metrology/segment", m1_loop, "segment", f"M1 loop, {m1_rate or 0:g} Hz, metrology: M1 error / "
+                "disturbance", m1, form_for(m1, m1_loop.rate_hz), sigma("m1_metrology", "segment"),
+                series=_slow_series(s.get(n.m1_error), s.get(n.disturbance), s.get(n.metrology), slice(0, n_seg or 0),
+                                    ratio, n_seg) if ratio and n_seg else None,
+                etf_notes=() if mode == "metrology" else ("M1 mode not inferred (no telemetry): read as metrology",))
+    pl = loops.get("pl_ttf")
+    if pl is not None:
+        pl_ratio = int(round(base / pl.rate_hz)) if base else 0
+        add("pl_ttf/ttf", pl, "ttf", f"HBDM tip/tilt/focus loop on its PL frames, {pl.rate_hz:g} Hz", hbdm_ttf,
+            form_for(hbdm_ttf, pl.rate_hz), sigma("pl_wfs", "ttf"),
+            series=_slow_series(s.get(n.ngs_residual), s.get(n.disturbance), s.get(n.pl), slice(n_seg, n_seg + N_TTF),
+                                pl_ratio, None) if n_seg and pl_ratio else None)
+    sci = loops.get("science")
+    if sci is not None:
+        add("science/segment", sci, "segment", f"M1 loop seen at {sci.rate_hz:g} Hz: residual / disturbance", m1,
+            form_for(m1, sci.rate_hz), None, etf_notes=("the M1 loop is slower than the series: the model is its "
+                                                         "continuous form",) if m1 is not None else ())
+
+
+def _consecutive(frames: np.ndarray) -> bool:
+    return frames.size >= 4 and bool(np.all(np.diff(frames) == 1))
+
+
+def _project(arrays, n_seg: int | None):
+    """Each array with the global piston projected out of its first n_seg columns (None: unchanged)."""
+    return tuple(x if x is None or n_seg is None else split_global_piston(x, n_seg)[0] for x in arrays)
+
+
+def _sensor_parts(sensor: ModalStream, rows: np.ndarray, columns: slice) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the sensor's measurement, its photon noise: noisy - noiseless, None without noiseless) on ``rows``."""
+    meas = sensor.values[rows][:, columns]
+    noise = None if sensor.noiseless is None else meas - sensor.noiseless[rows][:, columns]
+    return meas, noise
+
+
+def _series(closed: ModalStream | None, open_: ModalStream | None, sensor: ModalStream | None, columns: slice,
+            n_seg: int | None) -> tuple | None:
+    """(closed, open, measurement, photon noise) of a base-rate loop on the frames all three have (consecutive;
+    None otherwise), the global piston projected out when n_seg is given."""
+    if closed is None or open_ is None or sensor is None or sensor.n_modes < columns.stop:
+        return None
+    frames = np.intersect1d(np.intersect1d(closed.frame, open_.frame), sensor.frame)
+    if not _consecutive(frames):
+        return None
+    rc, ro, rs = (np.searchsorted(x.frame, frames) for x in (closed, open_, sensor))
+    meas, noise = _sensor_parts(sensor, rs, columns)
+    return _project((closed.values[rc][:, columns], open_.values[ro][:, columns], meas, noise), n_seg)
+
+
+def _slow_series(closed: ModalStream | None, dist: ModalStream | None, sensor: ModalStream | None, columns: slice,
+                 ratio: int, n_seg: int | None) -> tuple | None:
+    """As :func:`_series` for a loop at 1/ratio of the base rate: its error stream (all its columns) against the
+    disturbance's ``columns`` averaged over each of its frames, and its sensor (first columns)."""
+    if closed is None or dist is None or sensor is None:
+        return None
+    frames = np.intersect1d(closed.frame, sensor.frame)
+    open_, rows = _frame_means(dist, columns, ratio, frames)
+    frames = frames[rows]
+    width = columns.stop - columns.start
+    if not _consecutive(frames) or closed.n_modes != width or sensor.n_modes < width:
+        return None
+    rc, rs = (np.searchsorted(x.frame, frames) for x in (closed, sensor))
+    meas, noise = _sensor_parts(sensor, rs, slice(0, width))
+    return _project((closed.values[rc], open_, meas, noise), n_seg)
+
+
+def _m1_own_loop(s: dict[str, ModalStream], n: _Names, base: float, m1_rate: float, n_seg: int,
+                 m1_loop: LoopResult) -> tuple[LoopResult, np.ndarray, np.ndarray] | None:
+    """The offloading M1 loop's own error and input at its rate: (m1_error - residual, disturbance - residual),
+    the residual and disturbance averaged over each M1 frame (the HBDM's mean position and the total correction);
+    the loop's figures and the two series (global piston projected out)."""
+    if n.residual not in s or n.disturbance not in s or n.m1_error not in s or not n_seg:
+        return None
+    ratio = int(round(base / m1_rate))
+    err = s[n.m1_error]
+    res, rows = _frame_means(s[n.residual], slice(0, n_seg), ratio, err.frame)
+    dist, rows_d = _frame_means(s[n.disturbance], slice(0, n_seg), ratio, err.frame[rows])
+    res, rows = res[rows_d], rows[rows_d]
+    if rows.size < 4 or not np.array_equal(np.diff(err.frame[rows]), np.ones(rows.size - 1, dtype=int)):
+        m1_loop.notes.append("M1 own ETF: the M1, residual and disturbance frames do not line up; not measured")
+        return None
+    e, u = err.values[rows] - res, dist - res
+    try:
+        lp = compare_loop("m1_metrology", e, u, 1.0 / m1_rate, mode_groups(n_seg, n_seg),
+                          closed_topic=f"{n.m1_error} - {n.residual} (M1-frame mean): the HBDM's mean position",
+                          open_topic=f"{n.disturbance} - {n.residual} (M1-frame means): the total correction",
+                          n_segment_modes=n_seg)
+        e_p, u_p = _project((e, u), n_seg)
+        return lp, e_p, u_p
+    except InputError as exc:
+        m1_loop.notes.append(f"M1 own ETF not measured: {exc}")
+        return None
 
 
 CORRECTS_NOTHING = 0.02  # a closed/open ratio within this of 1: the loop corrects nothing at this input

@@ -12,7 +12,8 @@
   :class:`BagError`, an :class:`InputError` whose message names the file and the problem.
 - :func:`read_bag` reads the modal streams of a bag into numpy arrays ordered by frame index, plus the
   scenario JSON (bag custom metadata, else the scenario topic); damaged messages are skipped and
-  counted, missing frames leave the longest consecutive run.
+  counted, missing frames leave the longest consecutive run; and the loops' telemetry
+  (``LoopTelemetry``: each window's controller, rate, gains and leaks, :class:`Telemetry`).
 
 Units: coefficients in m rms (as on the wire), stamps in s of simulated time.
 """
@@ -46,6 +47,7 @@ VECTOR_FIELDS: dict[str, tuple[str, str | None]] = {
     f"{MSG_PACKAGE}/msg/ActuatorCommand": ("command", None),
     f"{MSG_PACKAGE}/msg/LgsState": ("tip_tilt_focus", None),
 }
+TELEMETRY_TYPE = f"{MSG_PACKAGE}/msg/LoopTelemetry"
 
 
 class BagError(InputError):
@@ -304,10 +306,31 @@ class ModalStream:
         return int(self.values.shape[1])
 
 
+@dataclass(frozen=True)
+class Telemetry:
+    """One loop's telemetry windows in stamp order (``LoopTelemetry``): stamp (n,) s, frame (n,) the last loop
+    frame of each window, and per window its controller type, rate (Hz) and per-mode gains and leaks (the
+    vectors as published: every sub-loop's concatenated, empty where not applicable)."""
+
+    topic: str
+    loop_id: str
+    stamp: np.ndarray
+    frame: np.ndarray
+    controller: tuple[str, ...]
+    rate_hz: np.ndarray
+    gain: tuple[np.ndarray, ...]
+    leak: tuple[np.ndarray, ...]
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.stamp.size)
+
+
 @dataclass
 class Bag:
     """What :func:`read_bag` found: streams by topic, scenario dict (or None), message counts and
-    types of every topic in the bag's index (read or not), and notes on anything unreadable."""
+    types of every topic in the bag's index (read or not), and notes on anything unreadable;
+    telemetry by topic (the ``LoopTelemetry`` topics read)."""
 
     path: Path
     streams: dict[str, ModalStream]
@@ -316,6 +339,7 @@ class Bag:
     topic_types: dict[str, str]
     notes: list[str] = field(default_factory=list)
     custom_data: dict[str, str] = field(default_factory=dict)
+    telemetry: dict[str, Telemetry] = field(default_factory=dict)
 
 
 
@@ -369,6 +393,16 @@ def _row(msg, msgtype: str) -> tuple:
             int(getattr(msg, "first_mode", 0)))
 
 
+def _telemetry(topic: str, msgs: list) -> Telemetry:
+    msgs = sorted(msgs, key=_header_stamp)
+    return Telemetry(topic=topic, loop_id=str(msgs[0].loop_id) if msgs else "",
+                     stamp=np.array([_header_stamp(m) for m in msgs]), frame=np.array([int(m.frame) for m in msgs]),
+                     controller=tuple(str(m.controller_type) for m in msgs),
+                     rate_hz=np.array([float(m.rate_hz) for m in msgs]),
+                     gain=tuple(np.array(m.gain, dtype=float) for m in msgs),
+                     leak=tuple(np.array(m.leak, dtype=float) for m in msgs))
+
+
 def scenario_of(custom_data: dict[str, str], scenario_text: str | None, notes: list[str]) -> dict | None:
     """The run's scenario: the bag's custom metadata, else the text of its scenario topic's message
     (``scenario_text``, None if none was read); None (noted) when neither is there or valid JSON."""
@@ -385,12 +419,14 @@ def scenario_of(custom_data: dict[str, str], scenario_text: str | None, notes: l
 
 
 def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
-    """Read a WaveDriver bag: modal streams (types in VECTOR_FIELDS) of ``topics`` (all if None),
-    the scenario, and per-topic message counts.  Raises BagError if nothing can be read."""
+    """Read a WaveDriver bag: modal streams (types in VECTOR_FIELDS) and loop telemetry (TELEMETRY_TYPE) of
+    ``topics`` (all if None), the scenario, and per-topic message counts.  Raises BagError if nothing can be
+    read."""
     path = Path(path)
     notes: list[str] = []
     store = typestore()
     rows: dict[str, list] = {}
+    telemetry: dict[str, list] = {}
     scenario_text = None
     bad: Counter = Counter()
     read = 0
@@ -406,6 +442,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
                 scenario_text = store.deserialize_cdr(data, msgtype).parameters_json
             elif msgtype in VECTOR_FIELDS:
                 rows.setdefault(topic, []).append(_row(store.deserialize_cdr(data, msgtype), msgtype))
+            elif msgtype == TELEMETRY_TYPE:
+                telemetry.setdefault(topic, []).append(store.deserialize_cdr(data, msgtype))
         except Exception:  # a damaged message: skip it, count it
             bad[topic] += 1
     for topic, n in sorted(bad.items()):
@@ -421,6 +459,6 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:
         if s is not None:
             streams[topic] = s
     return Bag(path=path, streams=streams, scenario=scenario, topic_counts=counts, topic_types=types, notes=notes,
-               custom_data=custom)
+               custom_data=custom, telemetry={t: _telemetry(t, m) for t, m in telemetry.items() if m})
 
 
