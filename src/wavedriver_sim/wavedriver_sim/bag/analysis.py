@@ -38,6 +38,7 @@ the run; with the scenario's ``hbdm_stroke_pm`` > 0, the fraction of HBDM sample
 """
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -45,11 +46,21 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_sim.bag import etf as etf_
-from wavedriver_sim.bag.read import MANIFEST_KEY, TELEMETRY_TYPE, Bag, BagReader, ModalStream, Telemetry
+from wavedriver_sim.bag.read import (
+    CODE_VERSION_KEY,
+    MANIFEST_KEY,
+    TELEMETRY_TYPE,
+    Bag,
+    BagReader,
+    ModalStream,
+    Telemetry,
+)
+from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.physics.conventions import BAND_MAX_HZ, BAND_MIN_HZ, MODES_PER_SEGMENT, N_TTF, SIGMA_10_M
 from wavedriver_sim.physics.psd import (
+    CONFIDENCE,
     BinnedPSD,
     band_integral,
     effective_series,
@@ -319,6 +330,7 @@ class Analysis:
     strokes: dict[str, StrokeResult] = field(default_factory=dict)
     etfs: dict[str, etf_.Etf] = field(default_factory=dict)  # "loop/group" -> measured (and modelled) ETF
     architecture: dict[str, str] = field(default_factory=dict)  # what the loops were, inferred from the bag
+    run: dict = field(default_factory=dict)  # the code versions (recorder's, analysis'), --skip
 
 
 def _band_variances(x: np.ndarray, dt: float, band: Band) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -555,7 +567,9 @@ def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None, *, etfs
         raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
-    result = Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes)
+    result = Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes,
+                      run={"code_version": bag.custom_data.get(CODE_VERSION_KEY),
+                           "analysis_code_version": code_version(), "skip_s": skip_s})
     if etfs:
         telemetry = {t[len(ns):]: tel for t, tel in bag.telemetry.items() if t.startswith(ns + "/")} if ns else \
             dict(bag.telemetry)
@@ -984,8 +998,66 @@ def _pm(x: float | None) -> float | None:
     return None if x is None else round(float(x) * 1e12, 4)
 
 
-def summary(result: Analysis, bag_path: str = "") -> dict:
-    """JSON-ready summary, pm at this edge (*_pm)."""
+PM2 = 1e24  # m^2/Hz -> pm^2/Hz
+
+
+def json_text(doc, indent: int = 2) -> str:
+    """``doc`` as JSON indented like json.dumps(indent=...), but every list of numbers (or None) on one line."""
+    def enc(x, level: int) -> str:
+        pad, inner = " " * (indent * level), " " * (indent * (level + 1))
+        if isinstance(x, dict):
+            if not x:
+                return "{}"
+            items = (f"{inner}{json.dumps(str(k))}: {enc(v, level + 1)}" for k, v in x.items())
+            return "{\n" + ",\n".join(items) + f"\n{pad}}}"
+        if isinstance(x, (list, tuple)):
+            if all(v is None or isinstance(v, (bool, int, float)) for v in x):
+                return json.dumps(list(x), default=float)
+            return "[\n" + ",\n".join(f"{inner}{enc(v, level + 1)}" for v in x) + f"\n{pad}]"
+        return json.dumps(x, default=float)
+    return enc(doc, 0) + "\n"
+
+
+def _sig(values, digits: int = 5) -> list[float | None]:
+    """Values rounded to ``digits`` significant digits (None for NaN/inf): compact JSON arrays."""
+    return [float(f"{v:.{digits}g}") if np.isfinite(v) else None for v in np.asarray(values, dtype=float)]
+
+
+def psd_summary(result: Analysis) -> dict:
+    """Every loop's mode-averaged PSDs per group (and the global piston), pm^2/Hz, over its band: the raw Hann
+    periodograms (what the WFEs integrate) and the log-binned ones the figures show, with their confidence bands
+    (physics.psd.log_binned_psd)."""
+    out: dict = {}
+    for name, lp in result.loops.items():
+        groups = {g: gr for g, gr in lp.groups.items() if g != "all" or len(lp.groups) == 1}
+        if lp.global_piston is not None:
+            groups["global_piston"] = lp.global_piston
+        loop: dict = {"f_min_hz": lp.band.f_min, "f_max_hz": lp.band.f_max, "groups": {}}
+        for g, gr in groups.items():
+            sel = (gr.f >= lp.band.f_min * (1 - 1e-9)) & (gr.f <= lp.band.f_max * (1 + 1e-9))
+            cb, ob = gr.binned(lp.band)
+            loop["groups"][g] = {
+                "n_modes": gr.n_modes,
+                "raw": {"f_hz": _sig(gr.f[sel], 8), "closed": _sig(PM2 * gr.closed_psd[sel]),
+                        "open": _sig(PM2 * gr.open_psd[sel])},
+                "binned": {"f_hz": _sig(cb.f, 6), "f_lo_hz": _sig(cb.f_lo, 6), "f_hi_hz": _sig(cb.f_hi, 6),
+                           "n_raw": [int(v) for v in cb.n_raw],
+                           **{f"{kind}{suffix}": _sig(PM2 * getattr(b, attr))
+                              for kind, b in (("closed", cb), ("open", ob))
+                              for suffix, attr in (("", "psd"), ("_lower", "lower"), ("_upper", "upper"))},
+                           "dof_closed": _sig(cb.dof, 4), "dof_open": _sig(ob.dof, 4)}}
+        out[name] = loop
+    return {"unit": "pm^2/Hz, one-sided, mode-averaged (per mode)", "confidence": CONFIDENCE,
+            "bins_per_decade": etf_.BINS_PER_DECADE,
+            "definition": "raw: the Hann periodogram over the band; binned: its trapezoid-weighted mean over "
+                          "log-spaced bins (the same band integral), band: the chi^2 interval of the bin's mean PSD "
+                          "(wavedriver_sim.physics.psd.log_binned_psd)", "loops": out}
+
+
+def summary(result: Analysis, bag_path: str = "", *, psd: bool = False, etf_curves: bool = True) -> dict:
+    """JSON-ready summary, pm at this edge (*_pm); the loops' ETFs (measured and modelled: their bandwidths and
+    peaks, with ``etf_curves`` both curves) and, with ``psd``, every loop's raw and binned PSDs
+    (:func:`psd_summary`: large for a 10-minute run)."""
     loops = {}
     for name, lp in result.loops.items():
         loops[name] = {
@@ -1037,4 +1109,13 @@ def summary(result: Analysis, bag_path: str = "") -> dict:
                           "f_min..loop Nyquist; *_total_pm: modes' variances summed",
         "global_piston_convention": GLOBAL_PISTON_CONVENTION,
         "loops": loops, "sensors": sensors, "scenario": result.scenario, "notes": result.notes,
+        "etf_definition": "measured: closed/open ratio of the mode-averaged PSDs over log-spaced bins, with the "
+                          f"{CONFIDENCE:.0%} F-distribution band (conservative: closed and open share the "
+                          "disturbance); "
+                          "modelled: the loop's rejection |1/(1+L)|^2 for its recorded rate, latency, gain and leak "
+                          "(loop_model), dense and per bin as measured (with the sensor noise it feeds back); "
+                          "bandwidth: lowest frequency where the ratio rises through 1 (0 dB); peak: largest ratio",
+        "architecture": result.architecture, "run": result.run,
+        "etf": {key: e.to_json_dict(curves=etf_curves) for key, e in result.etfs.items()},
+        **({"psd": psd_summary(result)} if psd else {}),
     }

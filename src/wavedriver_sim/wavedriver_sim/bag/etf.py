@@ -51,7 +51,8 @@ from wavedriver_sim.physics.psd import (
 
 LOOP_MODEL_GROUP = "wavedriver.loop_models"
 BINS_PER_DECADE = 10
-N_MODEL = 600  # points of the dense model curve (log-spaced over the measurement's band)
+N_MODEL = 300  # points of the dense model curve (log-spaced over the measurement's band)
+N_MODEL_FINE = 20_000  # points the model's bandwidth and peak are read on
 FORMS = ("sampled", "continuous")
 
 
@@ -165,6 +166,8 @@ class Etf:
     model_binned: np.ndarray | None = None
     noise_psd: float | None = None  # the flat sensor-noise PSD (m^2/Hz per mode) in model_binned, if any
     time_domain: dict[str, Any] | None = None  # :func:`time_domain_check`
+    model_bandwidth_fine: float | None = None  # the model's bandwidth and peak on N_MODEL_FINE points
+    model_peak_fine: tuple[float, float] | None = None
     extra: dict[str, BinnedRatio] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
@@ -180,6 +183,8 @@ class Etf:
 
     @property
     def model_bandwidth_hz(self) -> float | None:
+        if self.model_bandwidth_fine is not None:
+            return self.model_bandwidth_fine
         return None if self.model is None or self.model_f is None else unity_crossing(self.model_f, self.model)
 
     @property
@@ -188,6 +193,8 @@ class Etf:
 
     @property
     def model_peak(self) -> tuple[float, float] | None:
+        if self.model_peak_fine is not None:
+            return self.model_peak_fine
         return None if self.model is None or self.model_f is None else peak_ratio(self.model_f, self.model)
 
     @property
@@ -211,10 +218,12 @@ class Etf:
         out = (self.model_binned < self.measured.lower) | (self.model_binned > self.measured.upper)
         return self.measured.f[out & np.isfinite(self.model_binned)]
 
-    def to_json_dict(self, digits: int = 6) -> dict[str, Any]:
-        """JSON-ready: both curves (measured with its band, model dense and per bin), both bandwidths and peaks
-        (peaks also in dB: 10 log10 of the power ratio)."""
+    def to_json_dict(self, digits: int = 6, curves: bool = True) -> dict[str, Any]:
+        """JSON-ready: both curves (measured with its band, model dense and per bin; left out without ``curves``),
+        both bandwidths and peaks (peaks also in dB: 10 log10 of the power ratio)."""
         def arr(x):
+            if not curves:
+                return None
             return None if x is None else [_round(v, digits) for v in np.asarray(x, dtype=float)]
 
         def peak(p):
@@ -235,7 +244,8 @@ class Etf:
                 "f_hz": arr(self.model_f), "ratio": arr(self.model), "binned_ratio": arr(self.model_binned),
                 "bandwidth_hz": self.model_bandwidth_hz, "peak": peak(self.model_peak),
                 "binned_peak": peak(self.model_binned_peak),
-                "noise_psd_m2_hz": self.noise_psd, "fraction_of_bins_within_band": self.within_band,
+                "noise_psd_pm2_per_hz": None if self.noise_psd is None else self.noise_psd * 1e24,
+                "fraction_of_bins_within_band": self.within_band,
                 "bins_outside_band_hz": arr(self.outside_band_hz), "time_domain": self.time_domain},
             "extra": {k: {"f_hz": arr(v.f), "ratio": arr(v.ratio), "lower": arr(v.lower), "upper": arr(v.upper),
                           "bandwidth_hz": unity_crossing(v.f, v.ratio), "peak": peak(peak_ratio(v.f, v.ratio))}
@@ -333,6 +343,9 @@ def measure_etf(loop: str, group: str, title: str, f: np.ndarray, closed_psd: np
     with np.errstate(divide="ignore", invalid="ignore"):
         etf.model_binned = np.where(open_b.psd > 0, expected_b / np.where(open_b.psd > 0, open_b.psd, 1.0), np.nan)
     etf.model_f, etf.model = dense, np.asarray(curve[form], dtype=float)
+    fine = np.logspace(np.log10(f_min), np.log10(f_max), N_MODEL_FINE)
+    fine_curve = np.asarray(model.function(*args, fine)[form], dtype=float)
+    etf.model_bandwidth_fine, etf.model_peak_fine = unity_crossing(fine, fine_curve), peak_ratio(fine, fine_curve)
     if series is not None and form == "sampled" and "filters" in curve:
         etf.time_domain = time_domain_check(curve["filters"], *series)
     etf.model_name = f"{model.entry_point}: {curve.get('description', '')} ({form} form)"

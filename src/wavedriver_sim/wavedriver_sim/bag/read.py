@@ -37,6 +37,7 @@ from wavedriver_sim.graph.messages import MSG_PACKAGE, typestore
 SCENARIO_TYPE = f"{MSG_PACKAGE}/msg/Scenario"  # the run's parameters (topic "scenario" of the manifest)
 SCENARIO_KEY = "wavedriver_scenario"  # key of the scenario JSON in the bag's custom_data
 MANIFEST_KEY = "wavedriver_manifest"  # key of the run's graph manifest (YAML text) in the bag's custom_data
+CODE_VERSION_KEY = "wavedriver_code_version"  # the recorder's wavedriver_sim.code_version (bags from now on)
 REORDER_WINDOW = 20_000  # messages held to restore log-time order when a bag has no index
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

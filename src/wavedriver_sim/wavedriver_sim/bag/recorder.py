@@ -24,8 +24,9 @@ from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 
-from wavedriver_sim.bag.read import MANIFEST_KEY, SCENARIO_KEY
+from wavedriver_sim.bag.read import CODE_VERSION_KEY, MANIFEST_KEY, SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
+from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import require
 from wavedriver_sim.graph import messages
 from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
@@ -75,6 +76,7 @@ class RecorderNode(GraphNode):
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.set_custom_data(MANIFEST_KEY, self.manifest.text)  # the analysis reads its topic table here
+        self.writer.set_custom_data(CODE_VERSION_KEY, code_version())  # the code that ran (the run's report)
         self.writer.open()
         self.counts: dict[str, int] = {}
         self.sources: list[_Source] = []
