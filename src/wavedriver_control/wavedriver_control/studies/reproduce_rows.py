@@ -165,9 +165,10 @@ def _m1_commands(out: Path, quick: bool) -> list[list[str]]:
     duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
     paper_pair = ["--set", f"m1_metrology_loop.gain={gain:.4f}", "--set", f"m1_metrology_loop.leak={leak:.4f}"]
     return [["launch", "m1_only", "--composed", "--bag", str(out / "bag"), *duration],
-            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["analyze", str(out / "bag"), "--json", "--report", "--out", str(out / "analysis")],
             ["launch", "m1_only", "--composed", "--bag", str(out / "bag_paper_pair"), *duration, *paper_pair],
-            ["analyze", str(out / "bag_paper_pair"), "--json", "--no-plots"]]
+            ["analyze", str(out / "bag_paper_pair"), "--json", "--no-plots", "--report", "--out",
+             str(out / "analysis_paper_pair")]]
 
 
 def _paper_m1_pair() -> tuple[float, float]:
@@ -200,10 +201,11 @@ def _hbdm_commands(out: Path, quick: bool) -> list[list[str]]:
     1D model at the HBDM's rate."""
     duration = ["--duration", f"{GRAPH_QUICK_DURATION_S:g}"] if quick else []
     return [["launch", "default", "--composed", "--bag", str(out / "bag"), *duration],
-            ["analyze", str(out / "bag"), "--json", "--out", str(out / "analysis")],
+            ["analyze", str(out / "bag"), "--json", "--report", "--out", str(out / "analysis")],
             ["launch", "default", "--composed", "--bag", str(out / "bag_m1_off"), *duration,
              "--set", "m1_metrology_loop.mode=off"],
-            ["analyze", str(out / "bag_m1_off"), "--json", "--no-plots"],
+            ["analyze", str(out / "bag_m1_off"), "--json", "--no-plots", "--report", "--out",
+             str(out / "analysis_m1_off")],
             ["budget", "--json", "--ts", f"{1.0 / HBDM_RATE_HZ:g}", "--mv", "-15", "--optimizer", "refine"]]
 
 

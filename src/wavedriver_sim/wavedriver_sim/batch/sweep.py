@@ -43,6 +43,7 @@ from wavedriver_sim.graph.scenario import load_scenario
 from wavedriver_sim.physics.conventions import SIGMA_10_PM
 
 SEED_KEY = "/**.seed"
+REPORTS = "reports"  # DIR/reports/<key>.html: each point's report
 ERROR_TAIL_LINES = 12
 POINT_TIMEOUT_S = 3600.0  # default wall-clock limit of one point's launch, s
 
@@ -133,6 +134,7 @@ class PointJob:
     seed: int = 0
     extra: str = ""          # "module:function" called with the bag path; its JSON-ready result -> record["extra"]
     timeout_s: float = POINT_TIMEOUT_S  # wall-clock limit of the launch; then it is stopped and the point fails
+    report: bool = False     # write the point's report.html (DIR/reports/<key>.html) from its analysis
 
 
 def cache_path(out_dir: Path, key: str) -> Path:
@@ -189,11 +191,12 @@ def run_point(job: PointJob) -> dict:
     """Launch the point's graph and analyse its bag, on a worker; never raises.
 
     Returns the point record: key, params, seed, status ('ok'|'failed'), error, cached (False),
-    wall_s (launch + analysis), analysis (the ``analyze --json`` summary, None on failure),
-    code_version, and ``extra`` when the job names an extra analysis.  The key and code version
-    are this worker's, read as the launch starts: if the sources changed since the sweep was set
-    up, the record is cached under the code that ran.  Bag (with keep_bag) and launch log are
-    written under the job's DIR on the worker's host.
+    wall_s (launch + analysis), analysis (the ``analyze --json`` summary without its curves, None on
+    failure), code_version, ``report`` (with job.report: the point's report.html, relative to DIR, written
+    from the same analysis, so it exists whether or not the bag is kept) and ``extra`` when the job names
+    an extra analysis.  The key and code version are this worker's, read as the launch starts: if the
+    sources changed since the sweep was set up, the record is cached under the code that ran.  Bag (with
+    keep_bag), launch log and report are written under the job's DIR on the worker's host.
     """
     t0 = time.monotonic()
     out = Path(job.out_dir)
@@ -231,7 +234,14 @@ def run_point(job: PointJob) -> dict:
 
         topics = bag_topics(bag)
         result = analyse(read_bag(bag, topics.names()), topics=topics)
-        record["analysis"] = json.loads(json.dumps(summary(result, str(bag)), default=float))
+        record["analysis"] = json.loads(json.dumps(summary(result, str(bag), etf_curves=False), default=float))
+        if job.report:
+            from wavedriver_sim.bag.figures import render_figures
+            from wavedriver_sim.bag.report import write_report
+
+            relative = Path(REPORTS) / f"{record['key']}.html"
+            write_report(summary(result, str(bag)), render_figures(result), out / relative)
+            record["report"] = str(relative)
         if job.extra:
             module, _, name = job.extra.partition(":")
             record["extra"] = json.loads(json.dumps(getattr(importlib.import_module(module), name)(bag),
@@ -267,21 +277,22 @@ def resolve_point(scenario: Path, overrides: Sequence[str], duration_s: float | 
 
 def plan(scenario: Path, axes: Sequence[Axis], seeds: Sequence[int] | None, fixed: Sequence[str],
          duration_s: float | None, out: Path, keep_bags: bool, extra: str = "",
-         timeout_s: float = POINT_TIMEOUT_S) -> list[PointJob]:
+         timeout_s: float = POINT_TIMEOUT_S, report: bool = False) -> list[PointJob]:
     """One job per grid point, every point validated first (InputError before anything runs)."""
     return [job_for(scenario, dict(point.params), (*fixed, *point.overrides), duration_s, out, keep_bags, extra,
-                    timeout_s) for point in grid_points(axes, seeds)]
+                    timeout_s, report) for point in grid_points(axes, seeds)]
 
 
 def job_for(scenario: Path, params: dict[str, Any], overrides: Sequence[str], duration_s: float | None, out: Path,
-            keep_bag: bool = False, extra: str = "", timeout_s: float = POINT_TIMEOUT_S) -> PointJob:
+            keep_bag: bool = False, extra: str = "", timeout_s: float = POINT_TIMEOUT_S,
+            report: bool = False) -> PointJob:
     """The validated job of one point (``params``: what the point's table shows of it)."""
     resolved = resolve_point(scenario, overrides, duration_s)
     seed = int(next(iter(resolved.values()))["seed"])
     return PointJob(key=point_key(resolved, code_version(), extra), resolved=resolved,
                     scenario=str(scenario.resolve()), overrides=tuple(overrides), duration_s=duration_s,
                     out_dir=str(out.resolve()), keep_bag=keep_bag, params=params, seed=seed, extra=extra,
-                    timeout_s=timeout_s)
+                    timeout_s=timeout_s, report=report)
 
 
 def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, scheduler: str | None = None,
@@ -295,6 +306,8 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
     todo = []
     for i, job in enumerate(jobs):
         cached = load_cached(out, job.key)
+        if cached is not None and job.report and not (cached.get("report") and (out / cached["report"]).is_file()):
+            cached = None  # asked for a report the cached point has not got: run it again
         if cached is not None:
             records[i] = {**cached, "params": job.params, "seed": job.seed, "cached": True}
         else:
@@ -321,11 +334,40 @@ def sweep(jobs: Sequence[PointJob], out: Path, workers: int | None = None, sched
 
 
 CSV_FIXED = ("status", "cached", "wall_s", "closed_loop_wfe_pm", "open_loop_wfe_pm", "sigma_n_pm", "meets_sigma10",
-             "m1_closed_loop_wfe_pm", "error", "key", "analysis")
+             "m1_closed_loop_wfe_pm", "error", "key", "report", "analysis")
+
+
+def index_html(doc: dict, keys: Sequence[str]) -> str:
+    """index.html: one row per point (parameters, seed, status, science-path closed-loop WFE, verdict) linking its
+    report where it has one."""
+    import html
+
+    def cell(text: Any) -> str:
+        return f"<td>{html.escape('' if text is None else str(text))}</td>"
+
+    rows = []
+    for p in doc["points"]:
+        loop = science_loop(p.get("analysis")) or {}
+        wfe = loop.get("closed_loop_wfe_pm")
+        link = (f'<td><a href="{html.escape(p["report"])}">report</a></td>' if p.get("report")
+                else "<td>no report</td>")
+        rows.append("<tr>" + "".join(cell(p["params"].get(k)) for k in keys) + cell(p["seed"]) + cell(p["status"])
+                    + cell("n/a" if wfe is None else f"{wfe:.4g}")
+                    + cell({True: "meets", False: "fails"}.get(loop.get("meets_sigma10"), "n/a")) + link
+                    + cell(p.get("error") or "") + "</tr>")
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in (*keys, "seed", "status", "closed WFE [pm]",
+                                                            f"sigma_10 = {SIGMA_10_PM:g} pm", "report", "error"))
+    return ("<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>WaveDriver sweep</title><style>"
+            "body{font-family:system-ui,sans-serif;margin:1.5em}table{border-collapse:collapse}"
+            "td,th{border:1px solid #ccc;padding:.2em .5em}</style></head><body><h1>WaveDriver sweep</h1>"
+            f"<p>code version {html.escape(str(doc.get('code_version')))}; {len(doc['points'])} points; "
+            "<a href=results.csv>results.csv</a>, <a href=results.json>results.json</a>, "
+            "<a href=wfe_vs_params.png>wfe_vs_params.png</a></p>"
+            f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></body></html>\n")
 
 
 def write_results(doc: dict, out: Path) -> None:
-    """results.json, results.csv and wfe_vs_params.png in ``out``."""
+    """results.json, results.csv, index.html (each point's report linked) and wfe_vs_params.png in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
     keys = list(dict.fromkeys(k for p in doc["points"] for k in p["params"]))
@@ -338,8 +380,9 @@ def write_results(doc: dict, out: Path) -> None:
         writer.writerow([*(p["params"].get(k) for k in keys), p["seed"], p["status"], p["cached"], p["wall_s"],
                          loop.get("closed_loop_wfe_pm"), loop.get("open_loop_wfe_pm"), loop.get("sigma_n_pm"),
                          loop.get("meets_sigma10"), m1.get("closed_loop_wfe_pm"), p["error"], p["key"],
-                         json.dumps(p.get("analysis"))])
+                         p.get("report"), json.dumps(p.get("analysis"))])
     write_text_atomic(out / "results.csv", rows.getvalue())
+    write_text_atomic(out / "index.html", index_html(doc, keys))
     if keys:
         plot_wfe(doc, keys, out / "wfe_vs_params.png")
 

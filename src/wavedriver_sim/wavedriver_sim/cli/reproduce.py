@@ -2,7 +2,8 @@
 
 Each study (see :mod:`wavedriver_sim.batch.reproduce`) runs the same ``wavedriver`` commands a user would,
 one study per worker of the engine (a local dask cluster, or ``--scheduler``).  Writes to DIR:
-``REPORT.md`` (one row per paper result: paper, ours, ratio, verdict, reason, command),
+``REPORT.md`` (one row per paper result: paper, ours, ratio, verdict, reason, command, and the report.html of
+each graph run behind it: ``analyze --report``, a sweep's ``reports/``),
 ``reproduce.json`` (the ``--json`` document), ``ratios.png`` and one directory per study with its
 own JSON, figures and ``log.txt``.  ``--quick`` runs fewer frames and coarser grids, stated per
 study in the report.  Exit code 0 when every row was computed, 1 when a study failed (its rows say
@@ -64,8 +65,23 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
+MAX_REPORT_LINKS = 3  # a row links this many run reports at most; the rest are in "Run reports"
+
+
+def _report_links(reports: Sequence[str]) -> str:
+    if not reports:
+        return "–"
+    if len(reports) > MAX_REPORT_LINKS:
+        return f"{len(reports)} runs: see Run reports"
+    return ", ".join(f"[{Path(r).parent.name if Path(r).name == 'report.html' else Path(r).stem}]({r})"
+                     for r in reports)
+
+
 def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[str, Any]) -> str:
-    """REPORT.md: the summary table, the commands, the quick-mode settings and the figures."""
+    """REPORT.md: the summary table (each row linking the run reports of its study), the commands, the quick-mode
+    settings, the figures and the run reports."""
+    reports: dict[str, list[str]] = meta.get("reports", {})
+    study_of = {rid: s.name for s in studies for rid in s.row_ids}
     counts = {v: sum(r.verdict == v for r in rows) for v in ("agrees", "differs", "failed")}
     lines = [
         "# WaveDriver: the paper's results, reproduced",
@@ -79,8 +95,8 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
         "(a difference for magnitudes).",
         "",
         "| id | quantity | paper | ours | ratio | tolerance | verdict | ours, paper's convention | verdict there "
-        "| reason |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| reason | run report |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         paper = r.paper_text or _fmt(r.paper, r.unit)
@@ -90,7 +106,8 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
             reason = f"failed: {r.error.splitlines()[0]}"
         lines.append("| " + " | ".join(_cell(c) for c in (
             f"`{r.id}`", r.quantity, paper, _fmt(r.ours, r.unit), _ratio_text(r), tol, f"**{r.verdict}**",
-            _fmt(r.ours_paper_convention, r.unit), r.verdict_paper_convention or "–", reason)) + " |")
+            _fmt(r.ours_paper_convention, r.unit), r.verdict_paper_convention or "–", reason,
+            _report_links(reports.get(study_of.get(r.id, ""), [])))) + " |")
     lines += ["", "## Commands", "", "DIR is this report's directory.", "", "| id | command |", "|---|---|"]
     lines += [f"| `{r.id}` | `{_cell(r.command)}` |" for r in rows]
     if meta["mode"] == "quick":
@@ -100,6 +117,13 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
     for name, files in meta["figures"].items():
         if files:
             lines.append(f"- {name}: " + ", ".join(f"[{Path(f).name}]({f})" for f in files))
+    if any(reports.values()):
+        lines += ["", "## Run reports", "", "One page per graph run (`wavedriver analyze --report`): its scenario, "
+                  "loops against sigma_10, error transfer functions measured against their models, PSDs and notes.",
+                  ""]
+        for name, files in reports.items():
+            if files:
+                lines.append(f"- {name}: " + ", ".join(f"[{f}]({f})" for f in files))
     failed = [r for r in rows if r.error]
     if failed:
         lines += ["", "## Failures", ""]
@@ -150,6 +174,17 @@ def study_figures(out: Path, studies: Sequence[Study]) -> dict[str, list[str]]:
     return {s.name: sorted(str(p.relative_to(out)) for p in (out / s.name).rglob("*.png")) for s in studies}
 
 
+def study_reports(out: Path, studies: Sequence[Study]) -> dict[str, list[str]]:
+    """The run reports each study left (``report.html`` of ``analyze --report``, a sweep's ``reports/*.html``),
+    relative to ``out``."""
+    found = {}
+    for s in studies:
+        base = out / s.name
+        files = set(base.rglob("report.html")) | {p for p in base.rglob("*.html") if p.parent.name == "reports"}
+        found[s.name] = sorted(str(p.relative_to(out)) for p in files)
+    return found
+
+
 def text_summary(rows: Sequence[Row]) -> str:
     width = max(len(r.id) for r in rows)
     lines = []
@@ -192,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     rows = order_rows([row_from_json(d) for res in results for d in res["rows"]], studies)
     meta = {"mode": mode, "engine": engine, "wall_time_s": time.monotonic() - t0, "code_version": code_version(),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "figures": study_figures(out, chosen),
+            "figures": study_figures(out, chosen), "reports": study_reports(out, chosen),
             "studies": {res["study"]: {"wall_time_s": res["wall_time_s"], "commands": res["commands"]}
                         for res in results}}
     plot_ratios(rows, out / "ratios.png")

@@ -2,10 +2,11 @@
 
 Every point is one ``--composed`` launch plus its analysis, on a worker of the engine
 (:mod:`wavedriver_sim.batch.engine`).  Writes to --out: ``results.csv``, ``results.json`` (the --json
-document), ``wfe_vs_params.png`` (science-path closed-loop WFE vs each swept parameter, with the
-sigma_10 line), ``cache/`` (finished points), ``logs/`` (each launch's output) and, with
---keep-bags, ``bags/``.  Exit code 0 when every point succeeded, 1 when some failed (their
-errors are in the table), 2 on bad input (nothing run).
+document), ``index.html`` (every point, linking its report), ``wfe_vs_params.png`` (science-path
+closed-loop WFE vs each swept parameter, with the sigma_10 line), ``reports/`` (each point's report.html,
+written by its worker from the analysis it makes, so with or without --keep-bags; --no-reports skips them),
+``cache/`` (finished points), ``logs/`` (each launch's output) and, with --keep-bags, ``bags/``.  Exit code
+0 when every point succeeded, 1 when some failed (their errors are in the table), 2 on bad input (nothing run).
 """
 from __future__ import annotations
 
@@ -51,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {POINT_TIMEOUT_S:g})")
     add_engine_arguments(parser)
     parser.add_argument("--keep-bags", action="store_true", help="keep every point's bag under DIR/bags")
+    parser.add_argument("--no-reports", action="store_true", help="no report.html per point (DIR/reports/<key>.html "
+                        "otherwise, linked from DIR/index.html)")
     parser.add_argument("--json", action="store_true", help="print the results document as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -60,14 +63,14 @@ SIGMA10_VERDICT: dict[bool | None, str] = {True: "meets", False: "fails"}  # tab
 
 def text_table(doc: dict) -> str:
     keys = list(dict.fromkeys(k for p in doc["points"] for k in p["params"]))
-    head = [*keys, "seed", "status", "cached", "wall [s]", "closed WFE [pm]", "sigma_10"]
+    head = [*keys, "seed", "status", "cached", "wall [s]", "closed WFE [pm]", "sigma_10", "report"]
     rows = []
     for p in doc["points"]:
         wfe = closed_loop_wfe_pm(p)
         loop = science_loop(p.get("analysis")) or {}
         rows.append([*(str(p["params"].get(k)) for k in keys), str(p["seed"]), p["status"],
                      "yes" if p["cached"] else "no", f"{p['wall_s']:.1f}", "n/a" if wfe is None else f"{wfe:.3g}",
-                     SIGMA10_VERDICT.get(loop.get("meets_sigma10"), "n/a")])
+                     SIGMA10_VERDICT.get(loop.get("meets_sigma10"), "n/a"), p.get("report") or "-"])
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths))]
     lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
@@ -77,6 +80,8 @@ def text_table(doc: dict) -> str:
     eng = doc["engine"]
     lines.append(f"engine: {eng['workers']} worker(s) at {eng['scheduler']}" if eng["scheduler"]
                  else "engine: not started (every point from the cache)")
+    if any(p.get("report") for p in doc["points"]):
+        lines.append("reports (relative to the sweep's directory) are linked from index.html")
     return "\n".join(lines)
 
 
@@ -88,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     require(not args.out.exists() or args.out.is_dir(), f"--out {args.out} exists and is not a directory")
     require(args.point_timeout > 0, f"--point-timeout must be > 0 s, got {args.point_timeout!r}")
     jobs = plan(scenario, axes, seeds, args.overrides, args.duration, args.out, args.keep_bags,
-                timeout_s=args.point_timeout)
+                timeout_s=args.point_timeout, report=not args.no_reports)
     print(f"[sweep] {len(jobs)} point(s) of {scenario.stem}, code version {code_version()}, results in {args.out}",
           file=sys.stderr)
     doc = sweep(jobs, args.out, args.workers, args.scheduler, progress=not args.no_progress)
