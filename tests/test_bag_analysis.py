@@ -199,8 +199,20 @@ def test_cli_writes_json_and_plots(synthetic, tmp_path, capsys):
     assert cli_main(["analyze", str(synthetic[0]), "--out", str(out), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["loops"]["hbdm"]["meets_sigma10"] is False and doc["loops"]["m1_metrology"]["meets_sigma10"] is True
-    assert sorted(p.name for p in out.iterdir()) == ["psd_hbdm.png", "psd_m1_metrology.png", "summary.json",
-                                                     "summary.png", "timeseries.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["etf_hbdm.png", "etf_m1_metrology.png", "psd_hbdm.png",
+                                                     "psd_m1_metrology.png", "summary.json", "summary.png",
+                                                     "timeseries.png"]
+    # the raw periodograms stay in the JSON beside the binned ones the figures show, in pm^2/Hz
+    seg = doc["psd"]["loops"]["hbdm"]["groups"]["segment"]
+    assert len(seg["raw"]["f_hz"]) == len(seg["raw"]["closed"]) > len(seg["binned"]["closed"]) > 10
+    raw_wfe = np.sqrt(np.trapezoid(seg["raw"]["closed"], seg["raw"]["f_hz"]))
+    assert raw_wfe == pytest.approx(doc["loops"]["hbdm"]["groups"]["segment"]["closed_loop_wfe_pm"], rel=1e-3)
+    # no telemetry in this bag: the ETFs are measured, without a model, and say why
+    assert doc["etf"]["hbdm/segment"]["modelled"] is None and doc["etf"]["hbdm/segment"]["measured"]["ratio"]
+    assert any("no HBDM loop telemetry" in n for n in doc["notes"])
+    assert cli_main(["analyze", str(synthetic[0]), "--out", str(out / "r"), "--no-plots", "--report"]) == 0
+    assert sorted(p.name for p in (out / "r").iterdir()) == ["report.html", "summary.json"]
+    capsys.readouterr()
     assert cli_main(["analyze", str(synthetic[0]), "--out", str(out), "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "hbdm" in text and "does NOT meet sigma_10" in text and "meets sigma_10" in text

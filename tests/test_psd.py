@@ -114,3 +114,57 @@ def test_methods_figure_png(tmp_path):
     assert s.signal_fit[0] < -1.0  # f^-2 signal, flattened a little by frame averaging aliasing
     with pytest.raises(InputError, match="mode"):
         methods_plot.plot_methods_figure(clean, noisy, DT, out, mode=5)
+
+
+# ---- log-binned PSDs and their confidence bands ----------------------------------------------------------
+def test_binned_psd_integrates_to_the_raw_wfe_within_one_percent():
+    """What the figures show keeps the analysis' numbers: the binned PSD's integral is the raw one's."""
+    from wavedriver_sim.physics.disturbances import generate_modal_series
+
+    rng = np.random.default_rng(3)
+    x = generate_modal_series(4, 6000, 0.01, 100e-12, 2.0, -2.0, rng=rng)  # steep: most power in a few bins
+    f, p = P.one_sided_psd(x, 0.01)
+    psd = p.mean(axis=1)
+    for f_min, f_max, per_decade in ((1 / 60, 50.0, 10), (1 / 60, 5.0, 5), (0.1, 20.0, 20)):
+        raw = np.sqrt(P.band_integral(f, psd, f_min, f_max))
+        b = P.log_binned_psd(f, psd, f_min, f_max, bins_per_decade=per_decade, n_series=4)
+        assert np.sqrt(b.integral()) == pytest.approx(raw, rel=0.01)
+        assert np.sqrt(b.integral()) == pytest.approx(raw, rel=1e-12)  # by construction: trapezoid weights
+        assert b.n_raw.sum() == np.count_nonzero((f >= f_min - 1e-9) & (f <= f_max + 1e-9))
+        assert np.all(np.diff(b.f) > 0) and np.all((b.lower <= b.psd) & (b.psd <= b.upper))
+        assert np.all(np.log10(b.f_hi) - np.log10(b.f_lo) < 1.0 / per_decade)  # each bin within its log width
+
+
+def test_binned_band_holds_the_true_psd_ninety_percent_of_the_time():
+    """White noise of known PSD: the 90 % band of each bin covers it in ~90 % of bins and realisations, for one
+    series and for a mean of several (the Hann correlation of neighbouring bins counted)."""
+    rng = np.random.default_rng(8)
+    for n_series in (1, 6):
+        hits = []
+        for _ in range(120):
+            x = rng.standard_normal((2048, n_series))
+            f, p = P.one_sided_psd(x, 1.0)
+            b = P.log_binned_psd(f, p.mean(axis=1), 1 / 2048, 0.5, n_series=n_series)
+            hits.append((b.lower <= 2.0) & (b.upper >= 2.0))  # one-sided PSD of unit white noise at dt = 1 s
+        assert np.mean(np.concatenate(hits)) == pytest.approx(0.9, abs=0.03)
+
+
+def test_hann_dof():
+    assert P.hann_dof([1.0]) == pytest.approx(2.0)
+    assert P.hann_dof(np.ones(1000)) == pytest.approx(2000 / (1 + 8 / 9 + 1 / 18), rel=1e-3)
+    assert P.effective_series(np.array([[1.0, 1.0, 1.0], [1.0, 0.0, 0.0]])).tolist() == pytest.approx([3.0, 1.0])
+
+
+def test_psd_ratio_band_and_the_unity_crossing():
+    rng = np.random.default_rng(1)
+    hits = []
+    for _ in range(100):
+        x = rng.standard_normal((2048, 2)) * [1.0, 2.0]  # independent: true ratio 1/4
+        f, p = P.one_sided_psd(x, 1.0)
+        r = P.psd_ratio(P.log_binned_psd(f, p[:, 0], 1 / 2048, 0.5), P.log_binned_psd(f, p[:, 1], 1 / 2048, 0.5))
+        hits.append((r.lower <= 0.25) & (r.upper >= 0.25))
+    assert np.mean(np.concatenate(hits)) == pytest.approx(0.9, abs=0.03)
+    f = np.array([1.0, 2.0, 4.0, 8.0])
+    assert P.unity_crossing(f, [0.25, 0.5, 2.0, 3.0]) == pytest.approx(np.sqrt(8.0))  # log-log between 2 and 4
+    assert P.unity_crossing(f, [0.1, 0.2, 0.3, 0.4]) is None and P.unity_crossing(f, [2.0, 3, 4, 5]) is None
+    assert P.peak_ratio(f, [0.1, 3.0, np.nan, 2.0]) == (2.0, 3.0)

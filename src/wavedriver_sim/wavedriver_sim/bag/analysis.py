@@ -567,16 +567,16 @@ def analyse(bag: Bag, skip_s: float = 0.0, topics: Topics | None = None, *, etfs
         raise InputError(f"bag {bag.path} has no data to analyse: need {RESIDUAL} + {DISTURBANCE}, {M1_ERROR}, "
                          f"or WFS measurements with noiseless coefficients (topics found: "
                          f"{', '.join(sorted(bag.topic_counts)) or 'none'})")
-    result = Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes,
-                      run={"code_version": bag.custom_data.get(CODE_VERSION_KEY),
-                           "analysis_code_version": code_version(), "skip_s": skip_s})
+    analysis = Analysis(loops=loops, sensors=sensors, scenario=sc, notes=notes, strokes=strokes,
+                        run={"code_version": bag.custom_data.get(CODE_VERSION_KEY),
+                             "analysis_code_version": code_version(), "skip_s": skip_s})
     if etfs:
         telemetry = {t[len(ns):]: tel for t, tel in bag.telemetry.items() if t.startswith(ns + "/")} if ns else \
             dict(bag.telemetry)
         names = _Names(DISTURBANCE, RESIDUAL, M1_ERROR, NGS_RESIDUAL, LGS_WFS, PL_WFS, M1_METROLOGY, HBDM_COMMAND,
                        M1_COMMAND, T.hbdm_telemetry, T.m1_telemetry)
-        loop_etfs(result, s, telemetry, names, base_rate, m1_rate, pl_rate, n_seg)
-    return result
+        loop_etfs(analysis, s, telemetry, names, base_rate, m1_rate, pl_rate, n_seg)
+    return analysis
 
 
 # ---------------------------------------------------------------------------------------------- the loops' ETFs
@@ -776,8 +776,9 @@ def loop_etfs(result: Analysis, s: dict[str, ModalStream], telemetry: dict[str, 
                 ("with the split the residual is the HBDM-alone loop's whatever M1 does (docs/two_stage.md)",)
                 if comp == "split" else ()))
         ttf_form = form_for(hbdm_ttf, hb.rate_hz)
-        add("hbdm/ttf", hb, "ttf", f"HBDM tip/tilt/focus loop ({ttf_rate or 0:g} Hz) seen at {hb.rate_hz:g} Hz: "
-            "residual / disturbance", hbdm_ttf, ttf_form,
+        add("hbdm/ttf", hb, "ttf", (f"HBDM tip/tilt/focus loop ({ttf_rate or 0:g} Hz) seen at {hb.rate_hz:g} Hz"
+                                    if ttf_form == "continuous" else f"HBDM tip/tilt/focus loop, {hb.rate_hz:g} Hz")
+            + ": residual / disturbance", hbdm_ttf, ttf_form,
             sigma("lgs_wfs", "ttf") if ttf_form == "sampled" else None,
             series=_series(s.get(n.residual), s.get(n.disturbance), s.get(n.lgs), slice(n_seg, n_seg + N_TTF), None)
             if n_seg and ttf_form == "sampled" else None,

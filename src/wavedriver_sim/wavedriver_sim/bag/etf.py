@@ -120,7 +120,7 @@ def telemetry_controller(name: str, telemetry, columns: slice, rate_hz: float, l
     for i in range(first + 1, telemetry.n_windows):
         gi, li = telemetry.gain[i], telemetry.leak[i]
         if (telemetry.controller[i] != "integrator" or gi.size < columns.stop or li.size < columns.stop
-                or not (np.allclose(gi[columns], g) and np.allclose(li[columns], lk))):
+                or not (np.array_equal(gi[columns], g) and np.array_equal(li[columns], lk))):
             notes.append(f"{name}: the controller changed at {telemetry.stamp[i]:.4g} s (telemetry window "
                          f"{i}): the model is the first window's")
             break

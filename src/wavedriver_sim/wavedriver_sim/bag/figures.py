@@ -89,7 +89,7 @@ def psd_figure(result: Analysis, name: str):
         if se is not None and abs(se.rate_hz / lp.rate_hz - 1.0) > 1e-9:  # a slower sensor: not a floor of this series
             se = None
         sigma = se.groups.get(g) if se is not None else None
-        if sigma is not None and g != "global_piston":
+        if se is not None and sigma is not None and g != "global_piston":
             level = PM2 * flat_level(sigma, lp.band)
             level_lines.append((level, "tab:green", "-.", f"{se.topic} noise floor: sigma_n = {1e12 * sigma:.3g} pm "
                                 f"({level:.3g} pm$^2$/Hz)"))
@@ -276,5 +276,8 @@ def write_figures(pngs: dict[str, bytes], out: Path) -> list[Path]:
     paths = []
     for name, data in pngs.items():
         paths.append(out / name)
-        replace_atomically(paths[-1], lambda tmp, data=data: tmp.write_bytes(data))
+
+        def write(tmp: Path, data: bytes = data) -> None:
+            tmp.write_bytes(data)
+        replace_atomically(paths[-1], write)
     return paths

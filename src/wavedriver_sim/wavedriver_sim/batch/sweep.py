@@ -353,7 +353,8 @@ def index_html(doc: dict, keys: Sequence[str]) -> str:
                 else "<td>no report</td>")
         rows.append("<tr>" + "".join(cell(p["params"].get(k)) for k in keys) + cell(p["seed"]) + cell(p["status"])
                     + cell("n/a" if wfe is None else f"{wfe:.4g}")
-                    + cell({True: "meets", False: "fails"}.get(loop.get("meets_sigma10"), "n/a")) + link
+                    + cell({True: "meets", False: "fails"}.get(bool(loop["meets_sigma10"]), "n/a")
+                           if loop.get("meets_sigma10") is not None else "n/a") + link
                     + cell(p.get("error") or "") + "</tr>")
     head = "".join(f"<th>{html.escape(h)}</th>" for h in (*keys, "seed", "status", "closed WFE [pm]",
                                                             f"sigma_10 = {SIGMA_10_PM:g} pm", "report", "error"))
