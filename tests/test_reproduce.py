@@ -114,9 +114,12 @@ def test_report_and_figure(tmp_path):
                                                        tolerance=absolute(1.0), ours_paper_convention=-2.5),
             _row(id="d", error="it broke\nsecond line")]
     meta = {"mode": "quick", "engine": {"scheduler": "in-process", "workers": 1}, "wall_time_s": 1.0,
-            "code_version": "abc", "date": "today", "figures": {}}
+            "code_version": "abc", "date": "today", "figures": {}, "reports": {"s": ["s/analysis/report.html"]}}
     text = report_markdown(rows, [Study("s", ("a",), lambda o, q: [], lambda r: [], quick_note="fewer")], meta)
     assert "1 rows agree" in text and "2 differ" in text and "1 failed" in text
+    row_a = next(line for line in text.splitlines() if line.startswith("| `a` |"))
+    assert row_a.endswith("| [analysis](s/analysis/report.html) |")  # the row links its study's run report
+    assert "## Run reports" in text and "- s: [s/analysis/report.html](s/analysis/report.html)" in text
     for rid in "abcd":
         assert f"`{rid}`" in text
     assert "failed: it broke" in text and "fewer" in text
@@ -165,6 +168,8 @@ def test_graph_m1_only_row_from_a_real_run(tmp_path, ros_env, monkeypatch):
     assert 20.0 < row.ours < row.details["open_loop_wfe_pm"]  # the loop corrects, bandwidth error remains
     assert row.ours_paper_convention is not None and row.ours_paper_convention != row.ours  # another gain pair
     assert "m1_metrology_loop.gain=" in row.command and Path(tmp_path / "bag" / "metadata.yaml").exists()
+    for analysis in ("analysis", "analysis_paper_pair"):  # each run's report, for REPORT.md to link
+        assert "M1 loop" in (tmp_path / analysis / "report.html").read_text()
 
 
 def test_graph_hbdm_rows_from_a_real_run(tmp_path, ros_env, monkeypatch):

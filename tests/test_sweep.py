@@ -109,6 +109,14 @@ def test_two_point_sweep_on_a_local_cluster(local_sweep):
     assert (out / "wfe_vs_params.png").stat().st_size > 10_000
     assert json.loads((out / "results.json").read_text())["points"] == doc["points"]
     assert not list((out / "bags").iterdir())  # no --keep-bags
+    # each point's report, written by its worker from its analysis, though its bag is gone; linked from index.html
+    index = (out / "index.html").read_text()
+    for p in doc["points"]:
+        assert p["report"] == f"reports/{p['key']}.html" and (out / p["report"]).stat().st_size > 50_000
+        assert f'href="{p["report"]}"' in index
+        assert "data:image/png;base64," in (out / p["report"]).read_text()
+        assert p["analysis"]["etf"]["science/segment"]["measured"]["ratio"] is None  # records: no curves
+    assert rows[0].split(",")[-2:] == ["report", "analysis"]
 
 
 def test_rerun_reads_the_cache_and_launches_nothing(local_sweep):
