@@ -210,9 +210,6 @@ def test_cli_writes_json_and_plots(synthetic, tmp_path, capsys):
     # no telemetry in this bag: the ETFs are measured, without a model, and say why
     assert doc["etf"]["hbdm/segment"]["modelled"] is None and doc["etf"]["hbdm/segment"]["measured"]["ratio"]
     assert any("no HBDM loop telemetry" in n for n in doc["notes"])
-    assert cli_main(["analyze", str(synthetic[0]), "--out", str(out / "r"), "--no-plots", "--report"]) == 0
-    assert sorted(p.name for p in (out / "r").iterdir()) == ["report.html", "summary.json"]
-    capsys.readouterr()
     assert cli_main(["analyze", str(synthetic[0]), "--out", str(out), "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "hbdm" in text and "does NOT meet sigma_10" in text and "meets sigma_10" in text

@@ -70,6 +70,7 @@ def report_page(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
     loop_bag(tmp / "bag", simulated_loop(n_frames=2000))
     assert cli_main(["analyze", str(tmp / "bag"), "--out", str(tmp / "out"), "--report", "--no-plots"]) == 0
+    assert sorted(p.name for p in (tmp / "out").iterdir()) == ["report.html", "summary.json"]  # no PNG files
     doc = json.loads((tmp / "out" / "summary.json").read_text())
     shots = Path(os.environ.get("WAVEDRIVER_SCREENSHOT_DIR", tmp))
     page, no_namespace_reason = run_isolated(lambda: _open_report(tmp / "out" / "report.html", tmp / "profile",

@@ -348,6 +348,14 @@ def measure_etf(loop: str, group: str, title: str, f: np.ndarray, closed_psd: np
     etf.model_bandwidth_fine, etf.model_peak_fine = unity_crossing(fine, fine_curve), peak_ratio(fine, fine_curve)
     if series is not None and form == "sampled" and "filters" in curve:
         etf.time_domain = time_domain_check(curve["filters"], *series)
+    out = etf.outside_band_hz
+    if out is not None and out.size:
+        n_raw = closed_b.n_raw[np.isin(closed_b.f, out)]
+        etf.notes.append(f"model outside the measured band in {out.size} of {closed_b.f.size} bins, at "
+                         + ", ".join(f"{f:.3g} Hz ({n} raw frequenc{'y' if n == 1 else 'ies'})"
+                                     for f, n in zip(out, n_raw))
+                         + ("; bins this narrow where the ratio rises steeply carry the Hann window's leakage (a bias "
+                            "of the estimate; the time-domain check has none)" if n_raw.max() <= 3 else ""))
     etf.model_name = f"{model.entry_point}: {curve.get('description', '')} ({form} form)"
     return etf
 

@@ -68,7 +68,7 @@ def psd_figure(result: Analysis, name: str):
     width = 4.6 * sum(widths) + 1.2
     fig, axes = plt.subplots(2, len(columns), figsize=(width, 7.4), squeeze=False, sharex=True,
                              gridspec_kw={"width_ratios": widths, "height_ratios": [2.2, 1.0]})
-    fig.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, top=0.89, bottom=0.15, wspace=0.22, hspace=0.07)
+    fig.subplots_adjust(left=1.0 / width, right=1 - 0.15 / width, top=0.89, bottom=0.15, wspace=0.22, hspace=0.07)
     sigma10 = PM2 * flat_level(SIGMA_10_M, lp.band)
     handles: dict[str, Any] = {}
     for col, (g, gr) in enumerate(columns):
@@ -103,7 +103,7 @@ def psd_figure(result: Analysis, name: str):
         positive = np.concatenate([PM2 * cb.lower, PM2 * ob.upper])
         positive = positive[np.isfinite(positive) & (positive > 0)]
         if positive.size:
-            lo = min(positive.min(), sigma10, *(lvl for lvl, *_ in level_lines)) / 3
+            lo = min(positive.min() / 3, *(lvl / 10 for lvl, *_ in level_lines))  # room for the labels under them
             ax.set_ylim(lo, 3 * positive.max())
         ax.grid(True, which="major", alpha=0.3)
         f = gr.f
