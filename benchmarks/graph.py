@@ -3,10 +3,12 @@
 Usage: ./wavedriver is not needed; run inside the environment:
     set +u; source tools/env.sh; python benchmarks/graph.py [--duration 60] [--scenario default]
 Prints, per mode, the steady-state lockstep time per frame and the real-time factor (from the
-telescope's own log: time from frame 0 to the last frame), and the whole wall time incl. start-up;
-with ``--mode both`` the two modes alternate run by run.
-``--recording-cost`` also runs each mode without the recorder (``launch --no-record``), the runs
-alternating, and prints the real-time factor recorded / not recorded.
+telescope's own log: time from frame 0 to the last frame), the start-up and shutdown time, the physics of
+a frame alone (``benchmarks/physics.py``: the nodes' library objects in a plain loop, measured before and
+after the runs) and the graph's overhead (its time per frame over the physics'); with ``--mode both`` the
+two modes alternate run by run.  Each mode also runs without the recorder (``launch --no-record``), the runs
+alternating, for the recording cost (real-time factor recorded / not recorded; ``--no-recording-cost`` skips
+those runs).
 ``--json`` prints the figures as one JSON document on stdout (the run-by-run lines go to stderr), with the
 machine and the date: docs/performance.md is written from it.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
@@ -30,6 +32,8 @@ import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+
+from physics import physics_ms_per_frame  # benchmarks/physics.py
 
 PATTERN = re.compile(r"(\d+) frames, ([\d.]+) s simulated in ([\d.]+) s wall after start-up")
 REPO = Path(__file__).resolve().parents[1]
@@ -109,8 +113,8 @@ def main() -> None:
                         help="NODE.PARAM=VALUE passed to every launch; repeatable")
     parser.add_argument("--mode", choices=("both", "separate", "composed"), default="both")
     parser.add_argument("--repeat", type=int, default=1, help="runs per mode (the VM's timings scatter)")
-    parser.add_argument("--recording-cost", action="store_true",
-                        help="also run each mode without the recorder and print recorded / not recorded")
+    parser.add_argument("--no-recording-cost", action="store_true",
+                        help="skip the runs without the recorder (the recording cost)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON (lines on stderr)")
     parser.add_argument("--against", metavar="REV",
                         help="also run commit REV (built in a temporary worktree), alternating with this tree, "
@@ -147,7 +151,9 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                  "summary": []}
     say(f"scenario {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores")
     modes = {"both": (False, True), "separate": (False,), "composed": (True,)}[args.mode]
-    records = (True, False) if args.recording_cost else (True,)
+    records = (True,) if args.no_recording_cost else (True, False)
+    physics = [physics_ms_per_frame(args.scenario, overrides=tuple(args.overrides))["total_ms"]]
+    say(f"physics of a frame alone (no ROS): {physics[0]:.3f} ms")
     factors: dict[tuple[str, bool, bool], list[float]] = {}
     # the modes alternate run by run, so a slow spell of the machine falls on both
     runs = [(i, m) for i in range(args.repeat) for m in modes]
@@ -168,6 +174,19 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                     f"real-time factor {r['sim_s'] / r['steady_s']:.1f}x steady "
                     f"({r['sim_s'] / r['total_s']:.1f}x incl. {r['total_s'] - r['steady_s']:.1f} s "
                     "start-up/shutdown)")
+    physics.append(physics_ms_per_frame(args.scenario, overrides=tuple(args.overrides))["total_ms"])
+    physics_ms = sum(physics) / len(physics)
+    doc["physics_ms_per_frame"] = {"before": physics[0], "after": physics[1], "mean": physics_ms}
+    say(f"physics of a frame alone (no ROS): {physics[1]:.3f} ms after the runs ({physics[0]:.3f} before)")
+    for (tree, composed, record), values in factors.items():
+        if tree != THIS or not record:
+            continue
+        ms = [r["ms_per_frame"] for r in doc["runs"] if r["tree"] == tree and r["mode"] == _mode(composed)
+              and r["recorded"]]
+        overhead = statistics.median(ms) / physics_ms
+        doc.setdefault("overhead", []).append({"mode": _mode(composed), "ms_per_frame_median": statistics.median(ms),
+                                               "graph_over_physics": overhead})
+        say(f"{_mode(composed)}: {statistics.median(ms):.3f} ms a frame = {overhead:.2f} x the physics alone")
     if args.repeat > 1:  # the VM's speed scatters: the spread says how far one figure can be trusted
         for (tree, composed, record), values in factors.items():
             label = _mode(composed) + _qualifiers(record, tree, trees)
@@ -175,7 +194,7 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                                    "median": statistics.median(values), "min": min(values), "max": max(values)})
             say(f"{label}: median {statistics.median(values):.1f}x of {len(values)} runs "
                 f"({min(values):.1f}-{max(values):.1f}x)")
-    if args.recording_cost:
+    if not args.no_recording_cost:
         for tree in trees:
             for composed in modes:
                 with_rec, without = (statistics.mean(factors[(tree, composed, r)]) for r in (True, False))
