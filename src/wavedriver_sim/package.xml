@@ -12,6 +12,7 @@
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>rosgraph_msgs</depend>
+  <depend>diagnostic_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>lifecycle_msgs</depend>
   <depend>wavedriver_msgs</depend>
