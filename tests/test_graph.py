@@ -22,6 +22,7 @@ from wavedriver_sim.graph.messages import typestore  # noqa: E402
 pytestmark = pytest.mark.graph
 
 GAIN, LEAK = 0.5, 0.99
+DIAGNOSTICS = "/diagnostics"  # the one recorded topic whose content is not deterministic (wall-time figures)
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +96,11 @@ def test_wavedriver_graph_separate_and_composed_record_the_same_run(tmp_path, ro
                   "/lgs/state", "/m1/command"):
         assert a.streams[topic].n_frames == b.streams[topic].n_frames > 0, topic
         np.testing.assert_array_equal(a.streams[topic].values, b.streams[topic].values, err_msg=topic)
+    # message by message, every topic but /diagnostics (wall-time figures: they differ run to run)
+    physics = sorted(set(a.topic_counts) - {DIAGNOSTICS})
+    assert physics == sorted(set(b.topic_counts) - {DIAGNOSTICS}) and DIAGNOSTICS in a.topic_counts
+    for topic in physics:
+        assert _raw(tmp_path / "sep", topic) == _raw(tmp_path / "comp", topic), topic
     res, dist = a.streams["/telescope/residual"].values, a.streams["/telescope/disturbance"].values
     assert res.shape == (300, 114)
     # WaveDriver's 100 Hz loop corrects what the 10 Hz M1 loop leaves: the residual is far below the input.
@@ -110,6 +116,11 @@ def test_wavedriver_graph_separate_and_composed_record_the_same_run(tmp_path, ro
     commands = a.streams["/hbdm/command"].values.reshape(30, 10, -1)
     np.testing.assert_allclose([m.command_rms for m in tel], np.sqrt(np.mean(np.sum(commands**2, axis=2), axis=1)),
                                rtol=1e-12)
+
+
+def _raw(bag: Path, topic: str) -> list[tuple[int, bytes]]:
+    """(log time, CDR bytes) of a topic's messages, in frame (stamp) order, each topic's own order kept."""
+    return sorted(((ts, bytes(data)) for _, _, ts, data in iter_raw(bag, [topic])), key=lambda m: m[0])
 
 
 def _messages(bag: Path, topic: str) -> list:

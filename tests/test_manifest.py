@@ -60,6 +60,7 @@ def test_expected_counts_per_loop_frame_and_telemetry_window():
     assert count["telescope/ngs_residual"] == count["pl_wfs/measurement"] == 30
     assert count["hbdm/telemetry"] == 300 and count["m1/telemetry"] == 300  # 10 Hz windows
     assert count["scenario"] == 1 and count["run_status"] is None
+    assert count["diagnostics"] is None  # per: none, several producers, wall-time paced
 
 
 def test_the_telescope_waits_for_the_commands_of_both_loops():
@@ -148,8 +149,25 @@ def test_roles_name_the_clock_owner_the_recorder_and_the_analysed_topics():
     graph = manifest.load()
     assert graph.role("clock").name == "telescope" and graph.role("recorder").name == "recorder"
     assert graph.status_topic().name == "run_status" and graph.role_topic("scenario").name == "scenario"
+    diagnostics = graph.role_topic("diagnostics")
+    assert diagnostics.name == "diagnostics" and set(diagnostics.producers) == {n.name for n in graph.nodes}
+    assert diagnostics.record and graph.qos[diagnostics.qos].durability == "transient_local"
     assert {r: graph.role_topic(r).name for r in manifest.ANALYSIS_ROLES} == {
         "open_loop": "telescope/disturbance", "closed_loop": "telescope/residual", "m1_error": "telescope/m1_error",
         "ngs_residual": "telescope/ngs_residual", "lgs_measurement": "lgs_wfs/measurement",
         "pl_measurement": "pl_wfs/measurement", "m1_measurement": "m1/measurement", "hbdm_command": "hbdm/command",
         "m1_command": "m1/command"}
+
+
+def test_a_manifest_without_a_diagnostics_topic_runs_without_reports(tmp_path):
+    graph = yaml.safe_load(manifest.default_path().read_text())
+    del graph["topics"]["diagnostics"]
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    assert manifest.load(path).role_topic("diagnostics") is None
+    graph["topics"]["m1/telemetry"]["role"] = "diagnostics"
+    graph["topics"]["hbdm/telemetry"]["role"] = "diagnostics"
+    twice = tmp_path / "twice.yaml"
+    twice.write_text(yaml.safe_dump(graph))
+    with pytest.raises(InputError, match="role diagnostics is held by hbdm/telemetry, m1/telemetry; one only"):
+        manifest.load(twice)

@@ -11,11 +11,16 @@ from wavedriver_sim.graph import rclpy_ext  # noqa: E402
 
 
 def test_the_installed_rclpy_has_every_internal_in_use(ros_context):
+    from rclpy.lifecycle import LifecycleNode
+
     node = rclpy.create_node("rclpy_ext_probe", context=ros_context)
+    lifecycle = LifecycleNode("rclpy_ext_lifecycle_probe", context=ros_context)
     try:
-        missing = rclpy_ext.missing_internals(node)
+        missing = rclpy_ext.missing_internals(node) + rclpy_ext.missing_internals(lifecycle)
+        assert rclpy_ext.lifecycle_state(lifecycle) == "unconfigured"
     finally:
         node.destroy_node()
+        lifecycle.destroy_node()
     assert not missing, ("the installed rclpy no longer has what wavedriver_sim.graph.rclpy_ext uses: "
                          + ", ".join(missing) + "; adapt that module to this rclpy release")
 

@@ -20,7 +20,8 @@
 #
 # Roles: the parts of the run that other code finds through the manifest, each named once.
 #   nodes:  clock (owns /clock and the frames, activated last), recorder (writes the bag, stopped last)
-#   topics: scenario (the run's parameters), status (run_status: progress, COMPLETE, FAILED), and what the
+#   topics: scenario (the run's parameters), status (run_status: progress, COMPLETE, FAILED), diagnostics (every
+#           node's health once per wall second; optional: a manifest without it runs without reports), and what the
 #           analysis reads: open_loop, closed_loop, m1_error, ngs_residual, lgs_measurement, pl_measurement,
 #           m1_measurement, hbdm_command, m1_command
 
@@ -29,12 +30,16 @@
 #   latched    a late subscriber gets the newest fact
 #   telemetry  the ROS 2 default for readers
 #   clock      rclpy's time source subscribes best-effort, depth 1
+#   diagnostics  several producers at about 1 Hz of wall time: reliable (the recorder keeps every report) and
+#              transient-local depth 1, so a late subscriber (ros2 topic echo, Foxglove opened mid-run) gets each
+#              node's newest report at once; readers asking for volatile (the usual /diagnostics tools) match too
 # Every VOLATILE publisher of the graph keeps at least the last 1000 samples for a reliable reader that lags.
 qos:
   lockstep: {reliability: reliable, durability: volatile, depth: 1000}
   latched: {reliability: reliable, durability: transient_local, depth: 1}
   telemetry: {reliability: reliable, durability: volatile, depth: 10}
   clock: {reliability: reliable, durability: volatile, depth: 1}
+  diagnostics: {reliability: reliable, durability: transient_local, depth: 1}
 
 nodes:
   recorder:
@@ -102,6 +107,14 @@ topics:
     producer: [telescope, recorder]
     per: none
     qos: latched
+  diagnostics:
+    # diagnostic_msgs/DiagnosticArray from every node, stamped in simulated time, every diagnostics_period_s of
+    # wall time (its figures are wall-time measurements: they differ run to run, the physics topics do not)
+    type: diagnostic_msgs/msg/DiagnosticArray
+    role: diagnostics
+    producer: [recorder, lgs_spacecraft, lgs_wfs, pl_wfs, m1_metrology_loop, hbdm_loop, telescope]
+    per: none
+    qos: diagnostics
   telescope/disturbance:
     type: wavedriver_msgs/msg/ModalCoefficients
     role: open_loop

@@ -22,6 +22,12 @@ in effect from the same instant (it waits for m1/command at each M1 frame end), 
 correction between the mirrors without touching the residual; the shared ``hbdm_stroke_pm`` clamps the
 command (anti-windup; the telescope stops the mirror at the same range).  Every M1 frame it publishes
 hbdm/offload, its mean segment position over the frame, which the M1 loop integrates in offload mode.
+
+Diagnostics: both controllers (``controller``/``gain``/``leak`` of the segment modes, ``ttf_*`` of
+tip/tilt/focus), each one's divergence flag (``segments_diverging`` on the LGS WFS segment measurement,
+``ttf_diverging`` on the tip/tilt/focus input) and ``diverging`` (either), ``m1_compensation``, and the stroke
+over the window: the segment command's rms (pm, per mode, over the frames) and peak |command|, with
+``hbdm_stroke_pm`` > 0 the fraction of samples at that range.
 """
 from __future__ import annotations
 
@@ -34,14 +40,16 @@ from wavedriver_control.controllers.offload import COMPENSATIONS, HbdmSegmentSta
 from wavedriver_control.nodes.loop_common import (
     IDENTIFY_FRAMES,
     ActuatorCommand,
+    DivergenceWatch,
     LoopController,
     TelemetryWindow,
     command_msg,
     controller_params,
+    controller_values,
     loop_timing,
     runtime_gains,
 )
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.node import GraphNode, run
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
@@ -83,6 +91,8 @@ class HbdmLoop(GraphNode):
         self.pl: dict[int, Any] = {}  # PL frame -> pl_wfs/measurement
         self.m1: dict[int, np.ndarray] = {}  # M1 frame -> m1/command (used with split)
         self.next_frame = 0
+        self.watch_seg, self.watch_ttf = DivergenceWatch(), DivergenceWatch()
+        self._stroke_window()
         self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("hbdm/command")
@@ -126,9 +136,11 @@ class HbdmLoop(GraphNode):
                                                    self.m1.pop(m1_frame) if m1_frame is not None else None)
             if not self.ttf_from_pl:
                 self.ttf_command = self.ttf.observe(lgs[self.n_seg:], None if clean is None else clean[self.n_seg:])
+                self.watch_ttf.add(lgs[self.n_seg:])
             elif pl_frame is not None:
                 pl = self.pl.pop(pl_frame)
                 self.ttf_command = self.ttf.observe(pl.coefficients, pl.noiseless_coefficients)
+                self.watch_ttf.add(pl.coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
             stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
             self.pub_cmd.publish(messages.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
@@ -139,7 +151,36 @@ class HbdmLoop(GraphNode):
             telemetry = self.telemetry.add(stamp_ns, k, lgs, command)
             if telemetry is not None:
                 self.pub_tel.publish(messages.encode(telemetry))
+            self.progress.handled(k, stamp_ns)
+            self.watch_seg.add(lgs[:self.n_seg])
+            self.stroke_sq += float(seg_command @ seg_command)
+            self.stroke_n += seg_command.size
+            self.stroke_peak = max(self.stroke_peak, float(np.max(np.abs(seg_command))))
+            if self.stage.stroke_m > 0:
+                self.at_range += int(np.count_nonzero(np.abs(seg_command) >= self.stage.stroke_m * (1 - 1e-9)))
             self.next_frame += 1
+
+    def _stroke_window(self) -> None:
+        self.stroke_sq, self.stroke_n, self.stroke_peak, self.at_range = 0.0, 0, 0.0, 0
+
+    def diagnose(self):
+        seg = controller_values(self.seg, self.watch_seg)
+        ttf = controller_values(self.ttf, self.watch_ttf, "ttf_")
+        seg[3] = ("segments_diverging", seg[3][1])
+        diverging = self.watch_seg.diverging or self.watch_ttf.diverging
+        n = self.stroke_n
+        values = [*seg, *ttf, ("diverging", diverging), ("m1_compensation", self.stage.compensation),
+                  ("stroke_rms_pm", 1e12 * (self.stroke_sq / n) ** 0.5 if n else float("nan")),
+                  ("stroke_peak_pm", 1e12 * self.stroke_peak)]
+        if self.stage.stroke_m > 0:
+            values.append(("at_range_fraction", self.at_range / n if n else float("nan")))
+        self._stroke_window()
+        if diverging:
+            which = " and ".join(w for w, d in (("segments", self.watch_seg.diverging),
+                                                ("tip/tilt/focus", self.watch_ttf.diverging)) if d)
+            return diagnostics.ERROR, f"diverging ({which}): the measured residual is more than " \
+                f"{self.watch_seg.factor:g} x its lowest window", values
+        return diagnostics.OK, "", values
 
 
 def main(argv=None) -> int:

@@ -6,6 +6,9 @@ in the loop now ('integrator' during the LQG's identification); ``gain``/``leak`
 :meth:`~wavedriver_control.controllers.loop.LoopController.telemetry_gains` of each of the loop's
 controllers in command order (the HBDM: segment modes, then tip/tilt/focus).  ``gain``/``leak``
 (and ``ttf_gain``/``ttf_leak``) are the parameters a loop takes at run time.
+
+Diagnostics (:func:`controller_values`): each controller's kind, gain and leak (one value when every mode has the
+same, else min..max), and the divergence flag of :mod:`wavedriver_control.controllers.divergence`.
 """
 from __future__ import annotations
 
@@ -14,17 +17,19 @@ from pathlib import Path
 import numpy as np
 
 from wavedriver_control.controllers import KINDS
+from wavedriver_control.controllers.divergence import DivergenceWatch
 from wavedriver_control.controllers.loop import LoopController, load_nn, loop_timing
 from wavedriver_control.model.loop_defaults import DESIGN_INPUTS, NODE_DEFAULTS
 from wavedriver_sim.errors import InputError, require
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.params import Param
 
 ActuatorCommand = messages.message("wavedriver_msgs/msg/ActuatorCommand")
 LoopTelemetry = messages.message("wavedriver_msgs/msg/LoopTelemetry")
 
-__all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "FileParam", "LoopController", "TelemetryWindow", "command_msg",
-           "controller_params", "load_nn", "loop_timing", "runtime_gains", "stamp_ns_of"]
+__all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "DivergenceWatch", "FileParam", "LoopController", "TelemetryWindow",
+           "command_msg", "controller_params", "controller_values", "load_nn", "loop_timing", "runtime_gains",
+           "stamp_ns_of"]
 
 
 class FileParam(Param):
@@ -132,3 +137,13 @@ def runtime_gains(values: dict, controllers: dict[str, LoopController]) -> None:
             changes[prefix] = (gain, leak)
     for prefix, (gain, leak) in changes.items():
         controllers[prefix].set_integrator(gain, leak)
+
+
+def controller_values(controller: LoopController, watch: DivergenceWatch, prefix: str = "") -> list[tuple[str, object]]:
+    """Diagnostics of one (sub-)loop, closing its divergence window: controller kind, gain, leak, diverging and
+    the measured residual's rms over the window (pm, per mode)."""
+    gain, leak = controller.telemetry_gains()
+    diverging = watch.check()
+    return [(prefix + "controller", controller.kind), (prefix + "gain", diagnostics.spread(gain)),
+            (prefix + "leak", diagnostics.spread(leak)), (prefix + "diverging", diverging),
+            (prefix + "measured_rms_pm", 1e12 * watch.last)]

@@ -10,7 +10,8 @@ M1 takes over what the HBDM holds; needs the HBDM and the integrator), ``off`` n
 The metrology is measured and published in every mode; an M1 frame's command goes out once its
 m1_error (the frame's clock) and, in offload mode, its hbdm/offload are in.  Controller per
 ``controller`` (see :mod:`.loop_common`), at Ts = 1/m1_rate_hz with the run's latency tau_s; the LQG uses
-the known metrology noise variance (metrology_noise_pm)^2 per mode.
+the known metrology noise variance (metrology_noise_pm)^2 per mode.  Its diagnostics add the controller, gain,
+leak, mode, the divergence flag (on the controller's input) and the command's rms over the window.
 """
 from __future__ import annotations
 
@@ -22,16 +23,18 @@ from wavedriver_control.controllers.offload import M1_MODES, M1Stage
 from wavedriver_control.nodes.loop_common import (
     IDENTIFY_FRAMES,
     ActuatorCommand,
+    DivergenceWatch,
     LoopController,
     TelemetryWindow,
     command_msg,
     controller_params,
+    controller_values,
     loop_timing,
     runtime_gains,
     stamp_ns_of,
 )
 from wavedriver_sim.errors import require
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.node import GraphNode, run
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
@@ -67,6 +70,8 @@ class M1MetrologyLoop(GraphNode):
         require(mode != "offload" or p["controller"] == "integrator",
                 f"{self.NAME}.mode offload runs the integrator (controller {p['controller']!r} models the metrology)")
         self.stage = M1Stage(mode, self.controller)
+        self.watch = DivergenceWatch()
+        self.command_sq, self.command_n = 0.0, 0
         self.telemetry = TelemetryWindow("m1_metrology", [self.controller], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("m1/command")
@@ -111,6 +116,20 @@ class M1MetrologyLoop(GraphNode):
         telemetry = self.telemetry.add(stamp_ns, msg.frame, control_input, command)
         if telemetry is not None:
             self.pub_tel.publish(messages.encode(telemetry))
+        self.progress.handled(msg.frame, stamp_ns)
+        self.watch.add(control_input)
+        self.command_sq += float(command @ command)
+        self.command_n += command.size
+
+    def diagnose(self):
+        values = controller_values(self.controller, self.watch)
+        rms = (self.command_sq / self.command_n) ** 0.5 if self.command_n else float("nan")
+        self.command_sq, self.command_n = 0.0, 0
+        values += [("mode", self.stage.mode), ("command_rms_pm", 1e12 * rms)]
+        if self.watch.diverging:
+            return diagnostics.ERROR, f"diverging: measured {1e12 * self.watch.last:.3g} pm rms, more than " \
+                f"{self.watch.factor:g} x its lowest window ({1e12 * self.watch.best:.3g} pm)", values
+        return diagnostics.OK, "", values
 
 
 def main(argv=None) -> int:

@@ -13,6 +13,11 @@ COMPLETE on ``run_status`` and every recorded topic holds the count the manifest
 closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
 launcher then exits 1).  SIGINT/SIGTERM close the bag cleanly too, after writing what the
 subscriptions hold: the process stops between callbacks (ros_common.StopRequest), never inside a write.
+
+Diagnostics: its own status (the bag, its compression, messages and bytes written; ERROR once the run ended
+short of messages) and one status per recorded topic, ``recorder: <topic>``: messages and bytes written, the
+count the manifest expects for the whole run and by the telescope's newest frame (``none`` for a topic with no
+fixed count, ``per: none``: run_status, diagnostics), and how many it is behind that.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from wavedriver_sim.bag.read import MANIFEST_KEY, SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
 from wavedriver_sim.errors import require
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
 from wavedriver_sim.graph.node import (
     STOP,
@@ -77,6 +82,7 @@ class RecorderNode(GraphNode):
         self.writer.set_custom_data(MANIFEST_KEY, self.manifest.text)  # the analysis reads its topic table here
         self.writer.open()
         self.counts: dict[str, int] = {}
+        self.bytes: dict[str, int] = {}
         self.sources: list[_Source] = []
         for topic in self.topics:
             qos, name = self.qos(topic), self.resolve_topic_name(topic.name)
@@ -84,17 +90,20 @@ class RecorderNode(GraphNode):
             sub = self.polled_subscription(
                 topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
             self.sources.append(_Source(sub, name, conn, topic.name, messages.starts_with_stamp(topic.msgtype)))
-            self.counts[name] = 0
+            self.counts[name] = self.bytes[name] = 0
             count = expected_count(topic, frames, self.rates, self.p)
             if count is not None:
                 self.expected[name] = count
         self.status_topic = self.manifest.status_topic().name  # the end of the run is read from it
+        closed_loop = self.manifest.role_topic("closed_loop")  # its frames are the recorder's progress
+        self.progress_topic = closed_loop.name if closed_loop is not None else None
         scenario = self.manifest.role_topic("scenario")
         self.scenario_topic = scenario.name if scenario is not None else None
         if self.status_topic not in {t.name for t in self.topics}:
             self.subscribe(self.status_topic, self._on_status)
         self.pub_status = self.publisher(self.status_topic)
         self.telescope_done_at: float | None = None
+        self.final_state: int | None = None  # RunStatus COMPLETE / FAILED once the bag is closed
         self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
 
@@ -118,11 +127,16 @@ class RecorderNode(GraphNode):
         for ts, i, data in batch:
             source = self.sources[i]
             writer.write(source.conn, ts, data)
+            self.bytes[source.name] += len(data)
             count = self.counts[source.name] = self.counts[source.name] + 1
             if source.topic == self.scenario_topic and count == 1:
                 self._store_scenario(data)
             elif source.topic == self.status_topic:
                 self._on_status(messages.decode(data, RunStatus.__msgtype__))
+        # progress: the newest frame of the closed-loop topic written (the LGS states run ahead of the telescope)
+        newest = max((ts for ts, i, _ in batch if self.sources[i].topic == self.progress_topic), default=None)
+        if newest is not None:
+            self.progress.handled(round(newest * self.rates.base_rate_hz / 1e9) - 1, newest)
 
     def _store_scenario(self, data: bytes) -> None:
         msg = messages.decode(data, "wavedriver_msgs/msg/Scenario")
@@ -158,6 +172,7 @@ class RecorderNode(GraphNode):
             self.get_logger().error(message)
         self.close()
         self.completed = True
+        self.final_state = state
         status = RunStatus(header=messages.header(self.get_clock().now().nanoseconds),
                            node=self.get_fully_qualified_name(), state=state, frame=0, n_frames=0, duration=0.0,
                            message=message)
@@ -175,6 +190,38 @@ class RecorderNode(GraphNode):
         total = sum(self.counts.values())
         self.get_logger().info(f"bag closed: {self.bag_path} ({total} messages: "
                                + ", ".join(f"{t} {n}" for t, n in self.counts.items() if n) + ")")
+
+    # --- diagnostics -------------------------------------------------------------------------
+    def diagnose(self):
+        state = {None: "recording" if self.writer is not None else "closed", RunStatus.COMPLETE: "complete",
+                 RunStatus.FAILED: "failed: messages missing"}[self.final_state]
+        level = diagnostics.ERROR if self.final_state == RunStatus.FAILED else diagnostics.OK
+        return level, "", [("bag", str(self.bag_path)), ("compression", self.p["compression"]),
+                           ("bag_state", state), ("messages", sum(self.counts.values())),
+                           ("bytes", sum(self.bytes.values())), ("topics", len(self.sources))]
+
+    def extra_statuses(self) -> list[diagnostics.Status]:
+        """One status per recorded topic: written against the manifest's expected counts."""
+        clock_frames = round(self.get_clock().now().nanoseconds * self.rates.base_rate_hz / 1e9)
+        by_name = {s.name: s for s in self.sources}
+        out = []
+        for name, written in self.counts.items():
+            topic = self.manifest.topic(by_name[name].topic)
+            in_run = self.expected.get(name)
+            values: list[tuple[str, object]] = [("messages", written), ("bytes", self.bytes[name])]
+            level = diagnostics.OK
+            if in_run is None:
+                values += [("expected", "none"), ("expected_now", "none"), ("behind", "none")]
+                message = f"{written} messages (no fixed count)"
+            else:
+                now = min(in_run, expected_count(topic, clock_frames, self.rates, self.p) or 0)
+                values += [("expected", in_run), ("expected_now", now), ("behind", max(0, now - written))]
+                message = f"{written} of {in_run} messages"
+                if self.final_state is not None and written < in_run:
+                    level, message = diagnostics.ERROR, f"{message}: short at the end of the run"
+            out.append(diagnostics.Status(f"{self.get_name()}: {name}", self.get_namespace(), level, message,
+                                          values))
+        return out
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ PER = ("base", "m1", "pl", "run", "none")
 SCHEDULING = ("normal", "batch")
 NODE_ROLES = ("clock", "recorder")  # each held by exactly one node
 TOPIC_ROLES = ("scenario", "status")  # each held by exactly one topic
+OPTIONAL_TOPIC_ROLES = ("diagnostics",)  # each held by at most one topic (a manifest without one: no reports)
 ANALYSIS_ROLES = ("open_loop", "closed_loop", "m1_error", "ngs_residual", "lgs_measurement", "pl_measurement",
                   "m1_measurement", "hbdm_command", "m1_command")  # at most one topic each
 RELIABILITY = ("reliable", "best_effort")
@@ -113,7 +114,8 @@ class Manifest:
         return next(n for n in self.nodes if n.role == role)
 
     def role_topic(self, role: str) -> TopicEntry | None:
-        """The topic holding ``role`` (TOPIC_ROLES: always one; ANALYSIS_ROLES: None if the graph has none)."""
+        """The topic holding ``role`` (TOPIC_ROLES: always one; OPTIONAL_TOPIC_ROLES and ANALYSIS_ROLES: None if the
+        graph has none)."""
         return next((t for t in self.topics if t.role == role), None)
 
     def status_topic(self) -> TopicEntry:
@@ -269,7 +271,7 @@ def parse(text: str, path: Path) -> Manifest:
                                  bool(body.get("record", True)), _condition(body.get("when"), where),
                                  body.get("role"), applies))
     _roles(nodes, NODE_ROLES, NODE_ROLES, "node", path)
-    _roles(topics, TOPIC_ROLES + ANALYSIS_ROLES, TOPIC_ROLES, "topic", path)
+    _roles(topics, TOPIC_ROLES + OPTIONAL_TOPIC_ROLES + ANALYSIS_ROLES, TOPIC_ROLES, "topic", path)
     clock = next(n.name for n in nodes if n.role == "clock")
     for topic in topics:
         if clock in topic.consumers:

@@ -42,7 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph import dds_env, messages, rclpy_ext
+from wavedriver_sim.graph import dds_env, diagnostics, messages, rclpy_ext
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.graph.exit_deadline import TEARDOWN_TIMEOUT_S, exit_deadline
 from wavedriver_sim.graph.params import Param, help_text, validate
@@ -225,6 +225,12 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
     Subclasses set NAME, SUMMARY, TABLE (and RUNTIME: parameters that may change while running)
     and implement :meth:`configure` (create endpoints with :meth:`publisher` / :meth:`subscribe`,
     heavy set-up), optionally :meth:`activate`, :meth:`on_runtime_parameters` and :meth:`close`.
+
+    Diagnostics (:mod:`wavedriver_sim.graph.diagnostics`): from configure on, every ``diagnostics_period_s``
+    of steady time the node publishes its DiagnosticArray on the manifest's ``diagnostics`` topic (if the
+    manifest has one and names the node among its producers).  A node marks each frame it handles with
+    ``self.progress.handled(frame, stamp_ns)`` and adds its own figures in :meth:`diagnose` (and, for more
+    statuses than its own, :meth:`extra_statuses`).
     """
 
     NAME = ""
@@ -243,6 +249,9 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self._sim_logger = SimTimeLogger(self)
         self._endpoints: list[tuple[Any, int]] = []  # (publisher or (polled) subscription, minimum matches)
         self._configured = False
+        self.progress = diagnostics.Progress()
+        self._diagnostics: tuple[Publisher, Any, diagnostics.RateWindow] | None = None  # publisher, timer, window
+        self._diagnostics_failed = False
         if self.RUNTIME:
             self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -337,6 +346,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
             self.get_logger().info(f"{STOP.signal_name} during configure: not configured")
             return FAILURE
         self._configured = True
+        self._start_diagnostics()
         return SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -361,12 +371,14 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.flush(CLEANUP_ACK_TIMEOUT_S)
         self.close()
+        self._stop_diagnostics()
         self._destroy_endpoints()
         self._configured = False
         return SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.close()
+        self._stop_diagnostics()
         if not self.done.done():
             self.done.set_result(0)
         return SUCCESS
@@ -379,6 +391,56 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
 
     def close(self) -> None:
         """Release what configure opened (idempotent)."""
+
+    # --- diagnostics ------------------------------------------------------------------------
+    def diagnose(self) -> tuple[int, str, list[tuple[str, Any]]]:
+        """The node's own figures for its next report: (level, one-line message or '' for the default, values
+        after the common ones).  Called once per report (so a node may close its own windows here)."""
+        return diagnostics.OK, "", []
+
+    def report_time_ns(self) -> int:
+        """Simulated time of a report (its stamp, and the telescope's newest frame for the lag): the node's clock."""
+        return self.get_clock().now().nanoseconds
+
+    def extra_statuses(self) -> list[diagnostics.Status]:
+        """Statuses the node reports after its own (the recorder: one per recorded topic)."""
+        return []
+
+    def _start_diagnostics(self) -> None:
+        topic = self.manifest.role_topic("diagnostics")
+        period = self.p["diagnostics_period_s"]
+        if topic is None or not period or self.NAME not in topic.producers or self._diagnostics is not None:
+            return
+        # a plain publisher, not a lifecycle one: the node reports while inactive too
+        pub = self.create_publisher(message_class(topic.msgtype), topic.name, offered(self.qos(topic)))
+        self._endpoints.append((pub, int(topic.name in self.p["recorded_topics"])))
+        timer = self.create_timer(period, self._report_diagnostics, clock=steady_clock())
+        self._diagnostics = (pub, timer, diagnostics.RateWindow(time.monotonic()))
+
+    def _stop_diagnostics(self) -> None:
+        if self._diagnostics is not None:
+            self.destroy_timer(self._diagnostics[1])
+            self._diagnostics = None  # the publisher goes with the other endpoints
+
+    def _report_diagnostics(self) -> None:
+        if self._diagnostics is None or not self.context.ok():
+            return
+        pub, _, window = self._diagnostics
+        try:
+            clock_ns = self.report_time_ns()
+            rates = window.close(time.monotonic(), self.progress)
+            state = rclpy_ext.lifecycle_state(self)
+            level, message, own = self.diagnose()
+            values = diagnostics.common_values(state, self.progress, rates, clock_ns, self.rates.base_rate_hz)
+            message = message or (f"{state}, frame {self.progress.frame}, {rates['real_time_factor']:.1f}x real time"
+                                  if self.progress.frame >= 0 else state)
+            status = diagnostics.Status(self.get_name(), self.get_namespace(), level, message, values + own)
+            pub.publish(diagnostics.encode(clock_ns, [status, *self.extra_statuses()]))
+        except Exception as exc:  # noqa: BLE001 - a report must never stop the node's lockstep work
+            if not self._diagnostics_failed:
+                self._diagnostics_failed = True
+                self.get_logger().error(f"diagnostics report failed ({type(exc).__name__}: {exc}); the node "
+                                        "goes on (a later failure is not logged)")
 
     # --- run-time parameters -------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:

@@ -21,6 +21,8 @@ its internals (listed in :data:`INTERNALS`; :func:`missing_internals` checks the
   sample, and :class:`ClockOnDemand` nodes call it whenever their ``get_clock()`` is read.  rclpy
   internals that read the node's clock object directly (the stamps of /parameter_events) see the time
   of the last read.
+- :func:`lifecycle_state`: a lifecycle node's current state, which rclpy keeps in the node's state machine and
+  serves only through the node's own get_state service (the diagnostics report it).
 """
 from __future__ import annotations
 
@@ -58,6 +60,7 @@ INTERNALS: tuple[tuple[str, str], ...] = (
     ("rclpy.time_source:TimeSource()", "_last_time_set"),
 )
 NODE_INTERNALS = ("_time_source",)  # attributes of a live rclpy Node (where rclpy keeps its TimeSource)
+LIFECYCLE_NODE_INTERNALS = ("_state_machine",)  # ... and of a live LifecycleNode (its state machine)
 
 
 def _owner(path: str) -> Any:
@@ -80,6 +83,9 @@ def missing_internals(node: Node | None = None) -> list[str]:
                if owners[path] is None or not hasattr(owners[path], attribute)]
     if node is not None:
         missing += [f"rclpy.node:Node.{a}" for a in NODE_INTERNALS if not hasattr(node, a)]
+        from rclpy.lifecycle import LifecycleNode
+        if isinstance(node, LifecycleNode):
+            missing += [f"rclpy.lifecycle:LifecycleNode.{a}" for a in LIFECYCLE_NODE_INTERNALS if not hasattr(node, a)]
     return missing
 
 
@@ -186,6 +192,11 @@ class ClockOnDemand:
         if isinstance(source, OnDemandTimeSource):
             source.refresh()
         return super().get_clock()  # type: ignore[misc]
+
+
+def lifecycle_state(node: Node) -> str:
+    """The label of a lifecycle node's current state (unconfigured, inactive, active, ..., or a transition's)."""
+    return str(node._state_machine.current_state[1])  # type: ignore[attr-defined]
 
 
 def detach_time_source(node: Node) -> None:

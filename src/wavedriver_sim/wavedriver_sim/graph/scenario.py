@@ -41,6 +41,8 @@ SHARED = (
           0.5, 3600.0),
     Param("startup_timeout_s", 900.0, "wall-clock time allowed for a node to configure (a cold photonic-lantern "
           "cache runs the beam propagation first) and to see its endpoints matched, s", 1.0, 86400.0),
+    Param("diagnostics_period_s", 1.0, "wall-clock time between two /diagnostics reports of each node, s; 0 = no "
+          "reports", 0.0, 3600.0),
     Param("graph_manifest", "", "graph manifest YAML (nodes and topics); empty = the installed config/graph.yaml"),
     Param("recorded_topics", [""], "the topics the recorder subscribes to (relative names; set by the launcher): "
           "their publishers wait for it before the run starts"),

@@ -5,7 +5,9 @@ Segment modes are sensed by the chosen sensor model on the pupil's segment basis
 Zernike tip/tilt/focus by the same sensor type on the tip/tilt/focus basis (the two groups are
 treated as independent sensing channels, each with the full LGS photon count: a stated
 simplification).  Photon noise at the LGS flux (fixed ``lgs_mv`` or the spacecraft's flux);
-both the noisy and the noiseless reconstructions are published for sigma_n.
+both the noisy and the noiseless reconstructions are published for sigma_n.  Its diagnostics add the photons
+per frame and sigma_n so far (noisy minus noiseless reconstruction, rms over frames and modes) of the segment
+and the tip/tilt/focus channels.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from wavedriver_sim.errors import InputError
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.node import STOP, GraphNode, run
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes
@@ -56,6 +58,8 @@ class LgsWfsNode(GraphNode):
             p["lgs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.residuals: dict[int, Any] = {}  # frame -> telescope/residual (ModalCoefficients)
         self.states: dict[int, Any] = {}  # frame -> lgs/state (LgsState)
+        self.noise_seg, self.noise_ttf = diagnostics.NoiseSoFar(), diagnostics.NoiseSoFar()
+        self.photons = float("nan")
         self.pub = self.publisher("lgs_wfs/measurement")
         self.pub_image = self.publisher("lgs_wfs/image") if p["publish_image"] else None
         self.subscribe("telescope/residual", self._on_residual)
@@ -106,6 +110,16 @@ class LgsWfsNode(GraphNode):
         self.pub.publish(messages.encode(msg))
         if self.pub_image is not None:
             self.pub_image.publish(self._image(counts, res.header))
+        self.progress.handled(frame, res.header.stamp.sec * 1_000_000_000 + res.header.stamp.nanosec)
+        self.noise_seg.add(seg_noisy, seg_clean)
+        self.noise_ttf.add(ttf_noisy, ttf_clean)
+        self.photons = float(photons)
+
+    def diagnose(self):
+        return diagnostics.OK, "", [("wfs", self.p["wfs"]), ("photons_per_frame", self.photons),
+                                    ("photon_noise", self.rng is not None),
+                                    ("sigma_n_segments_pm", 1e12 * self.noise_seg.rms),
+                                    ("sigma_n_ttf_pm", 1e12 * self.noise_ttf.rms)]
 
     def _image(self, counts: np.ndarray, header) -> bytes:
         """Detector counts as a 32FC1 image (the sensor's panels side by side)."""

@@ -3,7 +3,8 @@
 Each PL frame the telescope publishes the residual's Zernike tip/tilt/focus averaged over that
 exposure (telescope/ngs_residual); the node reconstructs the frame through the sensor model's
 linear path with photon noise at the NGS magnitude.  ``wfs: zwfs`` swaps in the achromatic ZWFS comparison sensor.
-The lantern's preset, injection f-number and flux convention are start-up (read-only) parameters.
+The lantern's preset, injection f-number and flux convention are start-up (read-only) parameters.  Its
+diagnostics add the photons per frame and sigma_n so far (noisy minus noiseless, rms over frames and modes).
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import sys
 
 import numpy as np
 
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.node import STOP, GraphNode, run
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.physics.photometry import photons_per_frame
@@ -57,6 +58,7 @@ class PlWfsNode(GraphNode):
         self.get_logger().info(f"{p['wfs']} NGS sensor {source}")
         self.photons = photons_per_frame(p["ngs_mv"], exposure_s=self.exposure_s, throughput=p["throughput"])
         self.rng = np.random.default_rng(p["seed"] + SEED_OFFSET) if p["photon_noise"] else None
+        self.noise = diagnostics.NoiseSoFar()
         self.pub = self.publisher("pl_wfs/measurement")
         self.subscribe("telescope/ngs_residual", self._on_residual)
 
@@ -68,6 +70,12 @@ class PlWfsNode(GraphNode):
                              noiseless_coefficients=messages.float64s(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
         self.pub.publish(messages.encode(out))
+        self.progress.handled(msg.frame, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.noise.add(noisy, clean)
+
+    def diagnose(self):
+        return diagnostics.OK, "", [("wfs", self.p["wfs"]), ("photons_per_frame", float(self.photons)),
+                                    ("photon_noise", self.rng is not None), ("sigma_n_pm", 1e12 * self.noise.rms)]
 
 
 def main(argv=None) -> int:

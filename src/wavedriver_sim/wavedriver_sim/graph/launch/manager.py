@@ -2,7 +2,9 @@
 
 Configure every node (in parallel), activate them in the manifest's order (the telescope, which
 starts frame 0, last), follow ``run_status`` until the telescope and the recorder report COMPLETE
-(or one reports FAILED), then deactivate, clean up and shut down every node.  Steady-time
+(or one reports FAILED), then deactivate, clean up and shut down every node.  It also keeps each node's newest
+``diagnostics`` report (:attr:`LifecycleManager.diagnostics`), from which the launcher's progress lines take the
+real-time factor and the node furthest behind the telescope.  Steady-time
 timeouts; ``poll`` is called between spins so the launcher can watch its processes.
 
 A service reply can be lost: rmw_fastrtps drops it when the server has not yet matched the
@@ -58,11 +60,21 @@ class LifecycleManager(Node):
         status = manifest.status_topic()
         qos = keep_all(qos_profile(manifest.qos[status.qos]))
         self.create_subscription(RunStatus, status.name, self._on_status, qos)
+        self.diagnostics: dict[str, dict[str, str]] = {}  # status name -> its newest values
+        diagnostics = manifest.role_topic("diagnostics")
+        if diagnostics is not None:
+            from diagnostic_msgs.msg import DiagnosticArray
+            self.create_subscription(DiagnosticArray, diagnostics.name, self._on_diagnostics,
+                                     qos_profile(manifest.qos[diagnostics.qos]))
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 
     def _on_status(self, msg: RunStatus) -> None:
         self.status[msg.node] = msg
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
 
     def spin_until(self, done: Callable[[], bool], timeout_s: float | None, what: str) -> None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s

@@ -24,14 +24,39 @@ from wavedriver_sim.graph.launch.plan import ParamFileDumper, Plan, claim_domain
 from wavedriver_sim.graph.launch.supervisor import STOP_GRACE_S, NodeDied, Supervisor, stop_requested
 
 
-def progress_line(status, t0: float) -> str:
+def progress_line(status, t0: float, reports: dict[str, dict[str, str]] | None = None, clock: str = "") -> str:
+    """The launcher's progress line: the telescope's newest RunStatus and, from the nodes' newest diagnostics
+    (``reports``: status name -> values), the clock node's real-time factor and the node furthest behind it by
+    more than one of its own frames (a 1 Hz sensor's last frame may end up to 1 s before the telescope's)."""
     if status is None or status.n_frames == 0:
         done = "starting up"
     else:
         rate = status.n_frames / status.duration
         done = (f"frame {status.frame} of {status.n_frames} ({status.frame / rate:.0f} of {status.duration:g} s "
                 "simulated)")
-    return f"[launch] running: {done}, {time.monotonic() - t0:.0f} s wall"
+    line = f"[launch] running: {done}, {time.monotonic() - t0:.0f} s wall"
+    reports = reports or {}
+    rtf = _number(reports.get(clock, {}).get("real_time_factor"))
+    if rtf:
+        line += f", {rtf:.1f}x real time"
+    lags = {}
+    for name, values in reports.items():
+        lag, rate = _number(values.get("lag_s")), _number(values.get("rate_sim_hz"))
+        if name != clock and lag is not None and rate:
+            lags[name] = lag - 1.0 / rate
+    lags = {name: lag for name, lag in lags.items() if lag > 1e-9}
+    if lags:
+        name = max(lags, key=lags.__getitem__)
+        line += f"; furthest behind: {name} {lags[name]:.2g} s"
+    return line
+
+
+def _number(text: str | None) -> float | None:
+    try:
+        value = float(text) if text is not None else None
+    except ValueError:
+        return None
+    return value if value is not None and value == value else None  # NaN: no figure
 
 
 def start_manager(plan: Plan, sup: Supervisor):
@@ -71,8 +96,10 @@ def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
         for node in order:
             mgr.transition([node], Transition.TRANSITION_ACTIVATE, timeout)
         required = [plan.fqn(n) for n in (plan.recorder, plan.clock) if n in plan.nodes]
+        clock = plan.ros_names[plan.clock]
         mgr.wait_complete(required, plan.fqn(plan.clock),
-                          lambda s: print(progress_line(s, t0), file=sys.stderr), plan.progress_every_s)
+                          lambda s: print(progress_line(s, t0, mgr.diagnostics, clock), file=sys.stderr),
+                          plan.progress_every_s)
         sup.expect_exit = True
         for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP):
             mgr.transition(order[::-1], transition, STOP_GRACE_S)

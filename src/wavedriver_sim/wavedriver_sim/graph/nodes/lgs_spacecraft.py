@@ -5,7 +5,8 @@ ahead of the telescope, which keeps the spacecraft off the lockstep's critical p
 itself on the telescope's M1 frames (/telescope/m1_error, raw: only the stamp is read) and, when
 M1 frame j ends with base frame k, publishes up to frame k + m1_ratio + ``lookahead_frames``;
 the LGS WFS therefore always holds the state before the residual.  The first states go out on
-activation.  Deterministic for a seed; never more states than frames.
+activation.  Deterministic for a seed; never more states than frames.  Its diagnostics (lag negative: ahead of
+the telescope) add the newest state's range, LGS magnitude and photon flux.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import sys
 
 import numpy as np
 
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.messages import cdr_leading_stamp_ns
 from wavedriver_sim.graph.node import GraphNode, run
 from wavedriver_sim.graph.params import Param
@@ -64,6 +65,7 @@ class LgsSpacecraftNode(GraphNode):
         self.base_rate_hz = r.base_rate_hz
         self.lookahead = r.m1_ratio + p["lookahead_frames"]  # bounded: see scenario.MAX_M1_RATIO
         self.next_frame = 0
+        self.last_state = None
         self.pub = self.publisher("lgs/state")
         self.subscribe("telescope/m1_error", self._on_m1_frame, raw=True)
 
@@ -84,7 +86,16 @@ class LgsSpacecraftNode(GraphNode):
                            apparent_magnitude=float(s.lgs_magnitude),
                            tip_tilt_focus=messages.float64s(s.zernike_m))
             self.pub.publish(messages.encode(msg))
+            self.progress.handled(k, round((k + 1) * 1e9 / self.base_rate_hz))
+            self.last_state = msg
             self.next_frame += 1
+
+    def diagnose(self):
+        s = self.last_state
+        if s is None:
+            return diagnostics.OK, "", []
+        return diagnostics.OK, "", [("range_m", s.range), ("lgs_mv", s.apparent_magnitude),
+                                    ("photon_flux_per_s", s.photon_flux)]
 
 
 def main(argv=None) -> int:

@@ -7,7 +7,8 @@ WaveDriver, at the end of a photonic-lantern frame the tip/tilt/focus residual t
 it waits until the commands the manifest says answer that frame have arrived before simulating
 the next one.  A command that does not come within ``wall_timeout_s`` of steady time stops the
 run: ``run_status`` FAILED, naming the missing loop.  ``run_status`` reports progress once per
-simulated second and COMPLETE at the end.
+simulated second and COMPLETE at the end.  Its diagnostics add the run's frames, its state and the commands
+it waits for.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import time
 
 import numpy as np
 
-from wavedriver_sim.graph import messages
+from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.node import STOP, GraphNode, run, steady_clock
 from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes
@@ -76,6 +77,7 @@ class TelescopeNode(GraphNode):
         self.waiting: dict[tuple[str, int], str] = {}
         self.producers = {t: self.manifest.topic(t).producers[0] for t in self.commands}
         self.started = self.finished = False
+        self.run_state, self.failure = "starting", ""
         self.last_progress = time.monotonic()
         self.status_every = max(1, round(STATUS_EVERY_S * r.base_rate_hz))
         self.next_status_frame = self.status_every
@@ -96,6 +98,7 @@ class TelescopeNode(GraphNode):
     def _start(self) -> None:
         self.destroy_timer(self._start_timer)
         self.started = True
+        self.run_state = "running"
         self.t_start = time.monotonic()
         self._advance()
 
@@ -119,6 +122,7 @@ class TelescopeNode(GraphNode):
     def _fail(self, message: str) -> None:
         self.get_logger().error(message)
         self.finished = True
+        self.run_state, self.failure = "failed", message
         self._status(RunStatus.FAILED, message)
 
     def _advance(self) -> None:
@@ -137,6 +141,7 @@ class TelescopeNode(GraphNode):
         self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
         self.pub_clock.publish(messages.encode(Clock(clock=messages.stamp(stamp_ns))))
         self.last_progress = time.monotonic()
+        self.progress.handled(out.frame, stamp_ns)
 
     @staticmethod
     def _modal(frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0) -> bytes:
@@ -171,7 +176,19 @@ class TelescopeNode(GraphNode):
         self.get_logger().info(f"run complete: {n} frames, {sim:g} s simulated in {wall:.2f} s wall after start-up "
                                f"(real-time factor {sim / wall:.1f}x, {1e3 * wall / n:.2f} ms per lockstep frame)")
         self.finished = True
+        self.run_state = "complete"
         self._status(RunStatus.COMPLETE, f"{n} frames, {sim:g} s simulated")
+
+    def report_time_ns(self) -> int:
+        """The end of the newest frame: the /clock this node published last (its own clock reads it back later)."""
+        return self.progress.stamp_ns
+
+    def diagnose(self):
+        """The run's frames, its state and the commands awaited now (topic/frame)."""
+        level = diagnostics.ERROR if self.run_state == "failed" else diagnostics.OK
+        waiting = ", ".join(f"{topic}/{frame}" for topic, frame in sorted(self.waiting)) or "-"
+        return level, self.failure, [("n_frames", self.model.n_frames), ("run_state", self.run_state),
+                                     ("waiting_for", waiting)]
 
     def close(self) -> None:
         """Log how many frames were published (once; the SIGINT test checks the bag holds them all)."""
