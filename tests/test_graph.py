@@ -17,7 +17,7 @@ pytest.importorskip("rclpy")
 from graph_runs import FAST_NGS, band_rms, launch, read_bag, start  # noqa: E402
 from wavedriver_control.model.budget import BudgetParams, open_loop_wfe_pm, output_wfe_pm  # noqa: E402
 from wavedriver_sim.bag.read import iter_raw  # noqa: E402
-from wavedriver_sim.graph.messages import typestore  # noqa: E402
+from wavedriver_sim.graph.messages import decode, encode, typestore  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
@@ -119,8 +119,10 @@ def test_wavedriver_graph_separate_and_composed_record_the_same_run(tmp_path, ro
 
 
 def _raw(bag: Path, topic: str) -> list[tuple[int, bytes]]:
-    """(log time, CDR bytes) of a topic's messages, in frame (stamp) order, each topic's own order kept."""
-    return sorted(((ts, bytes(data)) for _, _, ts, data in iter_raw(bag, [topic])), key=lambda m: m[0])
+    """(log time, CDR bytes re-encoded) of a topic's messages in log-time order, each topic's own order kept.
+    Re-encoded: a message that crossed processes carries the DDS payload's alignment padding at its end."""
+    return sorted(((ts, encode(decode(data, msgtype))) for _, msgtype, ts, data in iter_raw(bag, [topic])),
+                  key=lambda m: m[0])
 
 
 def _messages(bag: Path, topic: str) -> list:

@@ -25,8 +25,18 @@ def _fill(msg, counter) -> None:
             setattr(msg, name, True)
         elif kind == "string":
             setattr(msg, name, f"text {n}")
-        elif kind.startswith(("uint", "int", "octet")) and "<" not in kind:
+        elif kind == "octet":  # a byte (diagnostic_msgs/DiagnosticStatus level)
+            setattr(msg, name, bytes([n % 256]))
+        elif kind.startswith(("uint", "int")) and "<" not in kind:
             setattr(msg, name, n)
+        elif kind.startswith("sequence<") and "/" in kind:  # messages (DiagnosticArray status, KeyValue values)
+            pkg, _, name_ = kind[len("sequence<"):-1].partition("/")
+            import importlib
+            element = getattr(importlib.import_module(f"{pkg}.msg"), name_)
+            items = [element() for _ in range(2)]
+            for item in items:
+                _fill(item, counter)
+            setattr(msg, name, items)
         elif "/" in kind:
             _fill(getattr(msg, name), counter)
         else:
@@ -42,6 +52,7 @@ def test_every_graph_message_reads_the_same_in_rclpy_and_in_wire():
 
     types = sorted({t.msgtype for t in manifest.load().topics})
     assert "wavedriver_msgs/msg/WfsMeasurement" in types and "rosgraph_msgs/msg/Clock" in types
+    assert "diagnostic_msgs/msg/DiagnosticArray" in types
     for msgtype in types:
         cls = message_class(msgtype)
         original = cls()
