@@ -260,6 +260,64 @@ def test_zstd_chunks_are_compressed(tmp_path):
     assert ratio > 1.2 and size_z < size_n / 1.2
 
 
+@pytest.mark.parametrize("preset, level, chunk_size", [("zstd", 3, 1024 * 1024), ("zstd_fast", -5, 768 * 1024),
+                                                       ("zstd_small", 19, 4 * 1024 * 1024)])
+def test_each_preset_writes_chunks_at_its_zstd_level_and_size(tmp_path, preset, level, chunk_size):
+    """rosbag2's MCAP presets (mcap C++ 1.3.0 levels): each chunk is exactly what zstandard gives at that level,
+    no chunk is larger than the preset's size, every reader opens the bag."""
+    import zstandard
+
+    from wavedriver_sim.bag import mcap_ext
+    from wavedriver_sim.bag.write import PRESETS
+
+    assert not mcap_ext.missing_internals()
+    assert (PRESETS[preset].level or 3, PRESETS[preset].chunk_size) == (level, chunk_size)
+    messages = _messages(3000, n_modes=111)
+    _write(tmp_path / preset, messages, compression=preset)
+    with _mcap(tmp_path / preset).open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) >= 2 and all(c.compression == "zstd" for c in chunks)
+    assert all(c.uncompressed_size <= chunk_size + 64 * 1024 for c in chunks[:-1])  # a chunk closes past its size
+    assert max(c.uncompressed_size for c in chunks) >= 0.9 * min(chunk_size, sum(c.uncompressed_size for c in chunks))
+    for chunk in chunks:
+        raw = zstandard.decompress(chunk.data)
+        assert zstandard.ZstdCompressor(level=level).compress(raw) == chunk.data
+    with Reader(tmp_path / preset) as reader:
+        assert sum(1 for _ in reader.messages()) == len(messages)
+
+
+def test_presets_order_the_sizes_and_leave_other_mcap_writers_at_the_default_level(tmp_path):
+    import io
+
+    import zstandard
+    from mcap.writer import Writer
+
+    from wavedriver_sim.graph import messages as wire
+
+    # deterministic bytes (rclpy leaves CDR padding uninitialised) with some structure: whole pm, a random walk
+    rng = np.random.default_rng(2)
+    walk = np.cumsum(np.round(rng.standard_normal((6000, 111)) * 3), axis=0) * 1e-12
+    modal = wire.message("wavedriver_msgs/msg/ModalCoefficients")
+    frames = [("/telescope/residual", (k + 1) * FRAME_NS, wire.encode(modal(
+        header=wire.header((k + 1) * FRAME_NS, "pupil"), frame=k, basis="eac1", first_mode=0,
+        coefficients=wire.float64s(walk[k])))) for k in range(len(walk))]
+    sizes = {}
+    for preset in ("zstd_small", "zstd", "zstd_fast", "none"):
+        write_bag(tmp_path / preset, {"/telescope/residual": TYPES["/telescope/residual"]}, frames, compression=preset)
+        sizes[preset] = _mcap(tmp_path / preset).stat().st_size
+    assert sizes["zstd_small"] < sizes["zstd"] < sizes["zstd_fast"] < sizes["none"], sizes
+    plain = io.BytesIO()  # an mcap writer of somebody else's, after ours: zstandard's default level
+    w = Writer(plain, chunk_size=1024)
+    w.start()
+    schema = w.register_schema("s", "none", b"")
+    channel = w.register_channel("/x", "raw", schema)
+    w.add_message(channel, 0, b"abc" * 400, 0)
+    w.finish()
+    with contextlib.closing(io.BytesIO(plain.getvalue())) as f:
+        chunk = next(r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk))
+    assert chunk.data == zstandard.compress(zstandard.decompress(chunk.data))
+
+
 def _serialized(messages):
     """Messages serialized once (rclpy leaves CDR alignment padding uninitialised, so serialising
     the same message twice need not give the same bytes)."""

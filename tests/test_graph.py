@@ -224,7 +224,9 @@ def test_sigint_during_a_long_configure_stops_the_graph_at_once(tmp_path, ros_en
     assert "SIGINT during configure: not configured" in (run_dir / "pl_wfs.log").read_text()
     with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:  # the recorder closed its bag, before any frame
         summary = make_reader(f).get_summary()
-    assert summary is not None and summary.statistics.message_count == 0
+    assert summary is not None
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert set(counts) <= {DIAGNOSTICS}, counts  # at most the configured recorder's own reports
     assert not [p for p in cache.rglob("*") if ".tmp" in p.name]
 
 
@@ -302,3 +304,35 @@ def test_a_run_without_the_recorder_completes(tmp_path, ros_env):
     run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "2", "--no-record")
     assert run.returncode == 0, run.stderr
     assert "nodes m1_metrology_loop, telescope;" in run.stderr.splitlines()[0] and not (tmp_path / "bag").exists()
+
+
+def test_bag_topics_exclude_and_a_compression_preset_record_less(tmp_path, ros_env):
+    """--bag-topics / --bag-exclude regexes over the full names, a rosbag2 preset; the analysis' needs are named."""
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "3", "--bag-topics", "^/telescope/",
+                 "--bag-topics", "^/clock$", "--bag-exclude", "disturbance", "--bag-compression", "zstd_small")
+    assert run.returncode == 0, run.stderr
+    assert "note: the bag will not hold scenario, telescope/disturbance: 'wavedriver analyze' needs them" in run.stderr
+    bag = read_bag(tmp_path / "bag")
+    assert set(bag.topic_counts) == {"/telescope/residual", "/telescope/m1_error", "/clock"}
+    assert bag.topic_counts["/telescope/residual"] == bag.topic_counts["/clock"] == 30
+    assert bag.custom_data["wavedriver_bag_compression"] == "zstd_small"
+    with open(next((tmp_path / "bag").glob("*.mcap")), "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(zstandard.ZstdCompressor(level=19).compress(zstandard.decompress(c.data)) == c.data
+                          for c in chunks)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--bag-topics", "(residual"], "--bag-topics '(residual' is not a valid regular expression"),
+    (["--bag-exclude", "*"], "--bag-exclude '*' is not a valid regular expression"),
+    (["--bag-topics", "^/nope"], "--bag-topics '^/nope' matches none of the run's topics: /clock, /scenario"),
+    (["--bag-exclude", "."], "no topic left to record"),
+])
+def test_bad_bag_topic_regexes_are_refused_before_any_node_starts(tmp_path, ros_env, args, message):
+    run = launch(ros_env, tmp_path / "bag", "m1_only", *args, timeout=60)
+    assert run.returncode == 2 and message in run.stderr, run.stderr
+    assert "ROS_DOMAIN_ID" not in run.stderr and not (tmp_path / "bag").exists()

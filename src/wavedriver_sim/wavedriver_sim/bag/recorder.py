@@ -30,7 +30,7 @@ from pathlib import Path
 from rclpy.event_handler import SubscriptionEventCallbacks
 
 from wavedriver_sim.bag.read import MANIFEST_KEY, SCENARIO_KEY
-from wavedriver_sim.bag.write import COMPRESSIONS, BagWriter
+from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS, BagWriter
 from wavedriver_sim.errors import require
 from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
@@ -50,7 +50,8 @@ TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),
     Param("topics", [RECORD_AUTO], "manifest topics to record (relative names, e.g. 'telescope/residual'); "
           f"'{RECORD_AUTO}' stands for the manifest's recorded-by-default topics of this run"),
-    Param("compression", "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
+    Param("compression", DEFAULT_PRESET, "MCAP chunk compression preset, named as rosbag2's MCAP storage presets: "
+          + "; ".join(f"{p.name}: {p.summary}" for p in PRESETS.values()), choices=COMPRESSIONS),
     Param("done_timeout_s", 5.0, "after the telescope's COMPLETE, steady time to wait for the expected messages, s",
           0.0, 3600.0),
 )
@@ -79,6 +80,7 @@ class RecorderNode(GraphNode):
         self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
+        self.writer.set_custom_data("wavedriver_bag_compression", self.p["compression"])
         self.writer.set_custom_data(MANIFEST_KEY, self.manifest.text)  # the analysis reads its topic table here
         self.writer.open()
         self.counts: dict[str, int] = {}

@@ -4,9 +4,10 @@ A bag is a directory holding ``<name>_0.mcap`` and ``metadata.yaml`` (version 9,
 ``ros_distro: jazzy``), as ``ros2 bag record -s mcap`` writes it:
 
 - MCAP header profile ``ros2``; chunks zstd-compressed by default (storage-level compression,
-  so ``compression_format``/``compression_mode`` stay empty, as with rosbag2's ``zstd_fast``
-  preset); every completed chunk goes straight to the file, so a killed writer leaves all of
-  them readable.
+  so ``compression_format``/``compression_mode`` stay empty, as with rosbag2's MCAP storage
+  presets); every completed chunk goes straight to the file, so a killed writer leaves all of
+  them readable.  The chunk compression and size come from a preset (:data:`PRESETS`), named as
+  rosbag2's MCAP storage presets are (``ros2 bag record -s mcap --storage-preset-profile``).
 - One schema per type: the ``.msg`` file as installed (comments and units kept), encoding
   ``ros2msg``, each dependency appended after a line of 80 ``=`` and ``MSG: pkg/Type``, in the
   order rosbag2's local message-definition source appends them.
@@ -30,6 +31,7 @@ from typing import Any, Self
 import yaml
 
 from wavedriver_sim.atomic_file import write_text_atomic
+from wavedriver_sim.bag import mcap_ext
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph.messages import MessageTypeError, message_definition, type_hash
 
@@ -38,8 +40,38 @@ ROS_DISTRO = "jazzy"
 STORAGE_ID = "mcap"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
-COMPRESSIONS = ("zstd", "none")
 DEFAULT_CHUNK_SIZE = 1024 * 1024  # bytes of uncompressed records per chunk
+
+
+@dataclass(frozen=True)
+class Preset:
+    """How a bag's chunks are written: compression (``zstd`` or ``none``), zstd level (None: zstandard's default,
+    3), uncompressed chunk size (bytes)."""
+
+    name: str
+    compression: str
+    level: int | None
+    chunk_size: int
+    summary: str
+
+
+# rosbag2 Jazzy's MCAP storage plugin (rosbag2_storage_mcap, mcap C++ 1.3.0): zstd_fast = Zstd at
+# CompressionLevel::Fastest (zstd level -5), the mcap default chunk size (768 KiB), no chunk CRCs; zstd_small =
+# Zstd at Slowest (level 19), 4 MiB chunks, chunk CRCs.  The mcap Python writer writes the chunk CRCs with the
+# summary CRC (one switch), so every preset here keeps them.
+PRESETS: dict[str, Preset] = {p.name: p for p in (
+    Preset("zstd", "zstd", None, DEFAULT_CHUNK_SIZE,
+           "the default: lossless zstd at level 3 (zstandard's default, what the mcap library writes), 1 MiB "
+           "chunks; between rosbag2's two zstd presets"),
+    Preset("zstd_fast", "zstd", -5, 768 * 1024,
+           "rosbag2's zstd_fast: zstd level -5 (mcap's Fastest), 768 KiB chunks: the least CPU, larger bags"),
+    Preset("zstd_small", "zstd", 19, 4 * 1024 * 1024,
+           "rosbag2's zstd_small: zstd level 19 (mcap's Slowest), 4 MiB chunks: the smallest bags, the most CPU "
+           "(and a killed recorder loses up to 4 MiB of records)"),
+    Preset("none", "none", None, DEFAULT_CHUNK_SIZE, "no compression, 1 MiB chunks"),
+)}
+COMPRESSIONS = tuple(PRESETS)
+DEFAULT_PRESET = "zstd"
 INFINITE_NS = 2**63 - 1  # RMW_DURATION_INFINITE
 
 
@@ -177,13 +209,14 @@ class BagWriter:
     """Writes a rosbag2 bag directory (Jazzy layout, MCAP).  Use as a context manager or
     ``open()`` ... ``close()``.
 
-    path: bag directory to create (must not exist); compression: "zstd" (default) or "none";
-    chunk_size: bytes of uncompressed records per chunk.
+    path: bag directory to create (must not exist); compression: a preset of :data:`PRESETS` ("zstd", the
+    default; "zstd_fast", "zstd_small", "none"); chunk_size: bytes of uncompressed records per chunk (default:
+    the preset's).
     """
 
     path: Path
-    compression: str = "zstd"
-    chunk_size: int = DEFAULT_CHUNK_SIZE
+    compression: str = DEFAULT_PRESET
+    chunk_size: int | None = None
     custom_data: dict[str, str] = field(default_factory=dict)
     connections: list[Connection] = field(default_factory=list, init=False)
 
@@ -191,6 +224,9 @@ class BagWriter:
         self.path = Path(self.path)
         if self.compression not in COMPRESSIONS:
             raise BagWriteError(f"bag compression {self.compression!r} is not one of {', '.join(COMPRESSIONS)}")
+        self.preset = PRESETS[self.compression]
+        if self.chunk_size is None:
+            self.chunk_size = self.preset.chunk_size
         if self.chunk_size < 1024:
             raise BagWriteError(f"bag chunk_size {self.chunk_size} B is below 1024 B")
         self._writer: Any = None  # mcap.writer.Writer while open
@@ -198,6 +234,7 @@ class BagWriter:
         self._span = _Span()
         self._schemas: dict[str, int] = {}
         self._by_topic: dict[str, Connection] = {}
+        self._compressor = mcap_ext.compressor(self.preset.level)
 
     @property
     def mcap_name(self) -> str:
@@ -214,7 +251,8 @@ class BagWriter:
             self._file = _UnbufferedFile(self.path / self.mcap_name)
         except OSError as exc:
             raise BagWriteError(f"cannot create bag {self.path}: {exc.strerror or exc}") from None
-        kind = CompressionType.ZSTD if self.compression == "zstd" else CompressionType.NONE
+        kind = CompressionType.ZSTD if self.preset.compression == "zstd" else CompressionType.NONE
+        mcap_ext.install()
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=kind)  # type: ignore[arg-type]
         self._writer.start(profile="ros2", library=f"wavedriver_sim bag_writer; {LIBRARY_IDENTIFIER}")
         self._write_metadata_record()
@@ -255,10 +293,13 @@ class BagWriter:
         BagWriteError once writing the file has failed (disk full, say)."""
         if self._writer is None:
             raise BagWriteError(f"bag {self.path} is not open")
+        mcap_ext.use(self._compressor)  # a chunk this message completes is compressed at the preset's level
         try:
             self._writer.add_message(conn.id, timestamp, data, timestamp)
         except OSError as exc:
             self._fail(exc)
+        finally:
+            mcap_ext.use(None)
         conn.msgcount += 1
         self._span.add(timestamp)
 
@@ -273,12 +314,14 @@ class BagWriter:
         if self._writer is None or self._file is None:
             return
         writer, self._writer = self._writer, None
+        mcap_ext.use(self._compressor)  # the last chunk
         try:
             self._write_metadata_record(writer)
             writer.finish()
         except OSError as exc:
             self._fail(exc)
         finally:
+            mcap_ext.use(None)
             self._file.close()
         write_text_atomic(self.path / "metadata.yaml", to_yaml({"rosbag2_bagfile_information": self.metadata()}) + "\n")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS
 from wavedriver_sim.graph.launch.plan import PROGRESS_EVERY_S
 from wavedriver_sim.graph.launch.runner import run
 
@@ -39,8 +40,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--node-name", dest="renames", action="append", default=[], metavar="NODE=NAME",
                         help="run manifest node NODE under the ROS node name NAME (a __node remap); repeatable")
     parser.add_argument("--manifest", type=Path, help="graph manifest YAML (default: the installed config/graph.yaml)")
-    parser.add_argument("--bag-compression", choices=("zstd", "none"), default="zstd",
-                        help="MCAP chunk compression of the bag (default zstd)")
+    parser.add_argument("--bag-compression", choices=COMPRESSIONS, default=DEFAULT_PRESET, metavar="PRESET",
+                        help="MCAP chunk compression of the bag, named as rosbag2's MCAP storage presets: "
+                             + "; ".join(f"{p.name}: {p.summary}" for p in PRESETS.values()))
+    parser.add_argument("--bag-topics", action="append", default=[], metavar="REGEX",
+                        help="record only the run's topics whose full name (e.g. /telescope/residual) contains a "
+                             "match of REGEX (Python re.search, as ros2 bag record --regex); repeatable: any of "
+                             "them; chosen from every topic of the run, /clock included (default: the manifest's "
+                             "recorded-by-default topics)")
+    parser.add_argument("--bag-exclude", action="append", default=[], metavar="REGEX",
+                        help="do not record the topics whose full name contains a match of REGEX (as ros2 bag "
+                             "record --exclude-regex); repeatable; applies after --bag-topics or the default")
     parser.add_argument("--foxglove", action="store_true",
                         help="serve the graph's topics live on a Foxglove WebSocket (foxglove_bridge node)")
     parser.add_argument("--progress-every", type=float, default=PROGRESS_EVERY_S, metavar="S",

@@ -12,6 +12,7 @@ import fcntl
 import hashlib
 import math
 import os
+import re
 from pathlib import Path
 
 import yaml
@@ -34,6 +35,14 @@ class ParamFileDumper(yaml.SafeDumper):
 
     def ignore_aliases(self, data) -> bool:
         return True
+
+
+def _regex(text: str, option: str) -> re.Pattern:
+    """``text`` compiled (Python re, searched in full topic names); InputError naming the option and the problem."""
+    try:
+        return re.compile(text)
+    except re.error as exc:
+        raise InputError(f"{option} {text!r} is not a valid regular expression: {exc}") from None
 
 
 def scenario_dir() -> Path:
@@ -89,6 +98,10 @@ class Plan:
             self.ros_names[node] = name
         require(len(set(self.ros_names.values())) == len(self.nodes), "--node-name gives two nodes the same name")
         self.compression = args.bag_compression
+        self.bag_topics = [_regex(r, "--bag-topics") for r in getattr(args, "bag_topics", [])]
+        self.bag_exclude = [_regex(r, "--bag-exclude") for r in getattr(args, "bag_exclude", [])]
+        self.notes: list[str] = []  # printed by the launcher before it starts the graph
+        self.recorded: list[str] = self._recorded() if self.bag is not None else []
         require(math.isfinite(args.progress_every) and args.progress_every >= 0,
                 f"--progress-every must be >= 0 s (0: no progress lines), got {args.progress_every:g}")
         self.progress_every_s = args.progress_every or math.inf
@@ -115,11 +128,46 @@ class Plan:
             rec = out[self.fqn(self.recorder)]["ros__parameters"]
             rec["bag_path"] = str(self.bag)
             rec["compression"] = self.compression
-            topics = self.manifest.recording(sc.rates, list(rec["topics"]), sc.nodes)
-            rec["topics"] = [t.name for t in topics if t.when.holds(sc.rates, sc.nodes)]
+            rec["topics"] = list(self.recorded)
             for section in out.values():
                 section["ros__parameters"]["recorded_topics"] = list(rec["topics"])
         return out
+
+    def full_name(self, topic: str) -> str:
+        """A manifest topic's name as the bag holds it: under the run's namespace, absolute."""
+        return f"{self.namespace.rstrip('/')}/{topic}"
+
+    def _recorded(self) -> list[str]:
+        """The manifest topics the recorder subscribes to: recorder.topics (default: the recorded-by-default ones),
+        or with --bag-topics the run's topics matching one of those regexes, less those matching a --bag-exclude;
+        InputError naming a regex that selects nothing (a typo records nothing), or an empty bag."""
+        sc = self.scenario
+        listed = list(sc.nodes[self.recorder]["topics"])
+        if self.bag_topics:
+            require(listed == [graph_manifest.RECORD_AUTO], "give the topics to record either as --bag-topics "
+                    f"regexes or as recorder.topics ({listed}), not both")
+            running = [t for t in self.manifest.active_topics(sc.rates, sc.nodes) if t.when.holds(sc.rates, sc.nodes)]
+            for regex in self.bag_topics:
+                require(any(regex.search(self.full_name(t.name)) for t in running),
+                        f"--bag-topics {regex.pattern!r} matches none of the run's topics: "
+                        + ", ".join(self.full_name(t.name) for t in running))
+            chosen = [t for t in running if any(r.search(self.full_name(t.name)) for r in self.bag_topics)]
+        else:
+            chosen = [t for t in self.manifest.recording(sc.rates, listed, sc.nodes)
+                      if t.when.holds(sc.rates, sc.nodes)]
+        for regex in self.bag_exclude:
+            if not any(regex.search(self.full_name(t.name)) for t in chosen):
+                self.notes.append(f"--bag-exclude {regex.pattern!r} excludes none of the recorded topics")
+        kept = [t for t in chosen if not any(r.search(self.full_name(t.name)) for r in self.bag_exclude)]
+        require(bool(kept), "no topic left to record (--bag-topics / --bag-exclude); use --no-record to run "
+                "without the recorder")
+        names = {t.name for t in kept}
+        needed = [t.name for t in (self.manifest.role_topic(r) for r in ("scenario", "open_loop", "closed_loop"))
+                  if t is not None and t.when.holds(sc.rates, sc.nodes) and t.name not in names]
+        if needed:
+            self.notes.append(f"the bag will not hold {', '.join(needed)}: 'wavedriver analyze' needs "
+                              f"{'it' if len(needed) == 1 else 'them'}")
+        return [t.name for t in kept]
 
     def foxglove_argv(self) -> list[str]:
         """The foxglove_bridge process: every topic of the run, live on the WebSocket."""

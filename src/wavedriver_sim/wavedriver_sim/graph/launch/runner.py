@@ -135,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
           f"{sc.shared['duration_s']:g} s simulated, base rate {sc.rates.base_rate_hz:g} Hz, nodes "
           f"{', '.join(plan.ros_names[n] for n in plan.nodes)}{' (composed)' if plan.composed else ''}; "
           f"logs in {run_dir}", file=sys.stderr)
+    for note in plan.notes:
+        print(f"[launch] note: {note}", file=sys.stderr)
     sup = Supervisor(run_dir, domain_id)
     # SIGINT even when started ignoring it (a background job of a non-interactive shell): the node
     # processes then start with the default disposition, so they too stop on the launcher's SIGINT
