@@ -16,6 +16,7 @@ import re
 import shutil
 import socket
 import subprocess
+import time
 import tokenize
 from pathlib import Path
 
@@ -80,6 +81,40 @@ def ros_context():
     rclpy.init(context=ctx, domain_id=int(fresh_ros_env()["ROS_DOMAIN_ID"]))
     yield ctx
     rclpy.shutdown(context=ctx)
+
+
+class RosListener:
+    """A plain rclpy node (no project code) on the domain of ``env``, subscribed to ``topic`` (``msg_class``,
+    the ROS default QoS: depth ``depth``, reliable, volatile) and spinning in a thread; ``got`` holds
+    (receive time, steady clock, message) per message.  :meth:`close` when done."""
+
+    def __init__(self, env: dict[str, str], topic: str, msg_class, depth: int = 10):
+        import threading
+
+        import rclpy
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("test_listener", context=self.context)
+        self.got: list = []
+        self.node.create_subscription(msg_class, topic, lambda m: self.got.append((time.monotonic(), m)), depth)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(5)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -1,8 +1,7 @@
-"""/diagnostics during a run: a plain rclpy subscriber reads every node's report live; the recorder keeps them in
-the bag by default; a loop whose residual runs away is flagged diverging."""
+"""/diagnostics during a run: a plain rclpy subscriber (conftest.RosListener) reads every node's report live;
+the recorder keeps them in the bag by default; a loop whose residual runs away is flagged diverging."""
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
@@ -10,10 +9,9 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("diagnostic_msgs.msg")
 
-import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 
-from conftest import fresh_ros_env  # noqa: E402
+from conftest import RosListener, fresh_ros_env  # noqa: E402
 from graph_runs import FAST_NGS, launch, start  # noqa: E402
 from wavedriver_control.model.loop_defaults import NODE_DEFAULTS  # noqa: E402
 from wavedriver_sim.bag.read import BagReader  # noqa: E402
@@ -29,43 +27,12 @@ DURATION_S = 4.0
 PERIOD = ["--set", "/**.diagnostics_period_s=0.2"]
 
 
-class Listener:
-    """A plain rclpy node (no project code) subscribed to /diagnostics with the ROS default QoS (depth 10,
-    reliable, volatile), spinning in a thread: (receive time, stamp ns, statuses) per message."""
-
-    def __init__(self, env: dict[str, str]):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("diagnostics_listener", context=self.context)
-        self.got: list[tuple[float, int, list]] = []
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on, 10)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _on(self, msg: DiagnosticArray) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.got.append((time.monotonic(), stamp, list(msg.status)))
-
-    def _spin(self) -> None:
-        while not self.stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A short composed run of the default scenario with reports every 0.2 s, read live and from its bag."""
     env = fresh_ros_env()
     bag = tmp_path_factory.mktemp("diag") / "bag"
-    listener = Listener(env)
+    listener = RosListener(env, "/diagnostics", DiagnosticArray)
     try:
         proc = start(env, bag, "default", "--duration", str(DURATION_S), "--composed", *FAST_NGS, *PERIOD)
         _, err = proc.communicate(timeout=300)
@@ -73,7 +40,8 @@ def live(tmp_path_factory):
     finally:
         listener.close()
     assert proc.returncode == 0, err
-    return listener.got, bag
+    return [(received, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, list(msg.status))
+            for received, msg in listener.got], bag
 
 
 def _by_node(got) -> dict[str, list[tuple[int, DiagnosticStatus]]]:

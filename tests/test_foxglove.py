@@ -95,6 +95,142 @@ def test_play_serves_the_bag_live(tmp_path):
         assert list(m.coefficients) == [m.frame * 1e-12, 1e-12]
 
 
+# ---- playback control and the connection graph (the Foxglove app's controls, as its protocol sends them) -----
+PLAY, PAUSE = 0, 1  # PlaybackCommand
+STATUS = {0: "playing", 1: "paused", 2: "buffering", 3: "ended"}  # PlaybackStatus
+
+
+def _control(command: int, request_id: str, seek_ns: int | None = None, speed: float = 1.0) -> bytes:
+    """A PlaybackControlRequest (client binary opcode 3): command u8, speed f32, had seek u8, seek time u64,
+    request id (u32 length + UTF-8), little endian."""
+    rid = request_id.encode()
+    return struct.pack("<BBfBQI", 3, command, speed, seek_ns is not None, seek_ns or 0, len(rid)) + rid
+
+
+def _state(frame: bytes) -> dict:
+    """A PlaybackState (server binary opcode 5): status u8, current time u64, speed f32, did seek u8, request id."""
+    status, current, speed, did_seek, n = struct.unpack_from("<BQfBI", frame, 1)
+    return {"status": STATUS[status], "time_ns": current, "speed": speed, "did_seek": bool(did_seek),
+            "request_id": frame[19:19 + n].decode()}
+
+
+class Session:
+    """One client connection: what it received so far, sorted by kind."""
+
+    def __init__(self, ws):
+        self.ws, self.info, self.channels, self.states, self.graph, self.data = ws, None, {}, {}, [], []
+
+    async def pump(self, until, timeout: float = 30.0) -> None:
+        """Handle incoming frames until ``until()`` holds (AssertionError after ``timeout`` s)."""
+        deadline = time.monotonic() + timeout
+        while not until():
+            left = deadline - time.monotonic()
+            assert left > 0, "timed out waiting for the server"
+            try:
+                frame = await asyncio.wait_for(self.ws.recv(), timeout=left)
+            except asyncio.TimeoutError:
+                continue
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "serverInfo":
+                    self.info = msg
+                elif msg["op"] == "advertise":
+                    self.channels.update({c["topic"]: c for c in msg["channels"]})
+                elif msg["op"] == "connectionGraphUpdate":
+                    self.graph.append(msg)
+            elif frame[0] == 0x01:
+                _, log_time = struct.unpack_from("<IQ", frame, 1)
+                self.data.append((time.monotonic(), log_time, frame[13:]))
+            elif frame[0] == 0x05:
+                state = _state(frame)
+                self.states[state["request_id"]] = state
+
+    async def quiet(self, seconds: float) -> None:
+        """Handle frames for ``seconds``."""
+        end = time.monotonic() + seconds
+        await self.pump(lambda: time.monotonic() > end, timeout=seconds + 5)
+
+    async def request(self, command: int, request_id: str, seek_ns: int | None = None) -> dict:
+        await self.ws.send(_control(command, request_id, seek_ns))
+        await self.pump(lambda: request_id in self.states)
+        return self.states[request_id]
+
+
+async def _drive_playback(port: int, seek_ns: int) -> tuple[Session, list, list]:
+    """Play a little, pause, let what is in flight arrive, seek to ``seek_ns`` while paused, resume; (the
+    session, the messages after the resume, the connection-graph updates)."""
+    deadline = time.monotonic() + 40
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
+            break
+        except OSError:
+            assert time.monotonic() < deadline, "server never came up"
+            await asyncio.sleep(0.1)
+    async with ws:
+        s = Session(ws)
+        await s.pump(lambda: s.info is not None and RESIDUAL in s.channels)
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId":
+                                                                        s.channels[RESIDUAL]["id"]}]}))
+        await ws.send(json.dumps({"op": "subscribeConnectionGraph"}))
+        await s.pump(lambda: len(s.data) >= 20)
+        paused = await s.request(PAUSE, "pause-1")
+        assert paused["status"] == "paused" and not paused["did_seek"]
+        await s.quiet(0.5)  # what was sent before the pause arrives
+        before_seek = len(s.data)
+        sought = await s.request(PAUSE, "seek-1", seek_ns)
+        assert sought == {"status": "paused", "time_ns": seek_ns, "speed": 1.0, "did_seek": True,
+                          "request_id": "seek-1"}
+        await s.quiet(0.4)
+        assert len(s.data) == before_seek, "messages while paused"
+        resumed = await s.request(PLAY, "play-1")
+        assert resumed["status"] == "playing"
+        start = len(s.data)
+        await s.pump(lambda: len(s.data) >= start + 30 and s.graph)
+        return s, s.data[start:], s.graph
+
+
+def test_playback_control_pauses_seeks_and_resumes_with_the_clock_following(tmp_path):
+    """The app's controls over the protocol: after a pause and a seek back to frame 5, the messages start at
+    that simulated time, in order; /clock (a plain rclpy subscriber) jumps there while paused."""
+    from rosgraph_msgs.msg import Clock
+
+    from conftest import RosListener
+
+    bag = replay_bag(tmp_path / "bag", 1000, FRAME_NS)  # 10 s of bag time at --rate 1
+    port = free_port()
+    env = fresh_ros_env()
+    clock = RosListener(env, "/clock", Clock, depth=1000)
+    play = subprocess.Popen([str(REPO / "wavedriver"), "play", str(bag), "--foxglove", "--foxglove-port", str(port),
+                             "--delay", "2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seek_ns = 6 * FRAME_NS  # frame 5's stamp
+    try:
+        session, after, graph = asyncio.run(_drive_playback(port, seek_ns))
+    finally:
+        play.terminate()
+        play.communicate(timeout=60)
+        clock.close()
+    caps = session.info["capabilities"]
+    assert {"time", "playbackControl", "connectionGraph"} <= set(caps), caps
+    assert session.info["dataStartTime"] == {"sec": 0, "nsec": 0}  # the window: the bag's first message..
+    assert session.info["dataEndTime"] == {"sec": 10, "nsec": 0}   # ..its last
+    msgs = _decode(session.channels[RESIDUAL], [p for _, _, p in after])
+    assert [m.frame for m in msgs] == list(range(5, 5 + len(msgs)))  # from the seek time on
+    assert [log for _, log, _ in after] == [(m.frame + 1) * FRAME_NS for m in msgs]
+    assert max(log for _, log, _ in session.data[:20]) > seek_ns  # it had played past it: a seek back
+    # /clock: the seek's time while paused, then on from there
+    times = [(received, m.clock.sec * 10**9 + m.clock.nanosec) for received, m in clock.got]
+    at_seek = [i for i, (_, t) in enumerate(times) if t == seek_ns]
+    assert at_seek, "no /clock at the seek time"
+    later = [t for _, t in times[at_seek[-1]:]]
+    assert later == sorted(later) and later[-1] > seek_ns
+    # the connection graph: this play node publishes the residual and /clock; our rclpy listener subscribes
+    published = {t["name"]: t["publisherIds"] for u in graph for t in u.get("publishedTopics", [])}
+    subscribed = {t["name"]: t["subscriberIds"] for u in graph for t in u.get("subscribedTopics", [])}
+    assert "/wavedriver_play" in published[RESIDUAL] and "/wavedriver_play" in published["/clock"]
+    assert "/test_listener" in subscribed["/clock"]
+
+
 PUBLISHER = textwrap.dedent("""
     import sys, time
     import rclpy
@@ -125,6 +261,7 @@ def test_bridge_node_serves_a_live_topic():
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         channel, got = asyncio.run(_subscribe(port, "/run2" + RESIDUAL, 30))
+        published, subscribed, services = asyncio.run(_graph(port, "/run2" + RESIDUAL))
     finally:
         for proc in (bridge, pub):
             proc.terminate()
@@ -134,6 +271,26 @@ def test_bridge_node_serves_a_live_topic():
     assert [m.coefficients[0] for m in msgs] == [float(m.frame) for m in msgs]
     assert [log for log, _ in got] == [m.frame * 1_000_000 for m in msgs]  # the header stamp
     assert f"on Foxglove WebSocket ws://127.0.0.1:{port}" in out
+    # the connection graph: the publisher and the bridge's own subscription, the nodes' services
+    assert published["/run2" + RESIDUAL] == ["/run2/fake_telescope"]
+    assert "/run2/foxglove_bridge" in subscribed["/run2" + RESIDUAL]
+    assert "/run2/fake_telescope" in services["/run2/fake_telescope/get_parameters"]
+
+
+async def _graph(port: int, topic: str, timeout: float = 30.0) -> tuple[dict, dict, dict]:
+    """Subscribe to the connection graph until ``topic`` appears in it with a publisher; the graph as
+    (topic -> publisher ids, topic -> subscriber ids, service -> provider ids), the updates merged."""
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+        s = Session(ws)
+        await ws.send(json.dumps({"op": "subscribeConnectionGraph"}))
+
+        def merged(key: str, ids: str) -> dict:
+            return {t["name"]: t[ids] for u in s.graph for t in u.get(key, [])}
+
+        await s.pump(lambda: topic in merged("publishedTopics", "publisherIds")
+                     and topic in merged("subscribedTopics", "subscriberIds"), timeout)
+        return (merged("publishedTopics", "publisherIds"), merged("subscribedTopics", "subscriberIds"),
+                merged("advertisedServices", "providerIds"))
 
 
 def test_port_in_use_is_refused_naming_it_before_anything_starts(tmp_path):
@@ -193,13 +350,42 @@ def test_shipped_layout_is_installed_and_names_real_fields():
     assert json.loads(installed.read_text()) == shipped
     panels = shipped["configById"]
     tab = panels[shipped["layout"]]
-    assert [t["title"] for t in tab["tabs"]] == ["Segment modes", "Tip/tilt/focus", "M1 loop", "Loop telemetry"]
-    referenced = set(re.findall(r'"(Plot![a-z_0-9]+)"', json.dumps(tab)))
-    assert referenced == {k for k in panels if k.startswith("Plot!")}  # every plot is placed once
-    for config in (panels[k] for k in referenced):
+    assert [t["title"] for t in tab["tabs"]] == ["Segment modes", "Tip/tilt/focus", "M1 loop", "Loop telemetry",
+                                                  "HBDM stroke", "Run and diagnostics"]
+    referenced = set(re.findall(r'"([A-Za-z]+![a-z_0-9]+)"', json.dumps(tab)))
+    assert referenced == set(panels) - {shipped["layout"]}  # every panel is placed once
+    kinds = {key.split("!")[0] for key in referenced}
+    assert kinds == {"Plot", "StateTransitions", "DiagnosticSummary", "DiagnosticStatusPanel"}
+    for key in referenced:
+        config = panels[key]
+        if key.startswith("Diagnostic"):
+            assert config["topicToRender"] == "/diagnostics"
+            continue
         for series in config["paths"]:
-            match = re.fullmatch(r"(/[a-z_0-9/]+)\.([a-z_]+)(?:\[\d+\])?", series["value"])
-            assert match, series["value"]
-            topic, field = match.groups()
-            kind = _fields(GRAPH_TYPES[topic])[field]
-            assert kind.startswith("float64"), series["value"]
+            if key.startswith("Plot!"):
+                match = re.fullmatch(r"(/[a-z_0-9/]+)\.([a-z_]+)(?:\[(?:\d+|:)\])?", series["value"])
+                assert match, series["value"]
+                topic, field = match.groups()
+                assert _fields(GRAPH_TYPES[topic])[field].startswith("float64"), series["value"]
+            else:
+                _check_transition_path(series["value"])
+    stroke = {s["value"] for k in referenced if k.startswith("Plot!hbdm_stroke") for s in panels[k]["paths"]}
+    assert "/hbdm/command.command[:]" in stroke  # every mode's command: the HBDM's stroke
+
+
+def _check_transition_path(path: str) -> None:
+    """A State Transitions series: run_status's state of one node, or one value of one node's diagnostics, as
+    the nodes publish them (the names: graph/diagnostics.py and the loops' diagnose())."""
+    status = re.fullmatch(r'/run_status\{node=="(/[a-z_]+)"\}\.([a-z_]+)', path)
+    if status:
+        node, field = status.groups()
+        assert node in ("/telescope", "/recorder") and _fields("wavedriver_msgs/msg/RunStatus")[field] == "uint8"
+        return
+    value = re.fullmatch(r'/diagnostics\.status\[:\]\{name=="([a-z_0-9]+)"\}\.values\[:\]\{key=="([a-z_]+)"\}'
+                         r'\.value', path)
+    assert value, path
+    node, key = value.groups()
+    assert (node, key) in {("hbdm_loop", "diverging"), ("m1_metrology_loop", "diverging")}, path
+    assert {"status"} <= set(_fields("diagnostic_msgs/msg/DiagnosticArray"))
+    assert {"name", "values"} <= set(_fields("diagnostic_msgs/msg/DiagnosticStatus"))
+    assert {"key", "value"} <= set(_fields("diagnostic_msgs/msg/KeyValue"))

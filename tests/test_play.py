@@ -4,6 +4,8 @@ and truncated bags."""
 from __future__ import annotations
 
 import json
+import re
+import signal
 import subprocess
 import sys
 import textwrap
@@ -62,9 +64,10 @@ def _play(*args, env=None, timeout=60) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
-def _listen_while_playing(bag: Path, namespace: str, *play_args) -> tuple[dict, subprocess.CompletedProcess]:
+def _listen_while_playing(bag: Path, namespace: str, *play_args,
+                          n: int = N) -> tuple[dict, subprocess.CompletedProcess]:
     env = fresh_ros_env()
-    listener = subprocess.Popen([sys.executable, "-c", LISTENER, namespace, str(N)], env=env,
+    listener = subprocess.Popen([sys.executable, "-c", LISTENER, namespace, str(n)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert listener.stdout.readline().strip() == "ready"
@@ -93,6 +96,41 @@ def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namesp
     assert f"played {N + 1} messages on 2 topics" in played.stdout  # recorded /clock not replayed
 
 
+def test_start_offset_and_playback_duration_play_a_window_of_the_bag(tmp_path):
+    """As ros2 bag play: 0.5 s after the bag's first message (the scenario, at 0), 0.3 s of bag time."""
+    bag = replay_bag(tmp_path / "bag", N, FRAME_NS)
+    seen, played = _listen_while_playing(bag, "", "--start-offset", "0.5", "--playback-duration", "0.3", n=31)
+    assert [f for f, _, _ in seen["got"]] == list(range(49, 80))  # stamps 0.50 .. 0.80 s
+    assert seen["scenario"] == []  # at 0, before the window
+    assert seen["clock_end"] == 80 * FRAME_NS
+    assert "played 31 messages on 2 topics (1.500 s of bag time, 0.300 s of it from 0.5 s)" in played.stdout
+
+
+def test_loop_plays_the_window_again_until_interrupted(tmp_path):
+    bag = replay_bag(tmp_path / "bag", N, FRAME_NS)
+    env = fresh_ros_env()
+    listener = subprocess.Popen([sys.executable, "-c", LISTENER, "", "60"], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    play = None
+    try:
+        assert listener.stdout.readline().strip() == "ready"
+        play = subprocess.Popen([str(REPO / "wavedriver"), "play", str(bag), "--loop", "--rate", "5",
+                                 "--playback-duration", "0.195", "--wait-for", "/telescope/residual"], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out, _ = listener.communicate(timeout=60)
+        play.send_signal(signal.SIGINT)
+        played_out, played_err = play.communicate(timeout=30)
+    finally:
+        listener.kill()
+        if play is not None and play.poll() is None:
+            play.kill()
+    frames = [f for f, _, _ in json.loads(out.strip().splitlines()[-1])["got"]]
+    assert frames[:60] == list(range(19)) * 3 + [0, 1, 2]  # stamps 0.01 .. 0.19 s, again and again
+    assert play.returncode == 0, played_err  # Ctrl-C is how a loop ends
+    assert re.search(r"played \d+ messages on 2 topics \(1\.500 s of bag time, 0\.195 s of it from 0 s, "
+                     r"\d+ loops\) in [\d.]+ s \(interrupted\)", played_out), played_out
+
+
 def test_truncated_bag_plays_as_far_as_it_goes(tmp_path):
     from wavedriver_sim.bag import read as bag_io
     bag = replay_bag(tmp_path / "cut", 3000, FRAME_NS, chunk_size=16 * 1024)
@@ -108,7 +146,7 @@ def test_truncated_bag_plays_as_far_as_it_goes(tmp_path):
     assert "truncated" in result.stderr
 
 
-@pytest.mark.parametrize("damage", ["missing", "garbage", "topic", "rate"])
+@pytest.mark.parametrize("damage", ["missing", "garbage", "topic", "rate", "offset", "past", "duration"])
 def test_bad_input_exits_2_naming_it(tmp_path, damage):
     bag = tmp_path / "bad"
     args: list = [bag]
@@ -125,6 +163,18 @@ def test_bad_input_exits_2_naming_it(tmp_path, damage):
         replay_bag(bag, 3, FRAME_NS)
         args += ["--rate", "-1"]
         expect = "--rate -1 must be >= 0"
+    elif damage == "offset":
+        replay_bag(bag, 3, FRAME_NS)
+        args += ["--start-offset", "-1"]
+        expect = "--start-offset -1 s must be >= 0"
+    elif damage == "past":
+        replay_bag(bag, 3, FRAME_NS)
+        args += ["--start-offset", "5"]
+        expect = "--start-offset 5 s is past the end of the bag (0.03 s of bag time)"
+    elif damage == "duration":
+        replay_bag(bag, 3, FRAME_NS)
+        args += ["--playback-duration", "0"]
+        expect = "--playback-duration 0 s must be > 0"
     result = _play(*args)
     assert result.returncode == 2 and expect in result.stderr and "Traceback" not in result.stderr, result.stderr
 

@@ -11,7 +11,7 @@ waiting) keep the previous verdict.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,27 +21,28 @@ FLOOR_M = 1e-15  # rms below this (1 fm) counts as this: a loop measuring exact 
 
 @dataclass
 class DivergenceWatch:
-    """Accumulates a loop's measurements per frame (:meth:`add`) and judges each window (:meth:`check`)."""
+    """Keeps a loop's measurements per frame (:meth:`add`: by reference, no numpy call on the lockstep's path) and
+    judges each window (:meth:`check`)."""
 
     factor: float = FACTOR
-    _sum_sq: float = 0.0
-    _n: int = 0
+    _window: list = field(default_factory=list)
     best: float = math.inf  # lowest window rms so far, m
     last: float = math.nan  # rms of the last window checked, m
     diverging: bool = False
 
     def add(self, measured: np.ndarray) -> None:
-        """One loop frame's measurement (m, per mode)."""
-        m = np.asarray(measured, dtype=float)
-        self._sum_sq += float(m @ m)
-        self._n += m.size
+        """One loop frame's measurement (m, per mode); not copied, so not to be changed in place afterwards."""
+        self._window.append(measured)
 
     def check(self) -> bool:
         """Close the window: the verdict (also in :attr:`diverging`) and a new window."""
-        if self._n == 0:
+        window, self._window = self._window, []
+        if not window:
             return self.diverging
-        rms = math.sqrt(self._sum_sq / self._n) if math.isfinite(self._sum_sq) else math.inf
-        self._sum_sq, self._n = 0.0, 0
+        with np.errstate(over="ignore", invalid="ignore"):
+            m = np.array(window, dtype=float)
+            mean_sq = float(np.mean(m * m))
+        rms = math.sqrt(mean_sq) if math.isfinite(mean_sq) else math.inf
         self.last = rms
         if not math.isfinite(rms):
             self.diverging = True

@@ -92,7 +92,7 @@ class HbdmLoop(GraphNode):
         self.m1: dict[int, np.ndarray] = {}  # M1 frame -> m1/command (used with split)
         self.next_frame = 0
         self.watch_seg, self.watch_ttf = DivergenceWatch(), DivergenceWatch()
-        self._stroke_window()
+        self.strokes = diagnostics.Pending()  # the segment commands since the last report
         self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("hbdm/command")
@@ -153,28 +153,22 @@ class HbdmLoop(GraphNode):
                 self.pub_tel.publish(messages.encode(telemetry))
             self.progress.handled(k, stamp_ns)
             self.watch_seg.add(lgs[:self.n_seg])
-            self.stroke_sq += float(seg_command @ seg_command)
-            self.stroke_n += seg_command.size
-            self.stroke_peak = max(self.stroke_peak, float(np.max(np.abs(seg_command))))
-            if self.stage.stroke_m > 0:
-                self.at_range += int(np.count_nonzero(np.abs(seg_command) >= self.stage.stroke_m * (1 - 1e-9)))
+            self.strokes.add(seg_command)
             self.next_frame += 1
-
-    def _stroke_window(self) -> None:
-        self.stroke_sq, self.stroke_n, self.stroke_peak, self.at_range = 0.0, 0, 0.0, 0
 
     def diagnose(self):
         seg = controller_values(self.seg, self.watch_seg)
         ttf = controller_values(self.ttf, self.watch_ttf, "ttf_")
         seg[3] = ("segments_diverging", seg[3][1])
         diverging = self.watch_seg.diverging or self.watch_ttf.diverging
-        n = self.stroke_n
+        stacked = self.strokes.take()
+        x = stacked[0] if stacked else np.zeros((0, self.n_seg))
         values = [*seg, *ttf, ("diverging", diverging), ("m1_compensation", self.stage.compensation),
-                  ("stroke_rms_pm", 1e12 * (self.stroke_sq / n) ** 0.5 if n else float("nan")),
-                  ("stroke_peak_pm", 1e12 * self.stroke_peak)]
+                  ("stroke_rms_pm", 1e12 * float(np.sqrt(np.mean(x**2))) if x.size else float("nan")),
+                  ("stroke_peak_pm", 1e12 * float(np.max(np.abs(x))) if x.size else float("nan"))]
         if self.stage.stroke_m > 0:
-            values.append(("at_range_fraction", self.at_range / n if n else float("nan")))
-        self._stroke_window()
+            values.append(("at_range_fraction", float(np.mean(np.abs(x) >= self.stage.stroke_m * (1 - 1e-9)))
+                           if x.size else float("nan")))
         if diverging:
             which = " and ".join(w for w, d in (("segments", self.watch_seg.diverging),
                                                 ("tip/tilt/focus", self.watch_ttf.diverging)) if d)

@@ -71,7 +71,7 @@ class M1MetrologyLoop(GraphNode):
                 f"{self.NAME}.mode offload runs the integrator (controller {p['controller']!r} models the metrology)")
         self.stage = M1Stage(mode, self.controller)
         self.watch = DivergenceWatch()
-        self.command_sq, self.command_n = 0.0, 0
+        self.commands = diagnostics.Pending()  # the commands since the last report
         self.telemetry = TelemetryWindow("m1_metrology", [self.controller], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("m1/command")
@@ -118,13 +118,12 @@ class M1MetrologyLoop(GraphNode):
             self.pub_tel.publish(messages.encode(telemetry))
         self.progress.handled(msg.frame, stamp_ns)
         self.watch.add(control_input)
-        self.command_sq += float(command @ command)
-        self.command_n += command.size
+        self.commands.add(command)
 
     def diagnose(self):
         values = controller_values(self.controller, self.watch)
-        rms = (self.command_sq / self.command_n) ** 0.5 if self.command_n else float("nan")
-        self.command_sq, self.command_n = 0.0, 0
+        stacked = self.commands.take()
+        rms = float(np.sqrt(np.mean(stacked[0] ** 2))) if stacked else float("nan")
         values += [("mode", self.stage.mode), ("command_rms_pm", 1e12 * rms)]
         if self.watch.diverging:
             return diagnostics.ERROR, f"diverging: measured {1e12 * self.watch.last:.3g} pm rms, more than " \

@@ -223,27 +223,38 @@ class BagReader:
                           f"{self.file.stat().st_size}; the rest is lost")
         return schemas, channels, counts
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
-        """(topic, msgtype, log time ns, CDR bytes) of ``topics`` (all if None), in log-time order.  A chunk
-        that fails to decode ends the iteration, noted in ``notes``."""
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log time ns, CDR bytes) of ``topics`` (all if None), in log-time order, those logged
+        in [``start_ns``, ``end_ns``] if given.  A chunk that fails to decode ends the iteration, noted in
+        ``notes``."""
         wanted = set(self.topics) if topics is None else set(topics) & set(self.topics)
         if not wanted:
             return
         types = {name: t.msgtype for name, t in self.topics.items()}
         count = 0
+        lo = -1 if start_ns is None else start_ns
+        hi = 2**63 if end_ns is None else end_ns
         try:
-            for topic, t_ns, data in (self._salvaged_messages(wanted) if self.salvaged else self._indexed(wanted)):
+            for topic, t_ns, data in (self._salvaged_messages(wanted) if self.salvaged
+                                      else self._indexed(wanted, start_ns, end_ns)):
+                if t_ns < lo:
+                    continue
+                if t_ns > hi:
+                    break
                 count += 1
                 yield topic, types[topic], t_ns, data
         except Exception as exc:  # noqa: BLE001 - the mcap library raises several types for a damaged chunk
             self.notes.append(f"bag {self.path} is corrupt after {count} messages: {_describe(exc)}; "
                               "the rest is not read")
 
-    def _indexed(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:
+    def _indexed(self, wanted: set[str], start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, int, bytes]]:
         from mcap.reader import make_reader
 
-        with self.file.open("rb") as f:
-            for _, channel, msg in make_reader(f).iter_messages(topics=sorted(wanted), log_time_order=True):
+        with self.file.open("rb") as f:  # the chunk index skips the chunks outside [start_ns, end_ns]
+            for _, channel, msg in make_reader(f).iter_messages(
+                    topics=sorted(wanted), log_time_order=True, starting_at=start_ns, ending_at=end_ns):
                 yield channel.topic, msg.log_time, msg.data
 
     def _salvaged_messages(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:

@@ -89,20 +89,43 @@ class RateWindow:
         return out
 
 
+class Pending:
+    """Per-frame vectors kept by reference until the next report, which reduces them in one vectorised step:
+    a frame costs a list append, not a numpy call (the lockstep's frames are about a millisecond each)."""
+
+    def __init__(self) -> None:
+        self.items: list = []
+
+    def add(self, *vectors) -> None:
+        self.items.append(vectors)
+
+    def take(self) -> list[np.ndarray]:
+        """Each of the vectors added since the last take, stacked (frames, modes); [] if none."""
+        items, self.items = self.items, []
+        if not items:
+            return []
+        return [np.array(column, dtype=float) for column in zip(*items, strict=True)]
+
+
 @dataclass
 class NoiseSoFar:
-    """sigma_n of a sensor so far: rms over frames and modes of its noisy minus noiseless reconstruction (m)."""
+    """sigma_n of a sensor so far: rms over frames and modes of its noisy minus noiseless reconstruction (m).
+    :meth:`add` keeps the frame's two vectors; :attr:`rms` reduces what came since the last look."""
 
     sum_sq: float = 0.0
     n: int = 0
+    pending: Pending = field(default_factory=Pending)
 
     def add(self, noisy: np.ndarray, clean: np.ndarray) -> None:
-        d = np.asarray(noisy, dtype=float) - np.asarray(clean, dtype=float)
-        self.sum_sq += float(d @ d)
-        self.n += d.size
+        self.pending.add(noisy, clean)
 
     @property
     def rms(self) -> float:
+        stacked = self.pending.take()
+        if stacked:
+            d = stacked[0] - stacked[1]
+            self.sum_sq += float(np.sum(d * d))
+            self.n += d.size
         return math.sqrt(self.sum_sq / self.n) if self.n else math.nan
 
 
