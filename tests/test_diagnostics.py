@@ -95,7 +95,8 @@ def test_loops_report_controller_and_divergence_and_the_sensors_their_noise(live
     assert float(lgs["photons_per_frame"]) > 1e9 and 0 < float(lgs["sigma_n_segments_pm"]) < 10
     pl = _values(reports["pl_wfs"][-1][1])
     assert float(pl["photons_per_frame"]) > 0 and float(pl["sigma_n_pm"]) > 0
-    assert float(_values(reports["lgs_spacecraft"][-1][1])["lag_s"]) < 0  # it publishes ahead
+    lags = [float(_values(s)["lag_s"]) for _, s in reports["lgs_spacecraft"] if _values(s)["frame"] != "-1"]
+    assert min(lags) < 0 and max(lags) <= 0  # it publishes ahead (and stops with the run's last frame)
 
 
 def test_the_recorder_reports_each_topic_against_the_manifests_counts(live):
@@ -137,3 +138,11 @@ def test_a_residual_that_runs_away_is_flagged_diverging(tmp_path, ros_env):
                 values = dict(status.values)
                 flags.append((values["diverging"], values["segments_diverging"], status.level))
     assert flags[0][0] == "false" and ("true", "true", diagnostics.ERROR) in flags, flags
+
+
+def test_without_reports_the_run_records_no_diagnostics(tmp_path, ros_env):
+    run = launch(ros_env, tmp_path / "bag", "m1_only", "--duration", "3", "--set", "/**.diagnostics_period_s=0",
+                 timeout=120)
+    assert run.returncode == 0, run.stderr
+    topics = BagReader(tmp_path / "bag").topics
+    assert "/diagnostics" not in topics and topics["/telescope/residual"].count == 30

@@ -136,11 +136,13 @@ class HbdmLoop(GraphNode):
                                                    self.m1.pop(m1_frame) if m1_frame is not None else None)
             if not self.ttf_from_pl:
                 self.ttf_command = self.ttf.observe(lgs[self.n_seg:], None if clean is None else clean[self.n_seg:])
-                self.watch_ttf.add(lgs[self.n_seg:])
+                if self.reporting:
+                    self.watch_ttf.add(lgs[self.n_seg:])
             elif pl_frame is not None:
                 pl = self.pl.pop(pl_frame)
                 self.ttf_command = self.ttf.observe(pl.coefficients, pl.noiseless_coefficients)
-                self.watch_ttf.add(pl.coefficients)
+                if self.reporting:
+                    self.watch_ttf.add(pl.coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
             stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
             self.pub_cmd.publish(messages.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
@@ -152,8 +154,9 @@ class HbdmLoop(GraphNode):
             if telemetry is not None:
                 self.pub_tel.publish(messages.encode(telemetry))
             self.progress.handled(k, stamp_ns)
-            self.watch_seg.add(lgs[:self.n_seg])
-            self.strokes.add(seg_command)
+            if self.reporting:  # kept until the next report
+                self.watch_seg.add(lgs[:self.n_seg])
+                self.strokes.add(seg_command)
             self.next_frame += 1
 
     def diagnose(self):

@@ -117,8 +117,9 @@ class M1MetrologyLoop(GraphNode):
         if telemetry is not None:
             self.pub_tel.publish(messages.encode(telemetry))
         self.progress.handled(msg.frame, stamp_ns)
-        self.watch.add(control_input)
-        self.commands.add(command)
+        if self.reporting:  # kept until the next report
+            self.watch.add(control_input)
+            self.commands.add(command)
 
     def diagnose(self):
         values = controller_values(self.controller, self.watch)

@@ -89,8 +89,11 @@ class RecorderNode(GraphNode):
         for topic in self.topics:
             qos, name = self.qos(topic), self.resolve_topic_name(topic.name)
             conn = self.writer.add_connection(name, topic.msgtype, offered_qos_profiles=[qos])
+            # with diagnostics_period_s 0 no node reports: the diagnostics topic then has no publisher to wait for
+            silent = topic.role == "diagnostics" and not self.p["diagnostics_period_s"]
             sub = self.polled_subscription(
-                topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)))
+                topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)),
+                minimum=0 if silent else 1)
             self.sources.append(_Source(sub, name, conn, topic.name, messages.starts_with_stamp(topic.msgtype)))
             self.counts[name] = self.bytes[name] = 0
             count = expected_count(topic, frames, self.rates, self.p)

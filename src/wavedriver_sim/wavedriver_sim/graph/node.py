@@ -230,7 +230,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
     of steady time the node publishes its DiagnosticArray on the manifest's ``diagnostics`` topic (if the
     manifest has one and names the node among its producers).  A node marks each frame it handles with
     ``self.progress.handled(frame, stamp_ns)`` and adds its own figures in :meth:`diagnose` (and, for more
-    statuses than its own, :meth:`extra_statuses`).
+    statuses than its own, :meth:`extra_statuses`); per-frame figures are kept only while ``self.reporting``.
     """
 
     NAME = ""
@@ -252,6 +252,7 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self.progress = diagnostics.Progress()
         self._diagnostics: tuple[Publisher, Any, diagnostics.RateWindow] | None = None  # publisher, timer, window
         self._diagnostics_failed = False
+        self.reporting = False  # True while the node reports: per-frame figures are then kept until the next report
         if self.RUNTIME:
             self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -307,13 +308,14 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self._endpoints.append((sub, 1))
         return sub
 
-    def polled_subscription(self, name: str, event_callbacks=None) -> PolledSubscription:
+    def polled_subscription(self, name: str, event_callbacks=None, minimum: int = 1) -> PolledSubscription:
         """KEEP_ALL subscription to manifest topic ``name`` that the node takes from (raw CDR): its samples wait
-        in the reader, none dropped, until :meth:`PolledSubscription.take_all`."""
+        in the reader, none dropped, until :meth:`PolledSubscription.take_all`.  Activation waits for ``minimum``
+        publishers (and every compatible one on the graph)."""
         topic = self.manifest.topic(name)
         sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(self.qos(topic)),
                                  event_callbacks=event_callbacks)
-        self._endpoints.append((sub, 1))
+        self._endpoints.append((sub, minimum))
         return sub
 
     def unmatched(self) -> list[str]:
@@ -416,11 +418,13 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self._endpoints.append((pub, int(topic.name in self.p["recorded_topics"])))
         timer = self.create_timer(period, self._report_diagnostics, clock=steady_clock())
         self._diagnostics = (pub, timer, diagnostics.RateWindow(time.monotonic()))
+        self.reporting = True
 
     def _stop_diagnostics(self) -> None:
         if self._diagnostics is not None:
             self.destroy_timer(self._diagnostics[1])
             self._diagnostics = None  # the publisher goes with the other endpoints
+        self.reporting = False
 
     def _report_diagnostics(self) -> None:
         if self._diagnostics is None or not self.context.ok():

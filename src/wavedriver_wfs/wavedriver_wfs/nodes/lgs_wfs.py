@@ -111,8 +111,9 @@ class LgsWfsNode(GraphNode):
         if self.pub_image is not None:
             self.pub_image.publish(self._image(counts, res.header))
         self.progress.handled(frame, res.header.stamp.sec * 1_000_000_000 + res.header.stamp.nanosec)
-        self.noise_seg.add(seg_noisy, seg_clean)  # by reference: reduced at the next report
-        self.noise_ttf.add(ttf_noisy, ttf_clean)
+        if self.reporting:  # by reference: reduced at the next report
+            self.noise_seg.add(seg_noisy, seg_clean)
+            self.noise_ttf.add(ttf_noisy, ttf_clean)
         self.photons = float(photons)
 
     def diagnose(self):

@@ -71,7 +71,8 @@ class PlWfsNode(GraphNode):
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
         self.pub.publish(messages.encode(out))
         self.progress.handled(msg.frame, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-        self.noise.add(noisy, clean)
+        if self.reporting:
+            self.noise.add(noisy, clean)
 
     def diagnose(self):
         return diagnostics.OK, "", [("wfs", self.p["wfs"]), ("photons_per_frame", float(self.photons)),

@@ -159,6 +159,8 @@ class Plan:
             if not any(regex.search(self.full_name(t.name)) for t in chosen):
                 self.notes.append(f"--bag-exclude {regex.pattern!r} excludes none of the recorded topics")
         kept = [t for t in chosen if not any(r.search(self.full_name(t.name)) for r in self.bag_exclude)]
+        if not sc.shared["diagnostics_period_s"]:  # no node reports: nothing to record there
+            kept = [t for t in kept if t.role != "diagnostics"]
         require(bool(kept), "no topic left to record (--bag-topics / --bag-exclude); use --no-record to run "
                 "without the recorder")
         names = {t.name for t in kept}
