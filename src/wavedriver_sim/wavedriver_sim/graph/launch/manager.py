@@ -64,8 +64,9 @@ class LifecycleManager(Node):
         diagnostics = manifest.role_topic("diagnostics")
         if diagnostics is not None:
             from diagnostic_msgs.msg import DiagnosticArray
+            # KEEP_ALL: the nodes' reports come at the same moment, and a depth-1 reader would keep one of them
             self.create_subscription(DiagnosticArray, diagnostics.name, self._on_diagnostics,
-                                     qos_profile(manifest.qos[diagnostics.qos]))
+                                     keep_all(qos_profile(manifest.qos[diagnostics.qos])))
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 
