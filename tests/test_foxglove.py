@@ -150,15 +150,15 @@ class Session:
         end = time.monotonic() + seconds
         await self.pump(lambda: time.monotonic() > end, timeout=seconds + 5)
 
-    async def request(self, command: int, request_id: str, seek_ns: int | None = None) -> dict:
-        await self.ws.send(_control(command, request_id, seek_ns))
+    async def request(self, command: int, request_id: str, seek_ns: int | None = None, speed: float = 1.0) -> dict:
+        await self.ws.send(_control(command, request_id, seek_ns, speed))
         await self.pump(lambda: request_id in self.states)
         return self.states[request_id]
 
 
 async def _drive_playback(port: int, seek_ns: int) -> tuple[Session, list, list]:
-    """Play a little, pause, let what is in flight arrive, seek to ``seek_ns`` while paused, resume; (the
-    session, the messages after the resume, the connection-graph updates)."""
+    """Play a little, pause, let what is in flight arrive, seek to ``seek_ns`` while paused, resume at twice the
+    speed; (the session, the messages after the resume, the connection-graph updates)."""
     deadline = time.monotonic() + 40
     while True:
         try:
@@ -183,8 +183,8 @@ async def _drive_playback(port: int, seek_ns: int) -> tuple[Session, list, list]
                           "request_id": "seek-1"}
         await s.quiet(0.4)
         assert len(s.data) == before_seek, "messages while paused"
-        resumed = await s.request(PLAY, "play-1")
-        assert resumed["status"] == "playing"
+        resumed = await s.request(PLAY, "play-1", speed=2.0)
+        assert resumed["status"] == "playing" and resumed["speed"] == 2.0
         start = len(s.data)
         await s.pump(lambda: len(s.data) >= start + 30 and s.graph)
         return s, s.data[start:], s.graph
