@@ -183,9 +183,9 @@ async def _drive_playback(port: int, seek_ns: int) -> tuple[Session, list, list]
                           "request_id": "seek-1"}
         await s.quiet(0.4)
         assert len(s.data) == before_seek, "messages while paused"
+        start = len(s.data)  # (the first message may come before the reply: data and control are two queues)
         resumed = await s.request(PLAY, "play-1", speed=2.0)
         assert resumed["status"] == "playing" and resumed["speed"] == 2.0
-        start = len(s.data)
         await s.pump(lambda: len(s.data) >= start + 30 and s.graph)
         return s, s.data[start:], s.graph
 
