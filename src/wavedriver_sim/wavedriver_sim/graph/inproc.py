@@ -69,8 +69,9 @@ class LocalSubscription:
 
 
 class LocalPublisher:
-    """A graph node's lifecycle publisher of a local topic: ``publish(cdr_bytes)`` delivers in the process and,
-    where a reader outside is matched (or the topic is durable), on DDS; everything else is the DDS publisher's."""
+    """A graph node's publisher of a local topic: ``publish(cdr_bytes)`` delivers in the process and, where a
+    reader outside is matched (or the topic is durable), on DDS; everything else is the DDS publisher's.  A
+    lifecycle publisher sends nothing before activation; a plain one (the diagnostics) always sends."""
 
     def __init__(self, bus: InProcessBus, publisher: Any, durable: bool):
         self.bus, self.dds, self.durable = bus, publisher, durable
@@ -78,7 +79,7 @@ class LocalPublisher:
         bus.publishers[self.topic_name] = bus.publishers.get(self.topic_name, 0) + 1
 
     def publish(self, data: bytes) -> None:
-        if not self.dds.is_activated:  # as rclpy's LifecyclePublisher: nothing goes out before activation
+        if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
             return
         self.bus.deliver(self.topic_name, data, self.durable)
         if self.durable or self.dds.get_subscription_count():
