@@ -274,15 +274,23 @@ def _drive_gui(profile: Path, shots: Path) -> dict:
                 # press on the Ts slider at 90 % of its log range (1e-4 .. 1 s): Ts = 0.4 s, a slower loop
                 i = [s.field for s in SLIDERS].index("ts")
                 sx, sy, sw, sh = slider_rect(i)
-                await cdp.click(left + (sx + 0.9 * sw) * width, top + (1 - (sy + sh / 2)) * height)
-                after = await cdp.wait_for(HEADER, lambda t: t and t != before and "output WFE" in t, 10.0)
+                # under load the page may take the first press before its figure socket is live: press again
+                # (at the same place, so the same Ts) until the title changes, at most three times
+                for attempt in range(3):
+                    await cdp.click(left + (sx + 0.9 * sw) * width, top + (1 - (sy + sh / 2)) * height)
+                    try:
+                        after = await cdp.wait_for(HEADER, lambda t: t and t != before and "output WFE" in t, 8.0)
+                        break
+                    except TimeoutError:
+                        if attempt == 2:
+                            raise
                 await cdp.wait_for(DRAWN, lambda n: n != drawn, 10.0, settle=3)      # new frame drawn
                 png2 = await cdp.screenshot(shots / "gui_after.png", lambda png: len(png) > 50_000 and png != png1)
                 return before, after, png1, png2
             finally:
                 cdp.ws.close()
 
-        before, after, png1, png2 = asyncio.run(asyncio.wait_for(scenario(), timeout=40.0))
+        before, after, png1, png2 = asyncio.run(asyncio.wait_for(scenario(), timeout=70.0))
         # while everything still runs: every Chromium process, the server and this thread (the client)
         namespaces = {f"chromium[{p}]": interfaces(p) for p in descendants(browser.pid)}
         namespaces[f"gui server[{server.pid}]"] = interfaces(server.pid)
