@@ -13,10 +13,14 @@ simulations".  Every part runs for each lantern preset (``paper-literal``, ``few
 3. Noisy images at mV = 3 (ZWFS detector, PL ports) and the tip/tilt/focus PSDs (first preset).
 4. Loop-rate argument for a faint star (default mV = 9, achromatic PL): sigma_n to 5 Hz, the frequency where the
    integrated noise PSD reaches sigma_10 (a Nyquist limit), the frame rate (2x) and 0 dB bandwidth (frame rate/10).
-5. Convergence: the achromatic PL's linearised sigma_n at ``loop_mv`` on the default BPM grid and on a finer one
-   (half the pixel and half the step unless given); a preset differing by more than ``convergence_tolerance`` is
-   ill-conditioned (condition number of its interaction matrix reported) and its achromatic curves are left out
-   of the sigma_10 crossing.
+5. Convergence: the achromatic PL's linearised sigma_n at ``loop_mv`` with the default lantern numerics and with
+   finer ones (coupled-mode: every resolution doubled; BPM: half the pixel and half the step, unless given); a
+   preset differing by more than ``convergence_tolerance`` is unconverged and its achromatic curves are left out
+   of the sigma_10 crossing.  The condition number of the interaction matrix is reported beside it: only above
+   ``ILL_CONDITIONED`` (the reconstructor's singular-value cutoff ratio, 30) is the matrix called ill-conditioned.
+
+Lantern method (lantern/transfer.py): ``coupled-mode`` (default, converged) or ``bpm``, chosen by the type of
+``numerics``.
 
 Flux convention (``flux``): ``detected`` keeps the lantern's port loss (physical); ``incident`` rescales each
 wavelength image to its share of the photons entering the lantern (the paper's).  The Cramer-Rao floor
@@ -39,7 +43,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -65,8 +69,14 @@ from wavedriver_wfs.lantern.geometry import (
 from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.presets import FLUX_MODES, PRESETS, geometry_record
-from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL
-from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics
+from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL, PL_SVD_CUTOFF
+from wavedriver_wfs.lantern.transfer import (
+    DEFAULT_NUMERICS,
+    BPMNumerics,
+    CoupledModeNumerics,
+    LanternNumerics,
+    default_numerics,
+)
 from wavedriver_wfs.noise_cli import ProgressBar
 from wavedriver_wfs.noise_study import (
     PM,
@@ -87,6 +97,9 @@ PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_
 DEFAULT_F_NUMBERS = (3.0, 4.0, 4.5, 5.0, 5.5, 5.656, 6.0, 6.5, 7.0, 7.5, 8.0, 8.5, 9.0, 9.5, 10.0, 11.0, 12.0, 13.0,
                      14.0, 16.0, 18.0, 20.0, 24.0)
 LANTERN_NAMES = ("pl-achromatic", "pl-dispersed")
+#: Condition number above which an interaction matrix is called ill-conditioned: the reconstructor's
+#: singular-value cutoff ratio (a matrix beyond it would lose a mode).
+ILL_CONDITIONED = 1.0 / PL_SVD_CUTOFF
 
 
 @dataclass(frozen=True)
@@ -108,12 +121,12 @@ class PlTradeConfig:
     path: str = "optical"              # sensor path: optical or linear
     seed: int = 0                      # master seed
     cache_dir: Path | None = None      # transfer-matrix cache; None: default_cache_dir()
-    numerics: BPMNumerics = field(default_factory=BPMNumerics)
+    numerics: LanternNumerics = DEFAULT_NUMERICS  # coupled-mode (default) or BPM numerics: selects the method
     lanterns: tuple[str, ...] = PRESETS  # lantern presets, the first one fills the top-level JSON keys
     lantern_overrides: tuple[tuple[str, float], ...] = ()  # (name, SI value) geometry overrides for every preset
     flux: str = "detected"             # detected (after port loss) or incident (paper: each wavelength its share)
-    fine_numerics: BPMNumerics | None = None  # convergence grid; None: half the pixel and half the step
-    convergence_tolerance: float = 0.10  # relative sigma_n change allowed between the two grids
+    fine_numerics: LanternNumerics | None = None  # convergence numerics; None: refined_numerics(numerics)
+    convergence_tolerance: float = 0.05  # relative sigma_n change allowed between the two numerics
 
     def __post_init__(self):
         require(self.mv_step > 0 and self.mv_max > self.mv_min, "need mv-max > mv-min and mv-step > 0")
@@ -136,8 +149,8 @@ class PlTradeConfig:
         return self.lantern_options.geometry(preset)
 
     @property
-    def fine(self) -> BPMNumerics:
-        """The convergence check's finer BPM grid."""
+    def fine(self) -> LanternNumerics:
+        """The convergence check's finer numerics."""
         return self.fine_numerics or refined_numerics(self.numerics)
 
     @property
@@ -148,13 +161,23 @@ class PlTradeConfig:
 
 def bpm_numerics(coarse: bool = False, pixel_um: float | None = None, step_um: float | None = None) -> BPMNumerics:
     """BPM numerics: the default, the coarse quick look, or the default with another pixel (window kept) or step."""
-    numerics = COARSE_NUMERICS if coarse else BPMNumerics()
+    numerics = default_numerics("bpm", coarse)
+    assert isinstance(numerics, BPMNumerics)
     if pixel_um is None and step_um is None:
         return numerics
     require(not coarse, "--coarse cannot be combined with --bpm-pixel-um / --bpm-step-um")
     pixel = numerics.pixel if pixel_um is None else pixel_um * 1e-6
     require(0.1e-6 <= pixel <= 1.5e-6, f"bpm-pixel-um must be in [0.1, 1.5], got {pixel * 1e6}")
     return with_pixel(numerics, pixel, numerics.step if step_um is None else step_um * 1e-6)
+
+
+def describe_numerics(numerics: LanternNumerics) -> str:
+    """One line: the lantern method and its main numerics."""
+    if isinstance(numerics, CoupledModeNumerics):
+        return (f"coupled-mode lantern: pitch {numerics.pitch * 1e6:g} um ({numerics.core_pitch * 1e6:g} um at the "
+                f"cores), {numerics.n_modes} modes per parity, {numerics.n_stations} stations")
+    return (f"BPM lantern: grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, step "
+            f"{numerics.step * 1e6:g} um")
 
 
 def with_pixel(numerics: BPMNumerics, pixel: float, step: float) -> BPMNumerics:
@@ -164,8 +187,11 @@ def with_pixel(numerics: BPMNumerics, pixel: float, step: float) -> BPMNumerics:
     return dataclasses.replace(numerics, pixel=pixel, grid_size=n + n % 2, step=step)
 
 
-def refined_numerics(numerics: BPMNumerics) -> BPMNumerics:
-    """Half the pixel (same window) and half the z step of ``numerics``."""
+def refined_numerics(numerics: LanternNumerics) -> LanternNumerics:
+    """Coupled-mode: every resolution doubled (CoupledModeNumerics.refined); BPM: half the pixel (same window)
+    and half the z step."""
+    if isinstance(numerics, CoupledModeNumerics):
+        return numerics.refined()
     return with_pixel(numerics, numerics.pixel / 2, numerics.step / 2)
 
 
@@ -192,7 +218,9 @@ def detected_ideal_limit(sensor: WavefrontSensor, photons: float, study: StudyCo
     photons at the central wavelength lambda_c.
     """
     wavelengths = np.atleast_1d(getattr(sensor, "wavelengths", (sensor.wavelength,)))
-    fractions = np.asarray(sensor.reference_image, dtype=float).reshape(len(wavelengths), -1).sum(axis=1)
+    fractions = getattr(sensor, "wavelength_fractions", None)
+    if fractions is None:
+        fractions = np.asarray(sensor.reference_image, dtype=float).reshape(len(wavelengths), -1).sum(axis=1)
     lam = float(sensor.wavelength)
     n_eff = photons * float(np.sum(fractions * (lam / wavelengths) ** 2))
     cov = getattr(sensor, "mode_covariance", None)
@@ -397,11 +425,12 @@ def exclude_unconverged(sweep: dict, preset: str, convergence: dict) -> list[str
         if check["converged"]:
             continue
         if check["rel_diff"] is None:
-            why = f"no linearised sigma_n at mV {check['mv']:g} on both BPM grids (a mode below the SVD cutoff)"
+            why = f"no linearised sigma_n at mV {check['mv']:g} with both numerics (a mode below the SVD cutoff)"
         else:
             why = (f"linearised sigma_n at mV {check['mv']:g} differs by {100 * check['rel_diff']:.0f} % between "
-                   f"the default and the fine BPM grid (tolerance {100 * check['tolerance']:.0f} %)")
-        blank_crossing(res, f"ill-conditioned: {why}; condition number {_condition(check['condition_number'])}")
+                   f"the default and the fine lantern numerics (tolerance {100 * check['tolerance']:.0f} %)")
+        blank_crossing(res, f"{conditioning(check['condition_number'])}: {why}; condition number "
+                            f"{_condition(check['condition_number'])}")
         excluded.append(name)
     return excluded
 
@@ -508,6 +537,12 @@ def _condition(value: float | None) -> str:
     return "infinite" if value is None else f"{value:.3g}"
 
 
+def conditioning(condition_number: float | None) -> str:
+    """``ill-conditioned`` if the condition number exceeds ILL_CONDITIONED (or is infinite), else
+    ``unconverged``: the words for a failed convergence check."""
+    return "ill-conditioned" if condition_number is None or condition_number > ILL_CONDITIONED else "unconverged"
+
+
 def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None) -> dict:
     """The paper-comparison figures of one preset (names as before presets, without the preset prefix)."""
     def short(name: str) -> str:
@@ -555,7 +590,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     numerics, f_numbers = config.numerics, list(config.f_numbers)
     cache = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     _log(f"trade pl: lanterns {', '.join(config.lanterns)}, {config.flux} flux; transfer matrices cached in {cache}; "
-         f"BPM grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, step {numerics.step * 1e6:g} um")
+         f"{describe_numerics(numerics)}")
     t0 = time.monotonic()
     presets: dict[str, dict[str, Any]] = {}
     sensors: dict[str, WavefrontSensor] = {}
@@ -607,7 +642,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     for preset, check in convergence.items():
         _log(f"  {preset}: achromatic sigma_n at mV {config.loop_mv:g}, f/{config.f_number:g}: default grid "
              f"{check['default_pm']} pm, fine grid {check['fine_pm']} pm, condition number "
-             f"{_condition(check['condition_number'])}: {'converged' if check['converged'] else 'ILL-CONDITIONED'}")
+             f"{_condition(check['condition_number'])}: "
+             f"{'converged' if check['converged'] else conditioning(check['condition_number']).upper()}")
     sweep, runs = magnitude_sweep(config, sensors, map_points)
     for preset in config.lanterns:
         presets[preset]["excluded_from_crossing"] = exclude_unconverged(sweep, preset, convergence[preset])
@@ -626,8 +662,9 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     head = presets[first]
     result: dict[str, Any] = {
         "lanterns": list(config.lanterns), "flux": config.flux, "f_number": config.f_number,
-        "geometry": head["geometry"], "bpm_numerics": dataclasses.asdict(numerics),
-        "bpm_numerics_fine": dataclasses.asdict(config.fine), "frames": config.frames, "path": config.path,
+        "geometry": head["geometry"], "lantern_method": numerics.method,
+        "lantern_numerics": dataclasses.asdict(numerics), "lantern_numerics_fine": dataclasses.asdict(config.fine),
+        "frames": config.frames, "path": config.path,
         "pl_pixels_per_pupil": config.pl_pixels_per_pupil,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
                  "sim_pixels_per_pupil": config.zwfs_sim_pixels,

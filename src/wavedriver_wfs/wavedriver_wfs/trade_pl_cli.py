@@ -8,8 +8,9 @@ from pathlib import Path
 from wavedriver_sim.engine import add_engine_arguments, point_map
 from wavedriver_sim.errors import require
 from wavedriver_wfs.lantern.cli_args import add_lantern_arguments, lantern_options
+from wavedriver_wfs.lantern.transfer import METHODS, BPMNumerics, default_numerics
 from wavedriver_wfs.noise_cli import add_magnitude_sweep_arguments
-from wavedriver_wfs.trade_pl import PlTradeConfig, bpm_numerics, refined_numerics, run_study, with_pixel
+from wavedriver_wfs.trade_pl import PlTradeConfig, bpm_numerics, conditioning, refined_numerics, run_study, with_pixel
 
 DEFAULT = PlTradeConfig()
 
@@ -40,7 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=DEFAULT.seed, help=f"master seed (default {DEFAULT.seed})")
     parser.add_argument("--cache-dir", default=None, help="transfer-matrix cache (default $WAVEDRIVER_CACHE or "
                                                           "~/.cache/wavedriver)")
-    parser.add_argument("--coarse", action="store_true", help="coarse BPM grid (1 um pixels): quick look only")
+    parser.add_argument("--lantern-method", choices=METHODS, default=None,
+                        help="lantern transfer matrices: coupled-mode (converged; default) or bpm (the default when "
+                             "a --bpm-* flag is given)")
+    parser.add_argument("--coarse", action="store_true",
+                        help="coarse lantern numerics (coupled-mode: 2 um pitch, 20 modes; BPM: 1 um pixels): "
+                             "quick look only")
     parser.add_argument("--bpm-pixel-um", type=float, default=None,
                         help="BPM pixel, um (default 0.5; the 144 um window is kept, so the grid grows)")
     parser.add_argument("--bpm-step-um", type=float, default=None, help="BPM step along z, um (default 2)")
@@ -59,10 +65,17 @@ def config_from_args(args: argparse.Namespace) -> PlTradeConfig:
     except ValueError:
         require(False, f"f-numbers must be comma-separated numbers, got {args.f_numbers!r}")
     options = lantern_options(args)
-    numerics = bpm_numerics(args.coarse, args.bpm_pixel_um, args.bpm_step_um)
+    bpm_flags = [f for f, v in (("--bpm-pixel-um", args.bpm_pixel_um), ("--bpm-step-um", args.bpm_step_um),
+                                ("--fine-bpm-pixel-um", args.fine_bpm_pixel_um),
+                                ("--fine-bpm-step-um", args.fine_bpm_step_um)) if v is not None]
+    method = args.lantern_method or ("bpm" if bpm_flags else "coupled-mode")
+    require(method == "bpm" or not bpm_flags, f"{', '.join(bpm_flags)} need --lantern-method bpm")
+    numerics = (bpm_numerics(args.coarse, args.bpm_pixel_um, args.bpm_step_um) if method == "bpm"
+                else default_numerics(method, args.coarse))
     fine = None
     if args.fine_bpm_pixel_um is not None or args.fine_bpm_step_um is not None:
         base = refined_numerics(numerics)
+        assert isinstance(base, BPMNumerics) and isinstance(numerics, BPMNumerics)
         pixel = base.pixel if args.fine_bpm_pixel_um is None else args.fine_bpm_pixel_um * 1e-6
         step = base.step if args.fine_bpm_step_um is None else args.fine_bpm_step_um * 1e-6
         require(0.05e-6 <= pixel <= 1.5e-6, f"--fine-bpm-pixel-um must be in [0.05, 1.5], got {pixel * 1e6:g}")
@@ -102,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
             cond = conv["condition_number"]
             print(f"{'convergence (achromatic, mV ' + format(conv['mv'], 'g') + ')':34s} default {conv['default_pm']} "
                   f"pm, fine {conv['fine_pm']} pm, condition number {'inf' if cond is None else f'{cond:.3g}'}, "
-                  f"{'converged' if conv['converged'] else 'ILL-CONDITIONED (left out of the crossing)'}")
+                  f"{'converged' if conv['converged'] else conditioning(cond).upper() + ' (left out of the crossing)'}")
             for k, v in info["comparison"].items():
                 print(f"{k:34s} {v if isinstance(v, dict) or v is None else f'{v:.3f}'}")
             for label in ("loop_rate", "loop_rate_optimal_f"):

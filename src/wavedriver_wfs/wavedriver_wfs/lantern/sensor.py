@@ -1,8 +1,10 @@
 """Photonic-lantern NGS WFS following the common sensor interface (wavedriver_wfs.sensor_base).
 
 Outputs ("images") are the LP01 port fluxes of the four ports, one block of 4 per wavelength: the achromatic
-lantern uses the central wavelength only, the dispersed lantern 5 wavelengths 502.5-587.5 nm concatenated, each
-wavelength receiving 1/5 of the photons entering the pupil.  Units: fraction of the photons entering the pupil.
+lantern uses the central wavelength only (the paper's), the dispersed lantern 5 wavelengths 502.5-587.5 nm
+concatenated, each wavelength receiving 1/5 of the photons entering the pupil; the broadband lantern
+(``disperse=False``) sums those 5 blocks into one image of 4 ports (an undispersed lantern integrating the
+band).  Units: fraction of the photons entering the pupil.
 Flux convention (``flux``): ``detected`` (default, physical) keeps the lantern's loss, so the image sums to the
 port throughput (< 1: light not in the port modes is lost); ``incident`` (the paper's) rescales each
 wavelength's block of 4 ports, frame by frame, to its share of the photons entering the lantern (1/5 each), so
@@ -25,7 +27,7 @@ from wavedriver_wfs.sensor_base import DEFAULT_POKE, PupilModes, SensorReconstru
 from .geometry import PAPER_F_NUMBER, LanternGeometry, check_wavelength
 from .injection import Injection, flat_pupil_field, port_projector
 from .presets import FLUX_MODES, PAPER_LITERAL, geometry_record, lantern_geometry, preset_geometry
-from .transfer import BPMNumerics, transfer_matrix
+from .transfer import DEFAULT_NUMERICS, LanternNumerics, transfer_matrix
 
 PL_SVD_CUTOFF = 1.0 / 30.0
 DEFAULT_PIXELS_PER_PUPIL = 48
@@ -41,11 +43,12 @@ class PhotonicLanternSensor(PupilModes):
     """4-port photonic lantern behind a 6 m telescope at one or several wavelengths (m)."""
 
     def __init__(self, name: str, wavelengths, geometry: LanternGeometry | str = LanternGeometry(),
-                 numerics: BPMNumerics = BPMNumerics(), f_number: float = PAPER_F_NUMBER, pupil: str = "circular",
+                 numerics: LanternNumerics = DEFAULT_NUMERICS, f_number: float = PAPER_F_NUMBER,
+                 pupil: str = "circular",
                  modes: str = "ttf", pixels_per_pupil: int = DEFAULT_PIXELS_PER_PUPIL,
                  svd_cutoff: float = PL_SVD_CUTOFF, poke_amplitude: float = DEFAULT_POKE,
                  cache_dir=None, progress: bool = False, batch_size: int = 500, flux: str = "detected",
-                 preset: str | None = None):
+                 preset: str | None = None, disperse: bool = True):
         require(modes == "ttf",
                 f"the 4-port photonic lantern senses tip/tilt/focus only: modes must be 'ttf', got {modes!r}")
         require(0.0 < svd_cutoff < 1.0, f"svd_cutoff must be in (0, 1), got {svd_cutoff}")
@@ -57,6 +60,7 @@ class PhotonicLanternSensor(PupilModes):
             preset = PAPER_LITERAL if geometry == preset_geometry(PAPER_LITERAL) else "custom"
         self.name = name
         self.flux = flux
+        self.disperse = bool(disperse)
         self.preset: str = preset
         self.wavelengths = tuple(check_wavelength(float(w)) for w in np.atleast_1d(wavelengths))
         require(len(self.wavelengths) >= 1, "at least one wavelength is needed")
@@ -89,14 +93,15 @@ class PhotonicLanternSensor(PupilModes):
 
     @property
     def n_pixels(self) -> int:
-        return self.n_ports * len(self.wavelengths)
+        return self.n_ports * (len(self.wavelengths) if self.disperse else 1)
 
     def images(self, coeffs: np.ndarray) -> np.ndarray:
         """Noiseless port fluxes (n, 4 * n_wavelengths), fraction of pupil photons, for coeffs (n, 3) m rms.
 
-        ``flux`` incident: each wavelength block divided by its own sum and by n_wavelengths."""
+        ``flux`` incident: each wavelength block divided by its own sum and by n_wavelengths; ``disperse`` False:
+        the blocks summed (n, 4)."""
         coeffs = self._coefficients(coeffs)
-        out = np.empty((coeffs.shape[0], self.n_pixels))
+        out = np.empty((coeffs.shape[0], self.n_ports * len(self.wavelengths)))
         for i in range(0, coeffs.shape[0], self.batch_size):
             opd = coeffs[i:i + self.batch_size] @ self._modes_in  # (b, n_inside) m
             for j, (wl, q) in enumerate(zip(self.wavelengths, self._projectors)):
@@ -105,6 +110,8 @@ class PhotonicLanternSensor(PupilModes):
         if self.flux == "incident":
             blocks = out.reshape(out.shape[0], len(self.wavelengths), self.n_ports)
             blocks /= blocks.sum(axis=2, keepdims=True) * len(self.wavelengths)
+        if not self.disperse:
+            return out.reshape(out.shape[0], len(self.wavelengths), self.n_ports).sum(axis=1)
         return out
 
     @functools.cached_property
@@ -148,6 +155,13 @@ class PhotonicLanternSensor(PupilModes):
                          for q in self._projectors])
 
     @property
+    def wavelength_fractions(self) -> np.ndarray:
+        """(n_wavelengths,) flat-image fraction of the pupil photons detected at each wavelength."""
+        if self.flux == "incident":
+            return np.full(len(self.wavelengths), 1.0 / len(self.wavelengths))
+        return self.port_throughput_per_wavelength / len(self.wavelengths)
+
+    @property
     def port_throughput(self) -> float:
         """Flat-wavefront fraction of pupil photons reaching the ports (physical, whatever ``flux``)."""
         return float(np.mean(self.port_throughput_per_wavelength))
@@ -158,5 +172,6 @@ class PhotonicLanternSensor(PupilModes):
                 "flux": self.flux}
 
     def image_panels(self, image: np.ndarray) -> list[np.ndarray]:
-        """One (n_wavelengths, 4) panel of port fluxes (rows: wavelengths, columns: centre, outer 0/120/240 deg)."""
-        return [np.asarray(image).reshape(len(self.wavelengths), self.n_ports)]
+        """One (n_wavelengths, 4) panel of port fluxes (rows: wavelengths, columns: centre, outer 0/120/240 deg);
+        (1, 4) for the broadband lantern."""
+        return [np.asarray(image).reshape(-1, self.n_ports)]

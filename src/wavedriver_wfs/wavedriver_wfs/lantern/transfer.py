@@ -1,10 +1,15 @@
 """Lantern transfer matrix: multimode-end guided LP modes -> single-mode port amplitudes, per wavelength.
 
 T[k, j] is the complex amplitude in port k (the LP01 mode of core k at the SM end) when MM-end mode j (unit power)
-is launched at z = 0.  It is computed with one BPM run per port, exploiting the exact reciprocity of the
-split-step scheme (bpm.py): T[k, j] = sum_x (U_rev P_k)(x) M_j(x) dA, where U_rev propagates the real port mode
-P_k backwards from z = L to z = 0 and M_j are the real analytic LP modes of the MM end (cladding radius / t in the
-jacket; the vestigial cores are ignored in the mode shapes).  All four ports run as one batch.
+is launched at z = 0; M_j are the real analytic LP modes of the MM end (cladding radius / t in the jacket; the
+vestigial cores are ignored in the mode shapes).  Two methods, chosen by the type of ``numerics``:
+
+* ``coupled-mode`` (:class:`CoupledModeNumerics`, the default): coupled local-mode propagation along the
+  self-similar taper (coupled_mode.py), converged to < 1 % in the port powers at a fraction of a BPM's cost.
+* ``bpm`` (:class:`BPMNumerics`): one BPM run per port, exploiting the exact reciprocity of the split-step scheme
+  (bpm.py): T[k, j] = sum_x (U_rev P_k)(x) M_j(x) dA, where U_rev propagates the real port mode P_k backwards from
+  z = L to z = 0.  All four ports run as one batch.  At its default grid (0.5 um pixels, 2 um steps) the relative
+  phase the lantern's modes gather over the 10 mm taper is not converged (issue 31).
 
 Results are cached on disk (``.npz``) under ``cache_dir`` keyed by a SHA-256 of every geometry and numerical
 parameter, the wavelength and a model version, so studies never re-run the BPM needlessly.  Default cache dir:
@@ -26,11 +31,13 @@ from wavedriver_sim.errors import require
 from wavedriver_wfs.cache_dir import default_cache_dir, save_npz_atomic
 
 from .bpm import BPMGrid, LanternProfile, SplitStepBPM, power
+from .coupled_mode import CoupledModeNumerics, lantern_transfer
 from .geometry import LanternGeometry, check_wavelength
 from .modes import LPMode, StepIndexFibre, sampled_modes
 
 #: Bump when the physics or numerics of the transfer computation change (invalidates caches).
-MODEL_VERSION = 2
+#: 3: the coupled-mode method (and the method name in every key).
+MODEL_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,10 @@ class BPMNumerics:
         require(self.absorber_width > 0, f"absorber_width must be > 0 m, got {self.absorber_width}")
 
     @property
+    def method(self) -> str:
+        return "bpm"
+
+    @property
     def grid(self) -> BPMGrid:
         return BPMGrid(self.grid_size, self.pixel)
 
@@ -66,8 +77,26 @@ class BPMNumerics:
         )
 
 
-#: Coarse numerics for tests and quick looks (1 um pixels, 10 um steps: ~2 s per wavelength).
-COARSE_NUMERICS = BPMNumerics(grid_size=160, pixel=1e-6, step=10e-6, absorber_width=8e-6)
+#: Either method's numerics: the type selects the method.
+LanternNumerics = BPMNumerics | CoupledModeNumerics
+METHODS = ("coupled-mode", "bpm")
+#: The converged default (coupled_mode.py).
+DEFAULT_NUMERICS = CoupledModeNumerics()
+#: Coarse BPM numerics for tests and quick looks (1 um pixels, 10 um steps: ~2 s per wavelength).
+BPM_COARSE_NUMERICS = BPMNumerics(grid_size=160, pixel=1e-6, step=10e-6, absorber_width=8e-6)
+#: Coarse coupled-mode numerics for quick looks (2 um / 0.5 um pitch, 20 modes per parity, 4 stations).
+CM_COARSE_NUMERICS = CoupledModeNumerics(pitch=2e-6, core_pitch=0.5e-6, max_pitch=8e-6, n_modes=20, n_stations=4,
+                                         substep=20e-6)
+#: ``--coarse``: the default method's coarse numerics.
+COARSE_NUMERICS = CM_COARSE_NUMERICS
+
+
+def default_numerics(method: str = "coupled-mode", coarse: bool = False) -> LanternNumerics:
+    """The default (or coarse) numerics of ``method`` (``coupled-mode`` or ``bpm``)."""
+    require(method in METHODS, f"lantern method must be one of {', '.join(METHODS)}; got {method!r}")
+    if method == "bpm":
+        return BPM_COARSE_NUMERICS if coarse else BPMNumerics()
+    return CM_COARSE_NUMERICS if coarse else DEFAULT_NUMERICS
 
 
 @dataclass(frozen=True)
@@ -85,9 +114,10 @@ class TransferMatrix:
         return [m.name for m in self.modes]
 
 
-def cache_key(geometry: LanternGeometry, numerics: BPMNumerics, wavelength: float) -> str:
+def cache_key(geometry: LanternGeometry, numerics: LanternNumerics, wavelength: float) -> str:
     payload = {
         "model_version": MODEL_VERSION,
+        "method": numerics.method,
         "geometry": geometry.as_dict(),
         "numerics": dataclasses.asdict(numerics),
         "wavelength": float(wavelength),
@@ -109,6 +139,20 @@ def port_fields(geometry: LanternGeometry, grid: BPMGrid, wavelength: float) -> 
 
 
 def compute_transfer_matrix(
+    geometry: LanternGeometry, wavelength: float, numerics: LanternNumerics = DEFAULT_NUMERICS, progress: bool = False
+) -> TransferMatrix:
+    """The transfer matrix at ``wavelength`` (m) by the method of ``numerics`` (coupled-mode or BPM)."""
+    check_wavelength(wavelength)
+    if isinstance(numerics, CoupledModeNumerics):
+        res = lantern_transfer(geometry, wavelength, numerics,
+                               progress=(lambda msg: print(msg, file=sys.stderr)) if progress else None)
+        return TransferMatrix(wavelength, res.matrix, res.modes, multimode_fibre(geometry),
+                              res.port_power_at_mm_end)
+    require(isinstance(numerics, BPMNumerics), f"numerics must be BPMNumerics or CoupledModeNumerics, got {numerics!r}")
+    return compute_bpm_transfer_matrix(geometry, wavelength, numerics, progress)
+
+
+def compute_bpm_transfer_matrix(
     geometry: LanternGeometry, wavelength: float, numerics: BPMNumerics = BPMNumerics(), progress: bool = False
 ) -> TransferMatrix:
     """Run the reciprocal BPM (4 ports as one batch) and project onto the MM-end guided modes."""
@@ -150,7 +194,7 @@ def _load(path: Path, geometry: LanternGeometry, wavelength: float) -> TransferM
 def transfer_matrix(
     geometry: LanternGeometry,
     wavelength: float,
-    numerics: BPMNumerics = BPMNumerics(),
+    numerics: LanternNumerics = DEFAULT_NUMERICS,
     cache_dir: str | Path | None = None,
     progress: bool = False,
 ) -> TransferMatrix:
@@ -162,5 +206,5 @@ def transfer_matrix(
         return _load(path, geometry, wavelength)
     tm = compute_transfer_matrix(geometry, wavelength, numerics, progress=progress)
     _save(path, tm, {"geometry": geometry.as_dict(), "numerics": dataclasses.asdict(numerics),
-                     "wavelength": wavelength, "model_version": MODEL_VERSION})
+                     "method": numerics.method, "wavelength": wavelength, "model_version": MODEL_VERSION})
     return tm
