@@ -116,7 +116,7 @@ def test_trade_pl_flags_build_its_config():
     """The CLI's defaults are the config's; BPM flags and bad values are checked before anything runs."""
     import argparse
 
-    from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS
+    from wavedriver_wfs.lantern.transfer import BPM_COARSE_NUMERICS, COARSE_NUMERICS, CoupledModeNumerics
     from wavedriver_wfs.trade_pl import PlTradeConfig
     from wavedriver_wfs.trade_pl_cli import add_arguments, config_from_args
 
@@ -125,14 +125,19 @@ def test_trade_pl_flags_build_its_config():
     assert config_from_args(parser.parse_args(["--out", "x"])) == PlTradeConfig()
     coarse = config_from_args(parser.parse_args(["--out", "x", "--coarse", "--f-numbers", "4,5"]))
     assert coarse.numerics == COARSE_NUMERICS and coarse.f_numbers == (4.0, 5.0)
-    finer = config_from_args(parser.parse_args(["--out", "x", "--bpm-pixel-um", "0.25"]))
+    assert isinstance(PlTradeConfig().numerics, CoupledModeNumerics)  # the converged method by default
+    finer = config_from_args(parser.parse_args(["--out", "x", "--bpm-pixel-um", "0.25"]))  # a BPM flag: the BPM
+    assert isinstance(finer.numerics, BPMNumerics)
     assert finer.numerics.pixel == 0.25e-6 and finer.numerics.grid_size * 0.25e-6 >= 0.999 * (
-        PlTradeConfig().numerics.grid_size * PlTradeConfig().numerics.pixel)
+        BPMNumerics().grid_size * BPMNumerics().pixel)
+    bpm = config_from_args(parser.parse_args(["--out", "x", "--lantern-method", "bpm", "--coarse"]))
+    assert bpm.numerics == BPM_COARSE_NUMERICS and bpm.fine.pixel == BPM_COARSE_NUMERICS.pixel / 2
     for flags, words in ((["--coarse", "--bpm-step-um", "1"], "cannot be combined"),
                          (["--f-numbers", "5"], "f-numbers must be >= 2 values"),
                          (["--f-numbers", "5,x"], "comma-separated numbers"),
                          (["--mv-min", "3", "--mv-max", "1"], "mv-max > mv-min"),
-                         (["--zwfs-pixels-per-pupil", "0"], "zwfs-pixels-per-pupil")):
+                         (["--zwfs-pixels-per-pupil", "0"], "zwfs-pixels-per-pupil"),
+                         (["--lantern-method", "coupled-mode", "--bpm-step-um", "1"], "need --lantern-method bpm")):
         with pytest.raises(InputError, match=words):
             config_from_args(parser.parse_args(["--out", "x", *flags]))
 

@@ -6,18 +6,24 @@ simulations".  Every part runs for each lantern preset (``paper-literal``, ``few
 1. Lantern checks: port single-mode table (V vs 2.405), MM-end guided-mode count per wavelength, flat-wavefront
    port throughput vs injection f-number (the throughput optimum), noiseless crosstalk and the linearised
    sigma_n vs f-number (the sensitivity optimum: lowest sigma_n with all three modes sensed).
-2. sigma_n vs V magnitude for the achromatic PL, the dispersed PL (at ``f_number``, default the paper's f/5.656,
-   and again at each one's sensitivity optimum, labelled ``PRESET/pl-...@fN``) and the achromatic ZWFS at
-   3 px/pupil (ttf), each with the magnitude where it crosses sigma_10 = 10 pm (log-linear fit), the sigma per
-   mode, the quadrature total over the modes and the Cramer-Rao floor for the same detected photons.
+2. sigma_n vs V magnitude for the achromatic PL, the broadband PL, the dispersed PL (at ``f_number``, default
+   the paper's f/5.656, and again at each one's sensitivity optimum, labelled ``PRESET/pl-...@fN``) and the
+   achromatic ZWFS at 3 px/pupil (ttf), each with the magnitude where it crosses sigma_10 = 10 pm (log-linear
+   fit), the sigma per mode, the quadrature total over the modes and the Cramer-Rao floor for the same detected
+   photons.
 3. Noisy images at mV = 3 (ZWFS detector, PL ports) and the tip/tilt/focus PSDs (first preset).
-4. Loop-rate argument for a faint star (default mV = 9, achromatic PL): sigma_n to 5 Hz, the frequency where the
-   integrated noise PSD reaches sigma_10 (a Nyquist limit), the frame rate (2x) and 0 dB bandwidth (frame rate/10).
+4. Loop-rate argument for a faint star (default mV = 9, achromatic PL at the central wavelength, the paper's, and
+   the broadband PL integrating the band, ``pl-broadband``): sigma_n to 5 Hz, the frequency where the
+   integrated noise PSD reaches sigma_10 (a Nyquist limit), the frame rate (2x) and 0 dB bandwidth (frame rate/10);
+   beside them the single-wavelength achromatic figure at each of the 5 wavelengths (``achromatic_spread``).
 5. Convergence: the achromatic PL's linearised sigma_n at ``loop_mv`` with the default lantern numerics and with
-   finer ones (coupled-mode: every resolution doubled; BPM: half the pixel and half the step, unless given); a
-   preset differing by more than ``convergence_tolerance`` is unconverged and its achromatic curves are left out
-   of the sigma_10 crossing.  The condition number of the interaction matrix is reported beside it: only above
-   ``ILL_CONDITIONED`` (the reconstructor's singular-value cutoff ratio, 30) is the matrix called ill-conditioned.
+   finer ones (coupled-mode: every resolution refined, CoupledModeNumerics.refined; BPM: half the pixel and half
+   the step; unless given); a preset differing by more than ``convergence_tolerance`` is unconverged and its
+   achromatic curves are left out of the sigma_10 crossing.  The same check covers the broadband PL at
+   ``loop_mv``, the dispersed PL at ``image_mv`` (``by_sensor``; a failure leaves that curve out) and the
+   single-wavelength figure at each of the 5 wavelengths (``per_wavelength``, reported).  The condition number
+   of the interaction matrix is reported beside it: only above ``ILL_CONDITIONED`` (the reconstructor's
+   singular-value cutoff ratio, 30) is the matrix called ill-conditioned.
 
 Lantern method (lantern/transfer.py): ``coupled-mode`` (default, converged) or ``bpm``, chosen by the type of
 ``numerics``.
@@ -400,8 +406,44 @@ def convergence_point(config: PlTradeConfig, cache, item: tuple[str, tuple[float
         out[f"f{f:g}"] = convergence_record(rows["default"], rows["fine"], config.convergence_tolerance) | {
             "f_number": f, "mv": config.loop_mv}
     main = out[f"f{f_numbers[0]:g}"]
-    return {**main, "by_f_number": out,
+    f = f_numbers[0]
+    by_sensor: dict[str, Any] = {}
+    for name, mv in (("pl-broadband", config.loop_mv), ("pl-dispersed", config.image_mv)):
+        rows = {}
+        for label, numerics in (("default", config.numerics), ("fine", config.fine)):
+            s = make_lantern(name, geometry=geometry, preset=preset, numerics=numerics, cache_dir=cache,
+                             f_number=f, flux=config.flux, progress=True, pixels_per_pupil=config.pl_pixels_per_pupil)
+            rows[label] = linearised_sigma(s, mv, config.frames)
+        by_sensor[name] = convergence_record(rows["default"], rows["fine"], config.convergence_tolerance) | {
+            "f_number": f, "mv": mv}
+    per_wavelength = {
+        f"{wl * 1e9:.2f}": convergence_record(*(single_wavelength_sigma(config, preset, numerics, cache, wl, f)
+                                                for numerics in (config.numerics, config.fine)),
+                                              config.convergence_tolerance) | {"f_number": f, "mv": config.loop_mv}
+        for wl in PAPER_WAVELENGTHS}
+    return {**main, "by_f_number": out, "by_sensor": by_sensor, "per_wavelength": per_wavelength,
             "numerics": {"default": dataclasses.asdict(config.numerics), "fine": dataclasses.asdict(config.fine)}}
+
+
+def single_wavelength_sigma(config: PlTradeConfig, preset: str, numerics: LanternNumerics, cache, wavelength: float,
+                            f_number: float) -> dict:
+    """:func:`linearised_sigma` at ``loop_mv`` of an achromatic lantern at ``wavelength`` (m) alone."""
+    from wavedriver_wfs.lantern.sensor import PhotonicLanternSensor
+
+    s = PhotonicLanternSensor("pl-achromatic", (wavelength,), geometry=config.geometry(preset), preset=preset,
+                              numerics=numerics, cache_dir=cache, f_number=f_number, flux=config.flux,
+                              pixels_per_pupil=config.pl_pixels_per_pupil)
+    return linearised_sigma(s, config.loop_mv, config.frames) | {"port_throughput": s.port_throughput}
+
+
+def achromatic_spread(config: PlTradeConfig, preset: str, cache) -> dict:
+    """The single-wavelength achromatic lantern at each of the paper's 5 wavelengths (linearised sigma_n at
+    ``loop_mv``, per mode, condition number, port throughput): the spread the band-integrated figure averages."""
+    rows = {f"{wl * 1e9:.2f}": single_wavelength_sigma(config, preset, config.numerics, cache, wl, config.f_number)
+            for wl in PAPER_WAVELENGTHS}
+    sig = [r["sigma_n_pm"] for r in rows.values() if r["sigma_n_pm"] is not None]
+    return {"mv": config.loop_mv, "by_wavelength_nm": rows, "min_pm": min(sig) if sig else None,
+            "max_pm": max(sig) if sig else None}
 
 
 def convergence_record(default: dict, fine: dict, tolerance: float) -> dict:
@@ -416,12 +458,18 @@ def convergence_record(default: dict, fine: dict, tolerance: float) -> dict:
 
 
 def exclude_unconverged(sweep: dict, preset: str, convergence: dict) -> list[str]:
-    """Leave ``preset``'s achromatic curves whose check failed out of the sigma_10 crossing; returns their names."""
+    """Leave ``preset``'s curves whose check failed out of the sigma_10 crossing (achromatic: by f-number;
+    broadband and dispersed at the main f-number: ``by_sensor``); returns their names."""
     excluded = []
+    by_sensor = convergence.get("by_sensor", {})
     for name, res in sweep.items():
-        if not name.startswith(f"{preset}/pl-achromatic"):
+        short = name.removeprefix(f"{preset}/")
+        if short in by_sensor:
+            check = by_sensor[short]
+        elif name.startswith(f"{preset}/pl-achromatic"):
+            check = convergence["by_f_number"].get(f"f{res['f_number']:g}", convergence)
+        else:
             continue
-        check = convergence["by_f_number"].get(f"f{res['f_number']:g}", convergence)
         if check["converged"]:
             continue
         if check["rel_diff"] is None:
@@ -543,7 +591,8 @@ def conditioning(condition_number: float | None) -> str:
     return "ill-conditioned" if condition_number is None or condition_number > ILL_CONDITIONED else "unconverged"
 
 
-def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None) -> dict:
+def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None,
+                loop_band: dict | None = None, spread: dict | None = None) -> dict:
     """The paper-comparison figures of one preset (names as before presets, without the preset prefix)."""
     def short(name: str) -> str:
         return name.removeprefix(f"{preset}/")
@@ -562,6 +611,12 @@ def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: di
     }
     if loop_opt is not None and opt is not None:
         out[f"{short(opt)}_sigma_n_mv9_pm"] = loop_opt["sigma_n_to_nyquist_pm"]
+    if loop_band is not None:
+        out["pl-broadband_sigma_n_mv9_pm"] = loop_band["sigma_n_to_nyquist_pm"]
+        out["pl-broadband_mv_at_sigma10"] = sweep[f"{preset}/pl-broadband"]["mv_at_sigma10"]
+    if spread is not None:
+        out["pl-achromatic_by_wavelength_sigma_n_mv9_pm"] = {
+            k: v["sigma_n_pm"] for k, v in spread["by_wavelength_nm"].items()}
     out["nonlinearity_rmse_pm"] = {short(n): mine[n]["nonlinearity_rmse_pm"] for n in mine} | {
         "zwfs": sweep["zwfs"]["nonlinearity_rmse_pm"]}
     out["excluded_from_crossing"] = {short(n): c["excluded_from_crossing"] for n, c in mine.items()
@@ -601,7 +656,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         lanterns = {name: make_lantern(name, geometry=geometry, preset=preset, numerics=numerics, cache_dir=cache,
                                        progress=True, f_number=config.f_number, flux=config.flux,
                                        pixels_per_pupil=config.pl_pixels_per_pupil)
-                    for name in ("pl-dispersed", "pl-achromatic")}
+                    for name in ("pl-dispersed", "pl-achromatic", "pl-broadband")}
         checks = lantern_checks(geometry, lanterns, f_numbers)
         checks["sensitivity_scan"] = sensitivity_scan(config, preset, cache, map_points=map_points)
         for key, row in checks["multimode_end"].items():
@@ -652,12 +707,15 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     images = image_figure(config.image_mv, config.seed, sensors, runs, f"{first}/pl-dispersed",
                           out / "trade_pl_images.png")
     for preset, info in presets.items():
-        ach = f"{preset}/pl-achromatic"
+        ach, band = f"{preset}/pl-achromatic", f"{preset}/pl-broadband"
         info["loop_rate"] = loop_rate(config.loop_mv, config.seed, sensors[ach], runs[ach])
+        info["loop_rate_broadband"] = loop_rate(config.loop_mv, config.seed, sensors[band], runs[band])
+        info["achromatic_spread"] = achromatic_spread(config, preset, cache)
         opt = next((k for k in sensors if k.startswith(f"{ach}@")), None)
         info["loop_rate_optimal_f"] = (
             None if opt is None else loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt]) | {"sensor": opt})
-        info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt)
+        info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt,
+                                         info["loop_rate_broadband"], info["achromatic_spread"])
     sweep_figure(sweep, presets, out / "trade_pl_sigma_n.png")
     head = presets[first]
     result: dict[str, Any] = {
@@ -673,7 +731,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "lantern": {**head["checks"], "preset": first, "geometry": head["geometry"]},
         "presets": presets,
         "convergence": {p: {k: c[k] for k in ("default_pm", "fine_pm", "rel_diff", "condition_number", "converged",
-                                              "tolerance", "f_number", "mv")} for p, c in convergence.items()},
+                                              "tolerance", "f_number", "mv", "by_sensor", "per_wavelength")}
+                        for p, c in convergence.items()},
         "sweep": sweep, "loop_rate": head["loop_rate"], "loop_rate_optimal_f": head["loop_rate_optimal_f"],
         "images_mv3": images, "paper": PAPER,
         "comparison": head["comparison"],
