@@ -90,7 +90,6 @@ def _pl_rows(run: StudyRun) -> list[Row]:
     few = doc["presets"].get("few-mode", {}).get("comparison", {})
     loop, inc_loop = literal["loop_rate"], incident_doc["presets"][PL_PRESET]["loop_rate"]
     conv = doc["convergence"][PL_PRESET]
-    band_loop, inc_band_loop = literal["loop_rate_broadband"], incident_doc["presets"][PL_PRESET]["loop_rate_broadband"]
     band_conv = conv.get("by_sensor", {}).get("pl-broadband", {})
     spread = {k: _fmt(v) for k, v in comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"].items()}
     f = doc["f_number"]
@@ -98,7 +97,6 @@ def _pl_rows(run: StudyRun) -> list[Row]:
     flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
     method = doc.get("lantern_method", "bpm")
     conditioned = _convergence_text(conv, method)
-    band_conditioned = _convergence_text(band_conv, method) if band_conv else "not checked"
     few_text = (f"; few-mode lantern (5.1 um end): {_fmt(few.get('pl-dispersed_mv_at_sigma10'))}" if few else "")
     return [
         Row("pl-dispersed-sigma10-mv", "mV where the dispersed PL reaches sigma_10 on tip/tilt/focus",
@@ -117,31 +115,32 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             paper_text=f"<~ {PAPER_PL['pl_sigma_n_mv3_pm']:g} pm (ZWFS ~{PAPER_PL['zwfs_sigma_n_mv3_pm']:g})",
             tolerance=relative(0.25), ours_paper_convention=number(inc["pl-dispersed_sigma_n_mv3_pm"]),
             convention=flux, details={"zwfs_pm": comp["zwfs_sigma_n_mv3_pm"]}),
-        Row("pl-achromatic-mv9", "achromatic (undispersed) PL at mV 9: sigma_n per mode on tip/tilt/focus "
-            "integrated to 5 Hz, the band's light summed in the ports",
-            PAPER_PL["achromatic_sigma_n_mv9_pm"], number(band_loop["sigma_n_to_nyquist_pm"]), "pm",
-            f"{where}, {method} transfer matrices, port loss kept ({band_conditioned}); single wavelengths "
-            f"(linearised, nm: pm) {spread}; at 545 nm alone (the paper's achromatic case) "
-            f"{_fmt(comp['pl-achromatic_sigma_n_mv9_pm'])} pm ({conditioned})", cmd, tolerance=relative(0.25),
-            ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]),
-            convention=f"the paper's achromatic case: 545 nm only, {flux}",
-            details={"convergence": conv, "per_mode_pm": band_loop.get("per_mode_pm"),
-                     "central_wavelength_pm": comp["pl-achromatic_sigma_n_mv9_pm"],
-                     "central_wavelength_per_mode_pm": loop.get("per_mode_pm"),
-                     "broadband_incident_pm": number(inc_band_loop["sigma_n_to_nyquist_pm"]),
+        Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n per mode on tip/tilt/focus integrated to 5 Hz",
+            PAPER_PL["achromatic_sigma_n_mv9_pm"], number(comp["pl-achromatic_sigma_n_mv9_pm"]), "pm",
+            f"{where}, 545 nm as the paper, {method} transfer matrices, port loss kept ({conditioned}); per mode "
+            f"{_fmts(loop.get('per_mode_pm'))} pm; the other wavelengths alone (linearised, nm: pm) {spread}; "
+            f"the band summed in the ports (undispersed broadband PL): {_band_text(comp)}; the dispersed PL at "
+            f"mV 9: {_fmt(comp.get('pl-dispersed_sigma_n_mv9_pm'))} pm", cmd, tolerance=relative(0.25),
+            ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
+            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm"),
                      "by_wavelength_pm": comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
-                     "by_wavelength_incident_pm": inc["pl-achromatic_by_wavelength_sigma_n_mv9_pm"]}),
+                     "by_wavelength_incident_pm": inc["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
+                     "broadband_pm": comp.get("pl-broadband_sigma_n_mv9_pm"),
+                     "broadband_per_mode_pm": comp.get("pl-broadband_per_mode_mv9_pm"),
+                     "broadband_modes_sensed": comp.get("pl-broadband_modes_sensed"),
+                     "broadband_incident_pm": inc.get("pl-broadband_sigma_n_mv9_pm"),
+                     "broadband_convergence": band_conv,
+                     "dispersed_mv9_pm": comp.get("pl-dispersed_sigma_n_mv9_pm"),
+                     "dispersed_mv9_incident_pm": inc.get("pl-dispersed_sigma_n_mv9_pm")}),
         Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: the band where the noise reaches sigma_10",
-            PAPER_PL["loop_f10_hz"], number(band_loop["f_integrated_noise_reaches_sigma10_hz"]), "Hz",
-            f"broadband PL: frame rate {_fmt(band_loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth "
-            f"{_fmt(band_loop['max_0dB_bandwidth_hz'])} Hz (paper {PAPER_PL['loop_frame_rate_hz']:g} / "
-            f"{PAPER_PL['loop_bandwidth_hz']:g} Hz): they follow from the mV 9 sigma_n above ({band_conditioned}); "
-            f"545 nm alone {_fmt(loop['f_integrated_noise_reaches_sigma10_hz'])} Hz", cmd,
+            PAPER_PL["loop_f10_hz"], number(loop["f_integrated_noise_reaches_sigma10_hz"]), "Hz",
+            f"frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth {_fmt(loop['max_0dB_bandwidth_hz'])} Hz "
+            f"(paper {PAPER_PL['loop_frame_rate_hz']:g} / {PAPER_PL['loop_bandwidth_hz']:g} Hz): they follow from the "
+            f"mV 9 sigma_n above ({conditioned.split(':')[0]})", cmd,
             paper_text=f"{PAPER_PL['loop_f10_hz']:g} / {PAPER_PL['loop_frame_rate_hz']:g} / "
                        f"{PAPER_PL['loop_bandwidth_hz']:g} Hz",
             tolerance=relative(0.25),
-            ours_paper_convention=number(inc_loop["f_integrated_noise_reaches_sigma10_hz"]),
-            convention=f"545 nm only, {flux}"),
+            ours_paper_convention=number(inc_loop["f_integrated_noise_reaches_sigma10_hz"]), convention=flux),
         Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
             PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
             f"set by the simulation's resolution, as the paper says; the achromatic PL gives "
@@ -157,6 +156,22 @@ def _convergence_text(check: dict[str, Any], method: str) -> str:
     head = "converged" if check.get("converged") else conditioning(check.get("condition_number"))
     return (f"{head}: {_fmt(check.get('default_pm'))} pm with the default {method} numerics, "
             f"{_fmt(check.get('fine_pm'))} pm with finer ones, condition number {_fmt(check.get('condition_number'))}")
+
+
+def _band_text(comp: dict[str, Any]) -> str:
+    """The broadband PL's mV 9 figure, or which modes it does not sense."""
+    per_mode = comp.get("pl-broadband_per_mode_mv9_pm") or []
+    sensed = comp.get("pl-broadband_modes_sensed")
+    if sensed is None:
+        return "not run"
+    if sensed < len(per_mode):
+        return (f"{len(per_mode) - sensed} of {len(per_mode)} modes below the SVD cutoff (the wavelengths' "
+                f"responses cancel), per mode {_fmts(per_mode)} pm (an unsensed mode shows no noise)")
+    return f"{_fmt(comp.get('pl-broadband_sigma_n_mv9_pm'))} pm"
+
+
+def _fmts(values: Any) -> str:
+    return "n/a" if not values else "/".join(_fmt(v) for v in values)
 
 
 def _fmt(value: Any) -> str:

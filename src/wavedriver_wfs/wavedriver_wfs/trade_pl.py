@@ -612,8 +612,14 @@ def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: di
     if loop_opt is not None and opt is not None:
         out[f"{short(opt)}_sigma_n_mv9_pm"] = loop_opt["sigma_n_to_nyquist_pm"]
     if loop_band is not None:
-        out["pl-broadband_sigma_n_mv9_pm"] = loop_band["sigma_n_to_nyquist_pm"]
+        # a mode below the SVD cutoff is not sensed: its noise is then no noise, and the mean not comparable
+        sensed = loop_band["modes_sensed"] == len(loop_band["per_mode_pm"])
+        out["pl-broadband_sigma_n_mv9_pm"] = loop_band["sigma_n_to_nyquist_pm"] if sensed else None
+        out["pl-broadband_per_mode_mv9_pm"] = loop_band["per_mode_pm"]
+        out["pl-broadband_modes_sensed"] = loop_band["modes_sensed"]
         out["pl-broadband_mv_at_sigma10"] = sweep[f"{preset}/pl-broadband"]["mv_at_sigma10"]
+    at9 = [p for p in sweep[f"{preset}/pl-dispersed"]["points"] if abs(p["mv"] - loop["mv"]) < 1e-9]
+    out["pl-dispersed_sigma_n_mv9_pm"] = at9[0]["sigma_n_pm"] if at9 else None
     if spread is not None:
         out["pl-achromatic_by_wavelength_sigma_n_mv9_pm"] = {
             k: v["sigma_n_pm"] for k, v in spread["by_wavelength_nm"].items()}

@@ -204,7 +204,20 @@ def transfer_matrix(
     path = cache / "lantern" / f"transfer-{key}.npz"
     if path.exists():
         return _load(path, geometry, wavelength)
+    wall, cpu = time.perf_counter(), time.process_time()
     tm = compute_transfer_matrix(geometry, wavelength, numerics, progress=progress)
     _save(path, tm, {"geometry": geometry.as_dict(), "numerics": dataclasses.asdict(numerics),
-                     "method": numerics.method, "wavelength": wavelength, "model_version": MODEL_VERSION})
+                     "method": numerics.method, "wavelength": wavelength, "model_version": MODEL_VERSION,
+                     "wall_time_s": time.perf_counter() - wall, "cpu_time_s": time.process_time() - cpu})
     return tm
+
+
+def cached_meta(geometry: LanternGeometry, wavelength: float, numerics: LanternNumerics,
+                cache_dir: str | Path | None = None) -> dict | None:
+    """The metadata stored with a cached transfer matrix (numerics, method, compute wall/CPU time in s), or None."""
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = cache / "lantern" / f"transfer-{cache_key(geometry, numerics, wavelength)}.npz"
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        return json.loads(str(data["meta"]))
