@@ -370,7 +370,7 @@ def _sqrt_hermitian(m: np.ndarray) -> np.ndarray:
     return (q * np.sqrt(mu.astype(complex))) @ q.T
 
 
-def _magnus_interval(Kw, Nw, Gw, k0, k_ref, taper: Taper, za, zb, substep) -> np.ndarray:
+def _magnus_interval(Kw, Nw, Gw, k0, k_ref, taper: Taper, za, zb, substep, paraxial: bool = False) -> np.ndarray:
     """Propagator over [za, zb] in a fixed basis: 4th-order Magnus with Gauss-Legendre points."""
     n = Kw.shape[0]
     P = np.eye(n, dtype=complex)
@@ -381,7 +381,8 @@ def _magnus_interval(Kw, Nw, Gw, k0, k_ref, taper: Taper, za, zb, substep) -> np
 
     def generator(z):
         s = float(taper.scale(z))
-        h = _sqrt_hermitian(-Kw / s**2 + k0**2 * Nw) - k_ref * ident
+        h2 = -Kw / s**2 + k0**2 * Nw
+        h = (h2 - k_ref**2 * ident) / (2 * k_ref) if paraxial else _sqrt_hermitian(h2) - k_ref * ident
         return 1j * h + (taper.ds_dz / s) * Gw
 
     for i in range(steps):
@@ -393,10 +394,12 @@ def _magnus_interval(Kw, Nw, Gw, k0, k_ref, taper: Taper, za, zb, substep) -> np
 
 
 def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: CoupledModeNumerics,
-              n_ref: float, grid: ScaledGrid | None = None) -> dict[int, Propagation]:
+              n_ref: float, grid: ScaledGrid | None = None, paraxial: bool = False) -> dict[int, Propagation]:
     """Coupled local-mode propagation of both mirror parities through ``taper`` at ``wavelength`` (m).
 
     ``n_ref``: reference index of the phase (a common phase k0 n_ref z is removed, the same for both parities).
+    ``paraxial``: the paraxial operator (H^2 - k_ref^2) / (2 k_ref) + k_ref instead of the exact one-way
+    sqrt(H^2) (a model check: how much the one-way approximation moves the result).
     """
     require(wavelength > 0, f"wavelength must be > 0 m, got {wavelength}")
     grid = make_grid(section, numerics) if grid is None else grid
@@ -429,7 +432,7 @@ def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: 
                 U = proj @ U
             KW, GW = ops.K @ W, ops.G @ W
             P = _magnus_interval(W.T @ KW, W.T @ (ops.n2[:, None] * W), W.T @ GW, k0, k_ref, taper,
-                                 zs[k], zs[k + 1], numerics.substep)
+                                 zs[k], zs[k + 1], numerics.substep, paraxial)
             U = P @ U
             basis_prev = W
         if basis_in is None:  # a single station: nothing to propagate
@@ -463,12 +466,13 @@ class LanternTransfer:
 
 
 def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics = CoupledModeNumerics(),
-                     progress=None) -> LanternTransfer:
+                     progress=None, paraxial: bool = False) -> LanternTransfer:
     """Transfer matrix of ``geometry`` (geometry.py) at ``wavelength`` (m) by coupled local modes.
 
     T[k, j] = <P_k, U M_j>: M_j the analytic LP modes of the MM end (cladding radius / t in the jacket, unit
     power on the grid), U the propagation from z = 0 (s = 1/t) to z = L (s = 1), P_k the LP01 mode of core k at
-    the SM end (the ports).  ``progress``: a callable taking a message, or None.
+    the SM end (the ports).  ``progress``: a callable taking a message, or None; ``paraxial``: see
+    :func:`propagate`.
     """
     from .modes import StepIndexFibre  # noqa: PLC0415 (light import cycle guard)
 
@@ -477,7 +481,7 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
     grid = make_grid(section, numerics)
     s0 = 1.0 / geometry.taper_factor
     taper = Taper(s0, 1.0, geometry.taper_length)
-    res = propagate(section, taper, wavelength, numerics, geometry.n_cladding, grid)
+    res = propagate(section, taper, wavelength, numerics, geometry.n_cladding, grid, paraxial)
     fibre = StepIndexFibre(geometry.multimode_radius, geometry.n_cladding, geometry.n_jacket)
     modes = tuple(fibre.modes(wavelength))
     core = StepIndexFibre(geometry.core_diameter / 2, geometry.n_core, geometry.n_cladding)
