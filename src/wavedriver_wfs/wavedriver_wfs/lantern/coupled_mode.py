@@ -353,7 +353,7 @@ class Propagation:
     U: np.ndarray
     beta_in: np.ndarray
     beta_out: np.ndarray
-    truncation_loss: float  # largest power fraction lost at a station projection (a unit vector of the basis)
+    truncation_loss: float  # largest power fraction of a local mode (upper half of the kept ones) dropped at a station
     stations: np.ndarray
     timings: dict
 
@@ -427,9 +427,10 @@ def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: 
                 basis_in = W
                 U = np.eye(W.shape[1], dtype=complex)
             else:
-                proj = W.T @ basis_prev
-                loss = max(loss, float(1 - np.min(np.sum(np.abs(proj) ** 2, axis=0)[:numerics.n_modes])))
-                U = proj @ U
+                # what of the previous station's upper half of modes the new basis cannot hold
+                upper = modes[k - 1][1][:, : max(1, modes[k - 1][1].shape[1] // 2)]
+                loss = max(loss, float(1 - np.min(np.sum((W.T @ upper) ** 2, axis=0))))
+                U = (W.T @ basis_prev) @ U
             KW, GW = ops.K @ W, ops.G @ W
             P = _magnus_interval(W.T @ KW, W.T @ (ops.n2[:, None] * W), W.T @ GW, k0, k_ref, taper,
                                  zs[k], zs[k + 1], numerics.substep, paraxial)
@@ -509,7 +510,10 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
             "mode_solve_s": sum(r.timings["modes_s"] for r in res.values()),
             "truncation_loss": max(r.truncation_loss for r in res.values()),
             "mm_modes_in_basis": {p: float(np.min(np.sum((r.basis_in.T @ parts[p][1]) ** 2, axis=0)))
-                                  for p, r in res.items()}}
+                                  for p, r in res.items()},
+            # power of each guided MM-end mode still in the kept modes at the SM end (1: nothing truncated)
+            "mm_mode_power_kept_min": min(float(np.min(np.sum(np.abs(r.U @ (r.basis_in.T @ parts[p][1])) ** 2,
+                                                              axis=0))) for p, r in res.items())}
     if progress is not None:
         progress(f"  lantern coupled-mode {wavelength * 1e9:.2f} nm: {info['wall_time_s']:.1f} s "
                  f"({info['mode_solve_s']:.1f} s mode solves, {grid.size} points per parity), {len(modes)} MM-end "
