@@ -300,17 +300,22 @@ def parity_operators(grid: ScaledGrid, parity: int) -> ParityOperators:
 
 
 def local_modes(ops: ParityOperators, k0: float, s: float, n_modes: int, n_max: float,
-                guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                previous: tuple[float, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ``n_modes`` local modes of highest beta at scale s: (beta (rad/m, descending), vectors (n, n_modes)).
 
-    ARPACK in shift-invert mode about sigma = (s k0 n_max)^2, above every eigenvalue, so that the nearest
-    eigenvalues are the most guided modes; ``guess`` (e.g. the previous station's modes) seeds the iteration.
+    ARPACK in shift-invert mode: the eigenvalues nearest the shift sigma are found, so sigma must lie at or just
+    above the top of the spectrum.  Without ``previous`` it is (s k0 n_max)^2, above every eigenvalue; with
+    ``previous`` = (s', beta') of a neighbouring station, sigma is placed a quarter of the kept modes' spread above
+    their top eigenvalue (scaled to s), which separates the wanted eigenvalues better (fewer iterations, same
+    modes): the nearest ``n_modes`` are the top ones as long as the top moved by less than that spread.
     """
     A = (-ops.K + sp.diags((s * k0) ** 2 * ops.n2)).tocsc()
-    sigma = (s * k0 * n_max) ** 2
     n_modes = min(n_modes, A.shape[0] - 2)
-    v0 = None if guess is None else np.sum(guess, axis=1)
-    lam, vec = spla.eigsh(A, k=n_modes, sigma=sigma, which="LM", v0=v0)
+    sigma = (s * k0 * n_max) ** 2
+    if previous is not None:
+        lam = (s * previous[1]) ** 2  # beta' kept: lambda = s^2 beta^2
+        sigma = min(sigma, lam[0] + 0.25 * (lam[0] - lam[-1]))
+    lam, vec = spla.eigsh(A, k=n_modes, sigma=sigma, which="LM")
     order = np.argsort(lam)[::-1]
     lam, vec = lam[order], vec[:, order]
     return np.sqrt(np.maximum(lam, 0.0)) / s, vec
@@ -414,8 +419,8 @@ def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: 
         modes = []
         for z in zs:
             t1 = time.perf_counter()
-            guess = modes[-1][1] if modes else None
-            modes.append(local_modes(ops, k0, float(taper.scale(z)), numerics.n_modes, section.n_max, guess))
+            previous = (float(taper.scale(zs[len(modes) - 1])), modes[-1][0]) if modes else None
+            modes.append(local_modes(ops, k0, float(taper.scale(z)), numerics.n_modes, section.n_max, previous))
             t_modes += time.perf_counter() - t1
         U = None
         loss = 0.0
