@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lantern transfer matrices: coupled-mode (converged; default) or bpm (the default when "
                              "a --bpm-* flag is given)")
     parser.add_argument("--coarse", action="store_true",
-                        help="coarse lantern numerics (coupled-mode: 2 um pitch, 20 modes; BPM: 1 um pixels): "
+                        help="coarse lantern numerics (coupled-mode: 2 um pitch, 30 modes; BPM: 1 um pixels): "
                              "quick look only")
     parser.add_argument("--bpm-pixel-um", type=float, default=None,
                         help="BPM pixel, um (default 0.5; the 144 um window is kept, so the grid grows)")
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
                   f"pm, fine {conv['fine_pm']} pm, condition number {'inf' if cond is None else f'{cond:.3g}'}, "
                   f"{'converged' if conv['converged'] else conditioning(cond).upper() + ' (left out of the crossing)'}")
             for k, v in info["comparison"].items():
-                print(f"{k:34s} {v if isinstance(v, dict) or v is None else f'{v:.3f}'}")
+                print(f"{k:34s} {f'{v:.3f}' if isinstance(v, float) else v}")
             for label in ("loop_rate", "loop_rate_optimal_f"):
                 for k, v in (info[label] or {}).items():
                     print(f"{label}.{k:30s} {v}")

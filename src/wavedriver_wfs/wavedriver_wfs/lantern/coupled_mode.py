@@ -506,6 +506,12 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
         parts[parity] = (cols, mm, ports)
         ports_norm += np.sum(ports**2, axis=0)
     for parity, r in res.items():
+        held = np.sum((r.basis_in.T @ parts[parity][1]) ** 2, axis=0)
+        require(held.size == 0 or np.min(held) > 0.9,
+                f"n_modes = {numerics.n_modes} local modes per parity cannot hold the {held.size} guided MM-end modes "
+                f"of parity {parity:+d} at {wavelength * 1e9:.2f} nm (one keeps {np.min(held):.2f} of its power): "
+                f"raise n_modes")
+    for parity, r in res.items():
         cols, mm, ports = parts[parity]
         ports = ports / np.sqrt(ports_norm)[None, :]  # unit full-plane power over both parities
         rows = (ports.T @ r.basis_out) @ r.U  # (4, basis_in): port fields propagated back, in the z = 0 basis

@@ -84,8 +84,9 @@ METHODS = ("coupled-mode", "bpm")
 DEFAULT_NUMERICS = CoupledModeNumerics()
 #: Coarse BPM numerics for tests and quick looks (1 um pixels, 10 um steps: ~2 s per wavelength).
 BPM_COARSE_NUMERICS = BPMNumerics(grid_size=160, pixel=1e-6, step=10e-6, absorber_width=8e-6)
-#: Coarse coupled-mode numerics for quick looks (2 um / 0.5 um pitch, 20 modes per parity, 4 stations).
-CM_COARSE_NUMERICS = CoupledModeNumerics(pitch=2e-6, core_pitch=0.5e-6, max_pitch=8e-6, n_modes=20, n_stations=4,
+#: Coarse coupled-mode numerics for quick looks (2 um / 0.5 um pitch, 30 modes per parity, 4 stations: ~10 s per
+#: wavelength, |dT|/|T| ~ 1.5 % from the default at 545 nm).
+CM_COARSE_NUMERICS = CoupledModeNumerics(pitch=2e-6, core_pitch=0.5e-6, max_pitch=8e-6, n_modes=30, n_stations=4,
                                          substep=20e-6)
 #: ``--coarse``: the default method's coarse numerics.
 COARSE_NUMERICS = CM_COARSE_NUMERICS
