@@ -91,7 +91,7 @@ def _pl_rows(run: StudyRun) -> list[Row]:
     loop, inc_loop = literal["loop_rate"], incident_doc["presets"][PL_PRESET]["loop_rate"]
     conv = doc["convergence"][PL_PRESET]
     band_conv = conv.get("by_sensor", {}).get("pl-broadband", {})
-    spread = {k: _fmt(v) for k, v in comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"].items()}
+    spread = ", ".join(f"{k} nm {_fmt(v)}" for k, v in comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"].items())
     f = doc["f_number"]
     where = f"the table's geometry read literally ({literal['multimode_diameter_um']:.2f} um multimode end), f/{f:g}"
     flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
@@ -118,7 +118,7 @@ def _pl_rows(run: StudyRun) -> list[Row]:
         Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n per mode on tip/tilt/focus integrated to 5 Hz",
             PAPER_PL["achromatic_sigma_n_mv9_pm"], number(comp["pl-achromatic_sigma_n_mv9_pm"]), "pm",
             f"{where}, 545 nm as the paper, {method} transfer matrices, port loss kept ({conditioned}); per mode "
-            f"{_fmts(loop.get('per_mode_pm'))} pm; the other wavelengths alone (linearised, nm: pm) {spread}; "
+            f"{_fmts(loop.get('per_mode_pm'))} pm; each wavelength alone (linearised, pm): {spread}; "
             f"the band summed in the ports (undispersed broadband PL): {_band_text(comp)}; the dispersed PL at "
             f"mV 9: {_fmt(comp.get('pl-dispersed_sigma_n_mv9_pm'))} pm", cmd, tolerance=relative(0.25),
             ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
