@@ -482,7 +482,7 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
     """
     from .modes import StepIndexFibre  # noqa: PLC0415 (light import cycle guard)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     section = lantern_cross_section(geometry)
     grid = make_grid(section, numerics)
     s0 = 1.0 / geometry.taper_factor
@@ -518,6 +518,7 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
         matrix[:, cols] = rows @ (r.basis_in.T @ mm)
         back_power += np.sum(np.abs(rows) ** 2, axis=1)
     info = {"method": METHOD, "grid_points_per_parity": grid.size, "wall_time_s": time.perf_counter() - t0,
+            "cpu_time_s": time.process_time() - c0,
             "mode_solve_s": sum(r.timings["modes_s"] for r in res.values()),
             "truncation_loss": max(r.truncation_loss for r in res.values()),
             "mm_modes_in_basis": {p: float(np.min(np.sum((r.basis_in.T @ parts[p][1]) ** 2, axis=0)))
@@ -526,7 +527,8 @@ def lantern_transfer(geometry, wavelength: float, numerics: CoupledModeNumerics 
             "mm_mode_power_kept_min": min(float(np.min(np.sum(np.abs(r.U @ (r.basis_in.T @ parts[p][1])) ** 2,
                                                               axis=0))) for p, r in res.items())}
     if progress is not None:
-        progress(f"  lantern coupled-mode {wavelength * 1e9:.2f} nm: {info['wall_time_s']:.1f} s "
-                 f"({info['mode_solve_s']:.1f} s mode solves, {grid.size} points per parity), {len(modes)} MM-end "
+        progress(f"  lantern coupled-mode {wavelength * 1e9:.2f} nm: {info['wall_time_s']:.1f} s, CPU "
+                 f"{info['cpu_time_s']:.1f} s ({info['mode_solve_s']:.1f} s mode solves, {grid.size} points per "
+                 f"parity), {len(modes)} MM-end "
                  f"modes, port power guided at MM end {np.sum(abs(matrix) ** 2, axis=1).round(4)}")
     return LanternTransfer(matrix, modes, back_power, info)
