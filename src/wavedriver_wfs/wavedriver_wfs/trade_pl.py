@@ -416,11 +416,12 @@ def convergence_point(config: PlTradeConfig, cache, item: tuple[str, tuple[float
             rows[label] = linearised_sigma(s, mv, config.frames)
         by_sensor[name] = convergence_record(rows["default"], rows["fine"], config.convergence_tolerance) | {
             "f_number": f, "mv": mv}
-    per_wavelength = {
-        f"{wl * 1e9:.2f}": convergence_record(*(single_wavelength_sigma(config, preset, numerics, cache, wl, f)
-                                                for numerics in (config.numerics, config.fine)),
-                                              config.convergence_tolerance) | {"f_number": f, "mv": config.loop_mv}
-        for wl in PAPER_WAVELENGTHS}
+    per_wavelength = {}
+    for wl in PAPER_WAVELENGTHS:
+        default, fine = (single_wavelength_sigma(config, preset, numerics, cache, wl, f)
+                         for numerics in (config.numerics, config.fine))
+        per_wavelength[f"{wl * 1e9:.2f}"] = convergence_record(default, fine, config.convergence_tolerance) | {
+            "f_number": f, "mv": config.loop_mv}
     return {**main, "by_f_number": out, "by_sensor": by_sensor, "per_wavelength": per_wavelength,
             "numerics": {"default": dataclasses.asdict(config.numerics), "fine": dataclasses.asdict(config.fine)}}
 

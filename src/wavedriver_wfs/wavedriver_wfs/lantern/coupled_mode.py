@@ -416,19 +416,18 @@ def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: 
         t0 = time.perf_counter()
         ops = parity_operators(grid, parity)
         t_modes = 0.0
-        modes = []
+        modes: list[tuple[np.ndarray, np.ndarray]] = []
         for z in zs:
             t1 = time.perf_counter()
             previous = (float(taper.scale(zs[len(modes) - 1])), modes[-1][0]) if modes else None
             modes.append(local_modes(ops, k0, float(taper.scale(z)), numerics.n_modes, section.n_max, previous))
             t_modes += time.perf_counter() - t1
-        U = None
         loss = 0.0
-        basis_prev = None
-        basis_in = None
+        basis_in = basis_prev = modes[0][1]  # a single station: nothing to propagate
+        U = np.eye(basis_in.shape[1], dtype=complex)
         for k in range(len(zs) - 1):
             W = _orth(modes[k][1], modes[k + 1][1])
-            if basis_prev is None:
+            if k == 0:
                 basis_in = W
                 U = np.eye(W.shape[1], dtype=complex)
             else:
@@ -441,9 +440,6 @@ def propagate(section: CrossSection, taper: Taper, wavelength: float, numerics: 
                                  zs[k], zs[k + 1], numerics.substep, paraxial)
             U = P @ U
             basis_prev = W
-        if basis_in is None:  # a single station: nothing to propagate
-            basis_in = basis_prev = modes[0][1]
-            U = np.eye(basis_in.shape[1], dtype=complex)
         out[parity] = Propagation(parity, basis_in, basis_prev, U, modes[0][0], modes[-1][0], loss, zs,
                                   {"modes_s": t_modes, "total_s": time.perf_counter() - t0,
                                    "grid_points": grid.size})
