@@ -184,7 +184,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path, ros_env):
 
 
 def test_sigint_during_a_long_configure_stops_the_graph_at_once(tmp_path, ros_env):
-    # An empty cache: pl_wfs's configure starts the photonic lantern's first beam propagation (minutes), and
+    # An empty cache: pl_wfs's configure starts the photonic lantern's first transfer matrices (minutes), and
     # lgs_wfs calibrates its sensors.  A stop there ends the set-up at once instead of after it (or at the
     # launcher's kill, STOP_GRACE_S later), and leaves no half-written cache entry.
     cache = tmp_path / "cache"
@@ -194,7 +194,7 @@ def test_sigint_during_a_long_configure_stops_the_graph_at_once(tmp_path, ros_en
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
             log = run_dir / "pl_wfs.log"
-            if log.exists() and "first use: beam propagation" in log.read_text():
+            if log.exists() and "first use: lantern transfer matrices" in log.read_text():
                 break
             time.sleep(0.1)
         time.sleep(0.5)

@@ -212,9 +212,11 @@ def _without_timings(obj):
     return obj
 
 
-# a 1.5 mm taper: on an empty ~/.cache/wavedriver its beam propagations take seconds instead of about a minute
+# the coarse BPM on a 1.5 mm taper: on an empty ~/.cache/wavedriver its beam propagations take seconds (the
+# coupled-mode method's cost does not shrink with the taper; engine plumbing is what this test checks)
 TRADE_PL_TINY = ["trade", "pl", "--frames", "50", "--mv-min", "0", "--mv-max", "8", "--mv-step", "8",
-                 "--f-numbers", "5,6", "--coarse", "--lantern", "few-mode", "--taper-length-mm", "1.5"]
+                 "--f-numbers", "5,6", "--coarse", "--lantern-method", "bpm", "--lantern", "few-mode",
+                 "--taper-length-mm", "1.5"]
 
 
 @pytest.mark.parametrize("study", [TRADE_TINY, TRADE_PL_TINY], ids=["lgs-wfs", "pl"])

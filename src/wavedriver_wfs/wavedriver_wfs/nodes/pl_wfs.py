@@ -48,7 +48,7 @@ class PlWfsNode(GraphNode):
         lantern = p["wfs"].startswith("pl-")
         self.get_logger().info(f"preparing {p['wfs']} NGS sensor" + (
             f" ({p['lantern']} lantern, f/{p['f_number']:g}, {p['flux']} flux)" if lantern else "") + (
-            " (first use: beam propagation per wavelength, then cached)" if lantern else ""))
+            " (first use: lantern transfer matrices per wavelength, then cached)" if lantern else ""))
         extra = ({"progress": True, "geometry": p["lantern"], "f_number": p["f_number"], "flux": p["flux"]}
                  if lantern else {})
         with STOP.interruptible():  # a first lantern build takes minutes; its caches are written atomically
