@@ -90,12 +90,13 @@ def _pl_rows(run: StudyRun) -> list[Row]:
     few = doc["presets"].get("few-mode", {}).get("comparison", {})
     loop, inc_loop = literal["loop_rate"], incident_doc["presets"][PL_PRESET]["loop_rate"]
     conv = doc["convergence"][PL_PRESET]
+    band_conv = conv.get("by_sensor", {}).get("pl-broadband", {})
+    spread = ", ".join(f"{k} nm {_fmt(v)}" for k, v in comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"].items())
     f = doc["f_number"]
     where = f"the table's geometry read literally ({literal['multimode_diameter_um']:.2f} um multimode end), f/{f:g}"
     flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
-    conditioned = ("converged" if conv["converged"] else
-                   f"ill-conditioned: {_fmt(conv['default_pm'])} pm on the default BPM grid, "
-                   f"{_fmt(conv['fine_pm'])} pm on the fine one, condition number {_fmt(conv['condition_number'])}")
+    method = doc.get("lantern_method", "bpm")
+    conditioned = _convergence_text(conv, method)
     few_text = (f"; few-mode lantern (5.1 um end): {_fmt(few.get('pl-dispersed_mv_at_sigma10'))}" if few else "")
     return [
         Row("pl-dispersed-sigma10-mv", "mV where the dispersed PL reaches sigma_10 on tip/tilt/focus",
@@ -120,9 +121,21 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             convention=flux, details={"zwfs_pm": comp["zwfs_sigma_n_mv3_pm"]}),
         Row("pl-achromatic-mv9", "achromatic PL at mV 9: sigma_n per mode on tip/tilt/focus integrated to 5 Hz",
             PAPER_PL["achromatic_sigma_n_mv9_pm"], number(comp["pl-achromatic_sigma_n_mv9_pm"]), "pm",
-            f"{where}; {conditioned}", cmd, tolerance=relative(0.25),
+            f"{where}, 545 nm as the paper, {method} transfer matrices, port loss kept ({conditioned}); per mode "
+            f"{_fmts(loop.get('per_mode_pm'))} pm; each wavelength alone (linearised, pm): {spread}; "
+            f"the band summed in the ports (undispersed broadband PL): {_band_text(comp)}; the dispersed PL at "
+            f"mV 9: {_fmt(comp.get('pl-dispersed_sigma_n_mv9_pm'))} pm", cmd, tolerance=relative(0.25),
             ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
-            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm")}),
+            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm"),
+                     "by_wavelength_pm": comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
+                     "by_wavelength_incident_pm": inc["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
+                     "broadband_pm": comp.get("pl-broadband_sigma_n_mv9_pm"),
+                     "broadband_per_mode_pm": comp.get("pl-broadband_per_mode_mv9_pm"),
+                     "broadband_modes_sensed": comp.get("pl-broadband_modes_sensed"),
+                     "broadband_incident_pm": inc.get("pl-broadband_sigma_n_mv9_pm"),
+                     "broadband_convergence": band_conv,
+                     "dispersed_mv9_pm": comp.get("pl-dispersed_sigma_n_mv9_pm"),
+                     "dispersed_mv9_incident_pm": inc.get("pl-dispersed_sigma_n_mv9_pm")}),
         Row("pl-loop-rate-limits", "faint-star (mV 9) loop limit: the band where the noise reaches sigma_10",
             PAPER_PL["loop_f10_hz"], number(loop["f10_hz"]), "Hz",
             f"derived from the mV 9 row: (10 pm / sigma_n)^2 x {_fmt(loop['nyquist_hz'])} Hz with the fitted "
@@ -130,7 +143,8 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             f"{loop['draws']} noise realisations {_fmt(loop['f10_spread_hz'][0])}-"
             f"{_fmt(loop['f10_spread_hz'][1])} Hz); frame rate {_fmt(loop['max_frame_rate_hz'])} Hz, 0 dB bandwidth "
             f"{_fmt(loop['max_0dB_bandwidth_hz'])} Hz (paper {PAPER_PL['loop_frame_rate_hz']:g} / "
-            f"{PAPER_PL['loop_bandwidth_hz']:g} Hz), so it differs from the paper exactly as the mV 9 row does", cmd,
+            f"{PAPER_PL['loop_bandwidth_hz']:g} Hz), so it differs from the paper exactly as the mV 9 row does "
+            f"({conditioned.split(':')[0]})", cmd,
             paper_text=f"{PAPER_PL['loop_f10_hz']:g} / {PAPER_PL['loop_frame_rate_hz']:g} / "
                        f"{PAPER_PL['loop_bandwidth_hz']:g} Hz",
             tolerance=relative(0.25),
@@ -141,7 +155,7 @@ def _pl_rows(run: StudyRun) -> list[Row]:
         Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
             PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
             f"set by the simulation's resolution, as the paper says; the achromatic PL gives "
-            f"{_fmt(comp['nonlinearity_rmse_pm'].get('pl-achromatic'))} pm ({conditioned.split(':')[0]})", cmd,
+            f"{_fmt(comp['nonlinearity_rmse_pm'].get('pl-achromatic'))} pm", cmd,
             tolerance=relative(0.5), details={"by_sensor": comp["nonlinearity_rmse_pm"]}),
     ]
 
@@ -164,6 +178,31 @@ def _coarsest(doc: dict, key: str) -> Any:
     return number(scan[0][key]) if scan else None
 
 
+def _convergence_text(check: dict[str, Any], method: str) -> str:
+    """``converged`` or ``unconverged`` / ``ill-conditioned`` (by the condition number) with both figures."""
+    from wavedriver_wfs.studies.trade_pl import conditioning
+
+    head = "converged" if check.get("converged") else conditioning(check.get("condition_number"))
+    return (f"{head}: {_fmt(check.get('default_pm'))} pm with the default {method} numerics, "
+            f"{_fmt(check.get('fine_pm'))} pm with finer ones, condition number {_fmt(check.get('condition_number'))}")
+
+
+def _band_text(comp: dict[str, Any]) -> str:
+    """The broadband PL's mV 9 figure, or which modes it does not sense."""
+    per_mode = comp.get("pl-broadband_per_mode_mv9_pm") or []
+    sensed = comp.get("pl-broadband_modes_sensed")
+    if sensed is None:
+        return "not run"
+    if sensed < len(per_mode):
+        return (f"{len(per_mode) - sensed} of {len(per_mode)} modes below the SVD cutoff (the wavelengths' "
+                f"responses cancel), per mode {_fmts(per_mode)} pm (an unsensed mode shows no noise)")
+    return f"{_fmt(comp.get('pl-broadband_sigma_n_mv9_pm'))} pm"
+
+
+def _fmts(values: Any) -> str:
+    return "n/a" if not values else "/".join(_fmt(v) for v in values)
+
+
 def _fmt(value: Any) -> str:
     x = number(value)
     return "n/a" if x is None else f"{x:.3g}"
@@ -177,6 +216,6 @@ def studies() -> list[Study]:
               weight=5.0, section=20),
         Study("trade-pl", ("pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9",
                            "pl-loop-rate-limits", "pl-nonlinearity"),
-              _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse BPM grids (1 um pixels)",
+              _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse lantern numerics",
               weight=4.0, section=30),
     ]

@@ -6,17 +6,27 @@ simulations".  Every part runs for each lantern preset (``paper-literal``, ``few
 1. Lantern checks: port single-mode table (V vs 2.405), MM-end guided-mode count per wavelength, flat-wavefront
    port throughput vs injection f-number (the throughput optimum), noiseless crosstalk and the linearised
    sigma_n vs f-number (the sensitivity optimum: lowest sigma_n with all three modes sensed).
-2. sigma_n vs V magnitude for the achromatic PL, the dispersed PL (at ``f_number``, default the paper's f/5.656,
-   and again at each one's sensitivity optimum, labelled ``PRESET/pl-...@fN``) and the achromatic ZWFS at
-   3 px/pupil (ttf), each with the magnitude where it crosses sigma_10 = 10 pm (log-linear fit), the sigma per
-   mode, the quadrature total over the modes and the Cramer-Rao floor for the same detected photons.
+2. sigma_n vs V magnitude for the achromatic PL, the broadband PL, the dispersed PL (at ``f_number``, default
+   the paper's f/5.656, and again at each one's sensitivity optimum, labelled ``PRESET/pl-...@fN``) and the
+   achromatic ZWFS at 3 px/pupil (ttf), each with the magnitude where it crosses sigma_10 = 10 pm (log-linear
+   fit), the sigma per mode, the quadrature total over the modes and the Cramer-Rao floor for the same detected
+   photons.
 3. Noisy images at mV = 3 (ZWFS detector, PL ports) and the tip/tilt/focus PSDs (first preset).
-4. Loop-rate argument for a faint star (default mV = 9, achromatic PL): sigma_n to 5 Hz, the frequency where the
-   integrated noise PSD reaches sigma_10 (a Nyquist limit), the frame rate (2x) and 0 dB bandwidth (frame rate/10).
-5. Convergence: the achromatic PL's linearised sigma_n at ``loop_mv`` on the default BPM grid and on a finer one
-   (half the pixel and half the step unless given); a preset differing by more than ``convergence_tolerance`` is
-   ill-conditioned (condition number of its interaction matrix reported) and its achromatic curves are left out
-   of the sigma_10 crossing.
+4. Loop-rate argument for a faint star (default mV = 9, achromatic PL at the central wavelength, the paper's, and
+   the broadband PL integrating the band, ``pl-broadband``): sigma_n to 5 Hz, the frequency where the
+   integrated noise PSD reaches sigma_10 (a Nyquist limit), the frame rate (2x) and 0 dB bandwidth (frame rate/10);
+   beside them the single-wavelength achromatic figure at each of the 5 wavelengths (``achromatic_spread``).
+5. Convergence: the achromatic PL's linearised sigma_n at ``loop_mv`` with the default lantern numerics and with
+   finer ones (coupled-mode: every resolution refined, CoupledModeNumerics.refined; BPM: half the pixel and half
+   the step; unless given); a preset differing by more than ``convergence_tolerance`` is unconverged and its
+   achromatic curves are left out of the sigma_10 crossing.  The same check covers the broadband PL at
+   ``loop_mv``, the dispersed PL at ``image_mv`` (``by_sensor``; a failure leaves that curve out) and the
+   single-wavelength figure at each of the 5 wavelengths (``per_wavelength``, reported).  The condition number
+   of the interaction matrix is reported beside it: only above ``ILL_CONDITIONED`` (the reconstructor's
+   singular-value cutoff ratio, 30) is the matrix called ill-conditioned.
+
+Lantern method (lantern/transfer.py): ``coupled-mode`` (default, converged) or ``bpm``, chosen by the type of
+``numerics``.
 
 Flux convention (``flux``): ``detected`` keeps the lantern's port loss (physical); ``incident`` rescales each
 wavelength image to its share of the photons entering the lantern (the paper's).  The Cramer-Rao floor
@@ -39,7 +49,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -64,8 +74,14 @@ from wavedriver_wfs.lantern.injection import f_number_scan
 from wavedriver_wfs.lantern.modes import count_lp_families
 from wavedriver_wfs.lantern.options import LanternOptions
 from wavedriver_wfs.lantern.presets import FLUX_MODES, PRESETS, geometry_record
-from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL
-from wavedriver_wfs.lantern.transfer import COARSE_NUMERICS, BPMNumerics
+from wavedriver_wfs.lantern.sensor import DEFAULT_PIXELS_PER_PUPIL, PL_SVD_CUTOFF
+from wavedriver_wfs.lantern.transfer import (
+    DEFAULT_NUMERICS,
+    BPMNumerics,
+    CoupledModeNumerics,
+    LanternNumerics,
+    default_numerics,
+)
 from wavedriver_wfs.sensors.base import DEFAULT_SVD_CUTOFF, BinnedDetectorSensor, WavefrontSensor
 from wavedriver_wfs.sensors.ideal_limit import crb_mode_variance_rad2, ideal_limit
 from wavedriver_wfs.sensors.registry import make_sensor
@@ -88,6 +104,9 @@ PAPER = {"dispersed_mv_at_sigma10": 3.6, "zwfs_mv_at_sigma10": 1.3, "pl_sigma_n_
 DEFAULT_F_NUMBERS = (3.0, 4.0, 4.5, 5.0, 5.5, 5.656, 6.0, 6.5, 7.0, 7.5, 8.0, 8.5, 9.0, 9.5, 10.0, 11.0, 12.0, 13.0,
                      14.0, 16.0, 18.0, 20.0, 24.0)
 LANTERN_NAMES = ("pl-achromatic", "pl-dispersed")
+#: Condition number above which an interaction matrix is called ill-conditioned: the reconstructor's
+#: singular-value cutoff ratio (a matrix beyond it would lose a mode).
+ILL_CONDITIONED = 1.0 / PL_SVD_CUTOFF
 
 
 @dataclass(frozen=True)
@@ -110,12 +129,12 @@ class PlTradeConfig:
     path: str = "optical"              # sensor path: optical or linear
     seed: int = 0                      # master seed
     cache_dir: Path | None = None      # transfer-matrix cache; None: default_cache_dir()
-    numerics: BPMNumerics = field(default_factory=BPMNumerics)
+    numerics: LanternNumerics = DEFAULT_NUMERICS  # coupled-mode (default) or BPM numerics: selects the method
     lanterns: tuple[str, ...] = PRESETS  # lantern presets, the first one fills the top-level JSON keys
     lantern_overrides: tuple[tuple[str, float], ...] = ()  # (name, SI value) geometry overrides for every preset
     flux: str = "detected"             # detected (after port loss) or incident (paper: each wavelength its share)
-    fine_numerics: BPMNumerics | None = None  # convergence grid; None: half the pixel and half the step
-    convergence_tolerance: float = 0.10  # relative sigma_n change allowed between the two grids
+    fine_numerics: LanternNumerics | None = None  # convergence numerics; None: refined_numerics(numerics)
+    convergence_tolerance: float = 0.05  # relative sigma_n change allowed between the two numerics
 
     def __post_init__(self):
         require(self.mv_step > 0 and self.mv_max > self.mv_min, "need mv-max > mv-min and mv-step > 0")
@@ -139,8 +158,8 @@ class PlTradeConfig:
         return self.lantern_options.geometry(preset)
 
     @property
-    def fine(self) -> BPMNumerics:
-        """The convergence check's finer BPM grid."""
+    def fine(self) -> LanternNumerics:
+        """The convergence check's finer numerics."""
         return self.fine_numerics or refined_numerics(self.numerics)
 
     @property
@@ -151,13 +170,23 @@ class PlTradeConfig:
 
 def bpm_numerics(coarse: bool = False, pixel_um: float | None = None, step_um: float | None = None) -> BPMNumerics:
     """BPM numerics: the default, the coarse quick look, or the default with another pixel (window kept) or step."""
-    numerics = COARSE_NUMERICS if coarse else BPMNumerics()
+    numerics = default_numerics("bpm", coarse)
+    assert isinstance(numerics, BPMNumerics)
     if pixel_um is None and step_um is None:
         return numerics
     require(not coarse, "--coarse cannot be combined with --bpm-pixel-um / --bpm-step-um")
     pixel = numerics.pixel if pixel_um is None else pixel_um * 1e-6
     require(0.1e-6 <= pixel <= 1.5e-6, f"bpm-pixel-um must be in [0.1, 1.5], got {pixel * 1e6}")
     return with_pixel(numerics, pixel, numerics.step if step_um is None else step_um * 1e-6)
+
+
+def describe_numerics(numerics: LanternNumerics) -> str:
+    """One line: the lantern method and its main numerics."""
+    if isinstance(numerics, CoupledModeNumerics):
+        return (f"coupled-mode lantern: pitch {numerics.pitch * 1e6:g} um ({numerics.core_pitch * 1e6:g} um at the "
+                f"cores), {numerics.n_modes} modes per parity, {numerics.n_stations} stations")
+    return (f"BPM lantern: grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, step "
+            f"{numerics.step * 1e6:g} um")
 
 
 def with_pixel(numerics: BPMNumerics, pixel: float, step: float) -> BPMNumerics:
@@ -167,8 +196,11 @@ def with_pixel(numerics: BPMNumerics, pixel: float, step: float) -> BPMNumerics:
     return dataclasses.replace(numerics, pixel=pixel, grid_size=n + n % 2, step=step)
 
 
-def refined_numerics(numerics: BPMNumerics) -> BPMNumerics:
-    """Half the pixel (same window) and half the z step of ``numerics``."""
+def refined_numerics(numerics: LanternNumerics) -> LanternNumerics:
+    """Coupled-mode: every resolution doubled (CoupledModeNumerics.refined); BPM: half the pixel (same window)
+    and half the z step."""
+    if isinstance(numerics, CoupledModeNumerics):
+        return numerics.refined()
     return with_pixel(numerics, numerics.pixel / 2, numerics.step / 2)
 
 
@@ -195,7 +227,9 @@ def detected_ideal_limit(sensor: WavefrontSensor, photons: float, study: StudyCo
     photons at the central wavelength lambda_c.
     """
     wavelengths = np.atleast_1d(getattr(sensor, "wavelengths", (sensor.wavelength,)))
-    fractions = np.asarray(sensor.reference_image, dtype=float).reshape(len(wavelengths), -1).sum(axis=1)
+    fractions = getattr(sensor, "wavelength_fractions", None)
+    if fractions is None:
+        fractions = np.asarray(sensor.reference_image, dtype=float).reshape(len(wavelengths), -1).sum(axis=1)
     lam = float(sensor.wavelength)
     n_eff = photons * float(np.sum(fractions * (lam / wavelengths) ** 2))
     cov = getattr(sensor, "mode_covariance", None)
@@ -396,8 +430,45 @@ def convergence_point(config: PlTradeConfig, cache, item: tuple[str, tuple[float
         out[f"f{f:g}"] = convergence_record(rows["default"], rows["fine"], config.convergence_tolerance) | {
             "f_number": f, "mv": config.loop_mv}
     main = out[f"f{f_numbers[0]:g}"]
-    return {**main, "by_f_number": out,
+    f = f_numbers[0]
+    by_sensor: dict[str, Any] = {}
+    for name, mv in (("pl-broadband", config.loop_mv), ("pl-dispersed", config.image_mv)):
+        rows = {}
+        for label, numerics in (("default", config.numerics), ("fine", config.fine)):
+            s = make_lantern(name, geometry=geometry, preset=preset, numerics=numerics, cache_dir=cache,
+                             f_number=f, flux=config.flux, progress=True, pixels_per_pupil=config.pl_pixels_per_pupil)
+            rows[label] = linearised_sigma(s, mv, config.frames)
+        by_sensor[name] = convergence_record(rows["default"], rows["fine"], config.convergence_tolerance) | {
+            "f_number": f, "mv": mv}
+    per_wavelength = {}
+    for wl in PAPER_WAVELENGTHS:
+        default, fine = (single_wavelength_sigma(config, preset, numerics, cache, wl, f)
+                         for numerics in (config.numerics, config.fine))
+        per_wavelength[f"{wl * 1e9:.2f}"] = convergence_record(default, fine, config.convergence_tolerance) | {
+            "f_number": f, "mv": config.loop_mv}
+    return {**main, "by_f_number": out, "by_sensor": by_sensor, "per_wavelength": per_wavelength,
             "numerics": {"default": dataclasses.asdict(config.numerics), "fine": dataclasses.asdict(config.fine)}}
+
+
+def single_wavelength_sigma(config: PlTradeConfig, preset: str, numerics: LanternNumerics, cache, wavelength: float,
+                            f_number: float) -> dict:
+    """:func:`linearised_sigma` at ``loop_mv`` of an achromatic lantern at ``wavelength`` (m) alone."""
+    from wavedriver_wfs.lantern.sensor import PhotonicLanternSensor
+
+    s = PhotonicLanternSensor("pl-achromatic", (wavelength,), geometry=config.geometry(preset), preset=preset,
+                              numerics=numerics, cache_dir=cache, f_number=f_number, flux=config.flux,
+                              pixels_per_pupil=config.pl_pixels_per_pupil)
+    return linearised_sigma(s, config.loop_mv, config.frames) | {"port_throughput": s.port_throughput}
+
+
+def achromatic_spread(config: PlTradeConfig, preset: str, cache) -> dict:
+    """The single-wavelength achromatic lantern at each of the paper's 5 wavelengths (linearised sigma_n at
+    ``loop_mv``, per mode, condition number, port throughput): the spread the band-integrated figure averages."""
+    rows = {f"{wl * 1e9:.2f}": single_wavelength_sigma(config, preset, config.numerics, cache, wl, config.f_number)
+            for wl in PAPER_WAVELENGTHS}
+    sig = [r["sigma_n_pm"] for r in rows.values() if r["sigma_n_pm"] is not None]
+    return {"mv": config.loop_mv, "by_wavelength_nm": rows, "min_pm": min(sig) if sig else None,
+            "max_pm": max(sig) if sig else None}
 
 
 def convergence_record(default: dict, fine: dict, tolerance: float) -> dict:
@@ -412,20 +483,27 @@ def convergence_record(default: dict, fine: dict, tolerance: float) -> dict:
 
 
 def exclude_unconverged(sweep: dict, preset: str, convergence: dict) -> list[str]:
-    """Leave ``preset``'s achromatic curves whose check failed out of the sigma_10 crossing; returns their names."""
+    """Leave ``preset``'s curves whose check failed out of the sigma_10 crossing (achromatic: by f-number;
+    broadband and dispersed at the main f-number: ``by_sensor``); returns their names."""
     excluded = []
+    by_sensor = convergence.get("by_sensor", {})
     for name, res in sweep.items():
-        if not name.startswith(f"{preset}/pl-achromatic"):
+        short = name.removeprefix(f"{preset}/")
+        if short in by_sensor:
+            check = by_sensor[short]
+        elif name.startswith(f"{preset}/pl-achromatic"):
+            check = convergence["by_f_number"].get(f"f{res['f_number']:g}", convergence)
+        else:
             continue
-        check = convergence["by_f_number"].get(f"f{res['f_number']:g}", convergence)
         if check["converged"]:
             continue
         if check["rel_diff"] is None:
-            why = f"no linearised sigma_n at mV {check['mv']:g} on both BPM grids (a mode below the SVD cutoff)"
+            why = f"no linearised sigma_n at mV {check['mv']:g} with both numerics (a mode below the SVD cutoff)"
         else:
             why = (f"linearised sigma_n at mV {check['mv']:g} differs by {100 * check['rel_diff']:.0f} % between "
-                   f"the default and the fine BPM grid (tolerance {100 * check['tolerance']:.0f} %)")
-        blank_crossing(res, f"ill-conditioned: {why}; condition number {_condition(check['condition_number'])}")
+                   f"the default and the fine lantern numerics (tolerance {100 * check['tolerance']:.0f} %)")
+        blank_crossing(res, f"{conditioning(check['condition_number'])}: {why}; condition number "
+                            f"{_condition(check['condition_number'])}")
         excluded.append(name)
     return excluded
 
@@ -532,7 +610,14 @@ def _condition(value: float | None) -> str:
     return "infinite" if value is None else f"{value:.3g}"
 
 
-def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None) -> dict:
+def conditioning(condition_number: float | None) -> str:
+    """``ill-conditioned`` if the condition number exceeds ILL_CONDITIONED (or is infinite), else
+    ``unconverged``: the words for a failed convergence check."""
+    return "ill-conditioned" if condition_number is None or condition_number > ILL_CONDITIONED else "unconverged"
+
+
+def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: dict | None, opt: str | None,
+                loop_band: dict | None = None, spread: dict | None = None) -> dict:
     """The paper-comparison figures of one preset (names as before presets, without the preset prefix)."""
     def short(name: str) -> str:
         return name.removeprefix(f"{preset}/")
@@ -551,6 +636,18 @@ def _comparison(preset: str, sweep: dict, images: dict, loop: dict, loop_opt: di
     }
     if loop_opt is not None and opt is not None:
         out[f"{short(opt)}_sigma_n_mv9_pm"] = loop_opt["sigma_n_to_nyquist_pm"]
+    if loop_band is not None:
+        # a mode below the SVD cutoff is not sensed: its noise is then no noise, and the mean not comparable
+        sensed = loop_band["modes_sensed"] == len(loop_band["per_mode_pm"])
+        out["pl-broadband_sigma_n_mv9_pm"] = loop_band["sigma_n_to_nyquist_pm"] if sensed else None
+        out["pl-broadband_per_mode_mv9_pm"] = loop_band["per_mode_pm"]
+        out["pl-broadband_modes_sensed"] = loop_band["modes_sensed"]
+        out["pl-broadband_mv_at_sigma10"] = sweep[f"{preset}/pl-broadband"]["mv_at_sigma10"]
+    at9 = [p for p in sweep[f"{preset}/pl-dispersed"]["points"] if abs(p["mv"] - loop["mv"]) < 1e-9]
+    out["pl-dispersed_sigma_n_mv9_pm"] = at9[0]["sigma_n_pm"] if at9 else None
+    if spread is not None:
+        out["pl-achromatic_by_wavelength_sigma_n_mv9_pm"] = {
+            k: v["sigma_n_pm"] for k, v in spread["by_wavelength_nm"].items()}
     out["nonlinearity_rmse_pm"] = {short(n): mine[n]["nonlinearity_rmse_pm"] for n in mine} | {
         "zwfs": sweep["zwfs"]["nonlinearity_rmse_pm"]}
     out["excluded_from_crossing"] = {short(n): c["excluded_from_crossing"] for n, c in mine.items()
@@ -605,7 +702,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     numerics, f_numbers = config.numerics, list(config.f_numbers)
     cache = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     _log(f"trade pl: lanterns {', '.join(config.lanterns)}, {config.flux} flux; transfer matrices cached in {cache}; "
-         f"BPM grid {numerics.grid_size}^2 x {numerics.pixel * 1e6:g} um, step {numerics.step * 1e6:g} um")
+         f"{describe_numerics(numerics)}")
     t0 = time.monotonic()
     presets: dict[str, dict[str, Any]] = {}
     sensors: dict[str, WavefrontSensor] = {}
@@ -616,7 +713,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         lanterns = {name: make_lantern(name, geometry=geometry, preset=preset, numerics=numerics, cache_dir=cache,
                                        progress=True, f_number=config.f_number, flux=config.flux,
                                        pixels_per_pupil=config.pl_pixels_per_pupil)
-                    for name in ("pl-dispersed", "pl-achromatic")}
+                    for name in ("pl-dispersed", "pl-achromatic", "pl-broadband")}
         checks = lantern_checks(geometry, lanterns, f_numbers)
         checks["sensitivity_scan"] = sensitivity_scan(config, preset, cache, map_points=map_points)
         for key, row in checks["multimode_end"].items():
@@ -660,7 +757,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     for preset, check in convergence.items():
         _log(f"  {preset}: achromatic sigma_n at mV {config.loop_mv:g}, f/{config.f_number:g}: default grid "
              f"{check['default_pm']} pm, fine grid {check['fine_pm']} pm, condition number "
-             f"{_condition(check['condition_number'])}: {'converged' if check['converged'] else 'ILL-CONDITIONED'}")
+             f"{_condition(check['condition_number'])}: "
+             f"{'converged' if check['converged'] else conditioning(check['condition_number']).upper()}")
     sweep, runs = magnitude_sweep(config, sensors, map_points)
     for preset in config.lanterns:
         presets[preset]["excluded_from_crossing"] = exclude_unconverged(sweep, preset, convergence[preset])
@@ -669,19 +767,24 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
     images = image_figure(config.image_mv, config.seed, sensors, runs, f"{first}/pl-dispersed",
                           out / "trade_pl_images.png")
     for preset, info in presets.items():
-        ach = f"{preset}/pl-achromatic"
+        ach, band = f"{preset}/pl-achromatic", f"{preset}/pl-broadband"
         info["loop_rate"] = loop_rate(config.loop_mv, config.seed, sensors[ach], runs[ach], config.loop_draws)
+        info["loop_rate_broadband"] = loop_rate(config.loop_mv, config.seed, sensors[band], runs[band],
+                                                config.loop_draws)
+        info["achromatic_spread"] = achromatic_spread(config, preset, cache)
         opt = next((k for k in sensors if k.startswith(f"{ach}@")), None)
         info["loop_rate_optimal_f"] = (
             None if opt is None else loop_rate(config.loop_mv, config.seed, sensors[opt], runs[opt],
                                                config.loop_draws) | {"sensor": opt})
-        info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt)
+        info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt,
+                                         info["loop_rate_broadband"], info["achromatic_spread"])
     sweep_figure(sweep, presets, out / "trade_pl_sigma_n.png")
     head = presets[first]
     result: dict[str, Any] = {
         "lanterns": list(config.lanterns), "flux": config.flux, "f_number": config.f_number,
-        "geometry": head["geometry"], "bpm_numerics": dataclasses.asdict(numerics),
-        "bpm_numerics_fine": dataclasses.asdict(config.fine), "frames": config.frames, "path": config.path,
+        "geometry": head["geometry"], "lantern_method": numerics.method,
+        "lantern_numerics": dataclasses.asdict(numerics), "lantern_numerics_fine": dataclasses.asdict(config.fine),
+        "frames": config.frames, "path": config.path,
         "pl_pixels_per_pupil": config.pl_pixels_per_pupil,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
                  "sim_pixels_per_pupil": config.zwfs_sim_pixels,
@@ -691,7 +794,8 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "lantern": {**head["checks"], "preset": first, "geometry": head["geometry"]},
         "presets": presets,
         "convergence": {p: {k: c[k] for k in ("default_pm", "fine_pm", "rel_diff", "condition_number", "converged",
-                                              "tolerance", "f_number", "mv")} for p, c in convergence.items()},
+                                              "tolerance", "f_number", "mv", "by_sensor", "per_wavelength")}
+                        for p, c in convergence.items()},
         "sweep": sweep, "loop_rate": head["loop_rate"], "loop_rate_optimal_f": head["loop_rate_optimal_f"],
         "images_mv3": images, "paper": PAPER,
         "comparison": head["comparison"],
