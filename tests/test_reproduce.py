@@ -32,7 +32,8 @@ ISSUE_ROWS = (
     "budget-defaults", "budget-min-rate", "budget-f0-1hz-ts", "budget-ts-0.1-f0",
     "lgs-wfs-ranking", "lgs-wfs-sigma10-mv", "eac1-vs-eac3", "lowres-zwfs-15z",
     "pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9", "pl-loop-rate-limits",
-    "pl-nonlinearity", "controllers-m1", "fpga-cycles", "graph-m1-only", "graph-hbdm", "graph-two-stage",
+    "pl-headline-lantern", "pl-nonlinearity", "controllers-m1", "fpga-cycles", "graph-m1-only", "graph-hbdm",
+    "graph-two-stage",
 )
 JSON_KEYS = {"id", "paper", "ours", "unit", "verdict", "reason", "command"}
 

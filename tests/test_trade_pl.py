@@ -193,3 +193,32 @@ def test_the_3px_zwfs_gap_comes_from_coarse_optics():
     assert rows[24]["sigma_n_pm"] == pytest.approx(rows[48]["sigma_n_pm"], rel=0.03)
     assert rows[6]["sigma_n_pm"] > 1.15 * rows[48]["sigma_n_pm"]
     assert rows[6]["mv_at_sigma10"] < rows[48]["mv_at_sigma10"] - 0.3
+
+
+def test_paper_statements_are_recomputed_from_the_study_numbers(study):
+    """Each preset's verdict on the paper's lantern statements follows from the numbers the JSON carries."""
+    from wavedriver_wfs.studies.reproduce_rows import _headline_row
+
+    _, result = study
+    for preset in result["lanterns"]:
+        info = result["presets"][preset]
+        st = info["paper_statements"]
+        scan = info["checks"]["f_number_scan"]
+        mean = np.asarray(scan["port_throughput"]).mean(axis=1)
+        at = np.interp(result["f_number"], scan["f_numbers"], mean)
+        assert st["throughput_optimum"]["throughput_at_f_number"] == pytest.approx(at)
+        assert st["throughput_optimum"]["satisfied"] == bool(at >= 0.98 * mean.max())
+        guided = [r["guided_modes"] for r in info["checks"]["multimode_end"].values()]
+        assert st["mode_count"]["satisfied"] == all(n == 4 for n in guided)
+        sensed = [k for k, r in info["achromatic_spread"]["by_wavelength_nm"].items() if r["modes_sensed"] == 3]
+        assert st["senses_tip_tilt_focus"]["wavelengths_sensing_all_three_nm"] == sensed
+        if "545.00" not in sensed:
+            assert not st["senses_tip_tilt_focus"]["satisfied"]
+        assert st["single_mode_ports"]["satisfied"] == all(r["V"] < 2.405 for r in info["checks"]["single_mode"])
+    # the report's row: a statement that fails is named, and the row agrees only when all hold
+    doc = {"presets": {"paper-literal": result["presets"][result["lanterns"][0]]}}
+    row = _headline_row(doc, "cmd")
+    held = all(v["satisfied"] for v in doc["presets"]["paper-literal"]["paper_statements"].values())
+    assert row.agrees == held and (row.ours == "all (paper-literal)") == held
+    assert row.reason.count(" NO (") == sum(not v["satisfied"] for v in doc["presets"]["paper-literal"]
+                                             ["paper_statements"].values())

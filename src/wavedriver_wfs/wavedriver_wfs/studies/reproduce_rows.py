@@ -152,6 +152,7 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             details={"f10_spread_hz": loop["f10_spread_hz"], "draws": loop["draws"],
                      "f10_cumulative_crossing_hz": loop["f10_cumulative_crossing_hz"],
                      "sigma_n_to_nyquist_pm": loop["sigma_n_to_nyquist_pm"]}),
+        _headline_row(doc, cmd),
         Row("pl-nonlinearity", "noiseless reconstruction error of the dispersed PL over the open-loop series",
             PAPER_PL["nonlinearity_rmse_pm"], number(comp["nonlinearity_rmse_pm"]["pl-dispersed"]), "pm",
             f"set by the simulation's resolution, as the paper says; the achromatic PL gives "
@@ -176,6 +177,46 @@ def _zwfs_reason(doc: dict, paper_mv3_pm: float) -> str:
 def _coarsest(doc: dict, key: str) -> Any:
     scan = doc["zwfs"].get("sampling_scan_mv3") or []
     return number(scan[0][key]) if scan else None
+
+
+STATEMENT_TEXT = {"single_mode_ports": "single-mode ports", "throughput_optimum": "f/5.656 the throughput optimum",
+                  "senses_tip_tilt_focus": "tip/tilt/focus sensed at 545 nm without crosstalk",
+                  "mode_count": "as many MM-end modes as ports"}
+
+
+def _statement_text(name: str, st: dict[str, Any]) -> str:
+    """One statement's verdict with the number that decides it."""
+    if name == "throughput_optimum":
+        num = (f"{_fmt(st['throughput_at_f_number'])} at f/{st['f_number']:g}, maximum {_fmt(st['max_throughput'])} "
+               f"at f/{st['max_at_f_number']:g}")
+    elif name == "senses_tip_tilt_focus":
+        num = f"all three modes at {', '.join(st['wavelengths_sensing_all_three_nm']) or 'no'} nm"
+    elif name == "mode_count":
+        counts = list(st["guided_modes_by_wavelength_nm"].values())
+        num = f"{min(counts)}-{max(counts)} guided modes for {st['ports']} ports"
+    else:
+        num = (f"V {_fmt(max(st['V']))}-{_fmt(min(st['V']))} against 2.405 over the band, single-mode above "
+               f"{st['single_mode_above_nm']:.0f} nm")
+    return f"{STATEMENT_TEXT[name]} {'yes' if st['satisfied'] else 'NO'} ({num})"
+
+
+def _headline_row(doc: dict[str, Any], cmd: str) -> Row:
+    """Which of the paper's lantern statements each preset satisfies, and why the headline rows use theirs."""
+    statements = {p: info["paper_statements"] for p, info in doc["presets"].items() if "paper_statements" in info}
+    head = statements.get(PL_PRESET, {})
+    per_preset = "; ".join(f"{p}: " + ", ".join(_statement_text(k, v) for k, v in st.items())
+                           for p, st in statements.items())
+    others_blind = [p for p, st in statements.items()
+                    if p != PL_PRESET and not st["senses_tip_tilt_focus"]["satisfied"]]
+    why = (f"the headline rows use {PL_PRESET}: the paper's table read literally"
+           + (f", and {', '.join(others_blind)} does not sense all three modes at the paper's achromatic 545 nm"
+              if others_blind else ""))
+    missed = [STATEMENT_TEXT[k] for k, v in head.items() if not v["satisfied"]]
+    return Row("pl-headline-lantern", "the paper's statements about its lantern, satisfied by each preset",
+               "4 single-mode ports, f/5.656 maximises the throughput, tip/tilt/focus without crosstalk",
+               ("all" if not missed else "not: " + "; ".join(missed)) + f" ({PL_PRESET})", "",
+               f"{per_preset}. {why}", cmd, agrees=bool(head) and not missed,
+               details={"statements": statements})
 
 
 def _convergence_text(check: dict[str, Any], method: str) -> str:
@@ -215,7 +256,7 @@ def studies() -> list[Study]:
               _lgs_commands, _lgs_rows, quick_note="1,000 frames per series and 5 chop seeds (full: 6,000 and 30)",
               weight=5.0, section=20),
         Study("trade-pl", ("pl-dispersed-sigma10-mv", "zwfs-3px-sigma10-mv", "pl-zwfs-mv3", "pl-achromatic-mv9",
-                           "pl-loop-rate-limits", "pl-nonlinearity"),
+                           "pl-loop-rate-limits", "pl-headline-lantern", "pl-nonlinearity"),
               _pl_commands, _pl_rows, quick_note="1,000 frames per series and the coarse lantern numerics",
               weight=4.0, section=30),
     ]

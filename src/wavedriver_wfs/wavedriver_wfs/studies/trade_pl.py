@@ -471,6 +471,49 @@ def achromatic_spread(config: PlTradeConfig, preset: str, cache) -> dict:
             "max_pm": max(sig) if sig else None}
 
 
+PORTS = 4                      # the paper's lantern: 4 ports to sense 3 modes
+THROUGHPUT_OPTIMUM_TOLERANCE = 0.02  # f/5.656 "maximises the throughput" if within 2 % of the scan's maximum
+NO_CROSSTALK = 0.01            # noiseless off-diagonal response (per unit mode) below which "no crosstalk" holds
+
+
+def paper_statements(info: dict, f_number: float) -> dict:
+    """Which of the paper's statements about its lantern the preset ``info`` (one ``presets`` entry, after the
+    spread is computed) satisfies, each with the numbers that decide it:
+
+    * ``single_mode_ports``: every port single-moded over 502.5-587.5 nm (V below 2.405);
+    * ``throughput_optimum``: f/``f_number`` maximises the flat-wavefront port throughput (mean over the band;
+      within ``THROUGHPUT_OPTIMUM_TOLERANCE`` of the scan's maximum);
+    * ``senses_tip_tilt_focus``: the achromatic lantern at the central wavelength keeps all three modes above the
+      SVD cutoff with no noiseless crosstalk (``NO_CROSSTALK``); the wavelengths where the single-wavelength
+      lantern does so are listed;
+    * ``mode_count``: the MM end guides as many modes as there are ports (``PORTS``), the mode-matched lantern.
+    """
+    checks = info["checks"]
+    scan = checks["f_number_scan"]
+    fs = list(scan["f_numbers"])
+    mean = np.mean(np.asarray(scan["port_throughput"]), axis=1)
+    at = float(np.interp(f_number, fs, mean)) if fs[0] <= f_number <= fs[-1] else None
+    best = float(np.max(mean))
+    spread = info["achromatic_spread"]["by_wavelength_nm"]
+    sensed_nm = [k for k, r in spread.items() if r["modes_sensed"] == 3]
+    central = list(spread)[len(spread) // 2]
+    xt = checks["crosstalk"].get("pl-achromatic/10pm", {}).get("max_offdiag")
+    guided = {k: r["guided_modes"] for k, r in checks["multimode_end"].items()}
+    return {
+        "single_mode_ports": {"satisfied": all(r["single_mode"] for r in checks["single_mode"]),
+                              "V": [r["V"] for r in checks["single_mode"]],
+                              "single_mode_above_nm": checks["ports_single_mode_above_nm"]},
+        "throughput_optimum": {"satisfied": at is not None and at >= (1 - THROUGHPUT_OPTIMUM_TOLERANCE) * best,
+                               "f_number": f_number, "throughput_at_f_number": at,
+                               "max_throughput": best, "max_at_f_number": float(fs[int(np.argmax(mean))])},
+        "senses_tip_tilt_focus": {"satisfied": central in sensed_nm and xt is not None and xt < NO_CROSSTALK,
+                                  "central_nm": central, "max_offdiag_noiseless": xt,
+                                  "wavelengths_sensing_all_three_nm": sensed_nm},
+        "mode_count": {"satisfied": all(n == PORTS for n in guided.values()), "ports": PORTS,
+                       "guided_modes_by_wavelength_nm": guided},
+    }
+
+
 def convergence_record(default: dict, fine: dict, tolerance: float) -> dict:
     """``default_pm``, ``fine_pm``, ``rel_diff`` (|default - fine| / fine), ``condition_number`` (default grid's
     interaction matrix, largest / smallest singular value) and ``converged`` (rel_diff <= tolerance)."""
@@ -778,6 +821,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
                                                config.loop_draws) | {"sensor": opt})
         info["comparison"] = _comparison(preset, sweep, images, info["loop_rate"], info["loop_rate_optimal_f"], opt,
                                          info["loop_rate_broadband"], info["achromatic_spread"])
+        info["paper_statements"] = paper_statements(info, config.f_number)
     sweep_figure(sweep, presets, out / "trade_pl_sigma_n.png")
     head = presets[first]
     result: dict[str, Any] = {
