@@ -128,6 +128,21 @@ def test_report_and_figure(tmp_path):
     assert (tmp_path / "ratios.png").stat().st_size > 1000
 
 
+def test_report_has_the_convergence_table_of_a_row():
+    table = [{"preset": "p", "figure": "achromatic", "default_pm": 1282.7, "refined_pm": 1319.2, "rel_change": 0.0277,
+              "condition_number": 20.9, "verdict": "converged"},
+             {"preset": "p", "figure": "broadband", "default_pm": None, "refined_pm": None, "rel_change": None,
+              "condition_number": None, "verdict": "not sensed"}]
+    meta = {"mode": "full", "engine": {"scheduler": "in-process", "workers": 1}, "wall_time_s": 1.0,
+            "code_version": "abc", "date": "today", "figures": {}}
+    text = report_markdown([_row(id="a", details={"convergence_table": table})], [], meta)
+    lines = text.splitlines()
+    start = lines.index("## Numerical convergence (`a`)")
+    body = [line for line in lines[start:] if line.startswith("| p |")]
+    assert body == ["| p | achromatic | 1283 | 1319 | 0.0277 | 20.9 | converged |",
+                    "| p | broadband | – | – | – | – | not sensed |"]
+
+
 def test_cli_budget_rows_serial(tmp_path):
     """The real commands of the two 1D-model studies, through the CLI, JSON and report."""
     out = tmp_path / "rep"

@@ -113,6 +113,15 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
     if meta["mode"] == "quick":
         lines += ["", "## What --quick changes", ""]
         lines += [f"- **{s.name}**: {s.quick_note}" for s in studies if s.quick_note]
+    for r in rows:
+        table = r.details.get("convergence_table") if not r.error else None
+        if table:
+            lines += ["", f"## Numerical convergence (`{r.id}`)", "",
+                      "Each figure with the default numerics and with every resolution refined; a figure that moves "
+                      "by more than the tolerance is unconverged, one with a mode below the SVD cutoff is not sensed.",
+                      "", "| " + " | ".join(table[0]) + " |", "|" + "---|" * len(table[0])]
+            lines += ["| " + " | ".join(_cell(_fmt(v)) for v in t.values())
+                      + " |" for t in table]
     lines += ["", "## Figures", "", "![ours against the paper](ratios.png)", ""]
     for name, files in meta["figures"].items():
         if files:

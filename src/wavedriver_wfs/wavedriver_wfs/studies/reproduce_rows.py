@@ -126,7 +126,8 @@ def _pl_rows(run: StudyRun) -> list[Row]:
             f"the band summed in the ports (undispersed broadband PL): {_band_text(comp)}; the dispersed PL at "
             f"mV 9: {_fmt(comp.get('pl-dispersed_sigma_n_mv9_pm'))} pm", cmd, tolerance=relative(0.25),
             ours_paper_convention=number(inc["pl-achromatic_sigma_n_mv9_pm"]), convention=flux,
-            details={"convergence": conv, "per_mode_pm": loop.get("per_mode_pm"),
+            details={"convergence": conv, "convergence_table": convergence_table(doc),
+                     "per_mode_pm": loop.get("per_mode_pm"),
                      "by_wavelength_pm": comp["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
                      "by_wavelength_incident_pm": inc["pl-achromatic_by_wavelength_sigma_n_mv9_pm"],
                      "broadband_pm": comp.get("pl-broadband_sigma_n_mv9_pm"),
@@ -177,6 +178,24 @@ def _zwfs_reason(doc: dict, paper_mv3_pm: float) -> str:
 def _coarsest(doc: dict, key: str) -> Any:
     scan = doc["zwfs"].get("sampling_scan_mv3") or []
     return number(scan[0][key]) if scan else None
+
+
+def convergence_table(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every lantern figure the trade checked, default against refined numerics (the report's convergence table):
+    preset, figure, default and refined value (pm), relative change, condition number, verdict."""
+    out = []
+    for preset, conv in doc["convergence"].items():
+        checks = [(f"achromatic, 545 nm, mV {_fmt(conv['mv'])}", conv)]
+        checks += [(name + (f", mV {_fmt(c['mv'])}" if "mv" in c else ""), c)
+                   for name, c in conv.get("by_sensor", {}).items()]
+        checks += [(f"achromatic, {wl} nm alone", c) for wl, c in conv.get("per_wavelength", {}).items()]
+        for label, c in checks:
+            verdict = ("converged" if c.get("converged") else
+                       "not sensed" if c.get("rel_diff") is None else "unconverged")
+            out.append({"preset": preset, "figure": label, "default_pm": c.get("default_pm"),
+                        "refined_pm": c.get("fine_pm"), "rel_change": c.get("rel_diff"),
+                        "condition_number": c.get("condition_number"), "verdict": verdict})
+    return out
 
 
 STATEMENT_TEXT = {"single_mode_ports": "single-mode ports", "throughput_optimum": "f/5.656 the throughput optimum",
