@@ -96,7 +96,7 @@ def _pl_rows(run: StudyRun) -> list[Row]:
     where = f"the table's geometry read literally ({literal['multimode_diameter_um']:.2f} um multimode end), f/{f:g}"
     flux = "incident flux: each wavelength image normalised to its share of the photons entering the lantern"
     method = doc.get("lantern_method", "bpm")
-    conditioned = _convergence_text(conv, method)
+    conditioned = _convergence_text(conv, method, doc.get("lantern_numerics_level", "default"))
     few_text = (f"; few-mode lantern (5.1 um end): {_fmt(few.get('pl-dispersed_mv_at_sigma10'))}" if few else "")
     return [
         Row("pl-dispersed-sigma10-mv", "mV where the dispersed PL reaches sigma_10 on tip/tilt/focus",
@@ -238,12 +238,12 @@ def _headline_row(doc: dict[str, Any], cmd: str) -> Row:
                details={"statements": statements})
 
 
-def _convergence_text(check: dict[str, Any], method: str) -> str:
+def _convergence_text(check: dict[str, Any], method: str, level: str = "default") -> str:
     """``converged`` or ``unconverged`` / ``ill-conditioned`` (by the condition number) with both figures."""
     from wavedriver_wfs.studies.trade_pl import conditioning
 
     head = "converged" if check.get("converged") else conditioning(check.get("condition_number"))
-    return (f"{head}: {_fmt(check.get('default_pm'))} pm with the default {method} numerics, "
+    return (f"{head}: {_fmt(check.get('default_pm'))} pm with the {level} {method} numerics, "
             f"{_fmt(check.get('fine_pm'))} pm with finer ones, condition number {_fmt(check.get('condition_number'))}")
 
 

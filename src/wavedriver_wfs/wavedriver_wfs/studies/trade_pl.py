@@ -653,6 +653,14 @@ def _condition(value: float | None) -> str:
     return "infinite" if value is None else f"{value:.3g}"
 
 
+def numerics_level(numerics: LanternNumerics) -> str:
+    """``default``, ``coarse`` (``--coarse``, the quick look) or ``custom``: which lantern numerics a run used."""
+    for level, coarse in (("default", False), ("coarse", True)):
+        if numerics == default_numerics(numerics.method, coarse):
+            return level
+    return "custom"
+
+
 def conditioning(condition_number: float | None) -> str:
     """``ill-conditioned`` if the condition number exceeds ILL_CONDITIONED (or is infinite), else
     ``unconverged``: the words for a failed convergence check."""
@@ -828,6 +836,7 @@ def run_study(config: PlTradeConfig, out: Path, map_points: Callable = serial_ma
         "lanterns": list(config.lanterns), "flux": config.flux, "f_number": config.f_number,
         "geometry": head["geometry"], "lantern_method": numerics.method,
         "lantern_numerics": dataclasses.asdict(numerics), "lantern_numerics_fine": dataclasses.asdict(config.fine),
+        "lantern_numerics_level": numerics_level(numerics),
         "frames": config.frames, "path": config.path,
         "pl_pixels_per_pupil": config.pl_pixels_per_pupil,
         "zwfs": {"detector_pixels_per_pupil": config.zwfs_pixels_per_pupil,
