@@ -95,7 +95,7 @@ def reference_tree(rev: str) -> Iterator[dict[str, str]]:
         _run(["git", "worktree", "add", "--detach", str(tree), commit], REPO, f"git worktree add {rev}")
         try:
             (tree / ".venv").symlink_to(REPO / ".venv")  # the same Python packages; only the workspace differs
-            print(f"building {rev} ({commit[:10]}) in {tree} ...", flush=True)
+            print(f"building {rev} ({commit[:10]}) in {tree} ...", file=sys.stderr, flush=True)  # stdout: the JSON
             _run(["bash", "-c", 'source .venv/bin/activate && AMENT_PREFIX_PATH="$VIRTUAL_ENV" '
                   "colcon build --merge-install --symlink-install --base-paths src"], tree, f"building {rev}")
             dump = _run(["bash", "-c", "set +u; source tools/env.sh && env -0"], tree, f"sourcing {rev}'s env")
