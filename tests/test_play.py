@@ -91,8 +91,11 @@ def test_sim_time_subscriber_gets_the_bag_in_order_on_its_clock(tmp_path, namesp
     assert seen["clock_end"] == N * FRAME_NS  # the node's clock ends at the bag's last time
     clocks = [c for _, _, c in seen["got"]]
     assert clocks == sorted(clocks)  # the subscriber's clock only moves forward
-    late = [(f, s, c) for f, s, c in seen["got"] if not s - 0.3e9 <= c <= s]
-    assert len(late) <= N // 10, late[:5]  # on receipt the clock has reached (nearly) the message's time
+    # on receipt the clock has reached (nearly) the message's time; on a loaded machine the subscriber may take
+    # a message after the next few /clock ticks (CI: 35 of 150 messages 10-30 ms behind), so 0.1 s of delivery
+    # latency at 1x is allowed past it
+    late = [(f, s, c) for f, s, c in seen["got"] if not s - 0.3e9 <= c <= s + 0.1e9]
+    assert len(late) <= N // 10, late[:5]
     assert f"played {N + 1} messages on 2 topics" in played.stdout  # recorded /clock not replayed
 
 
