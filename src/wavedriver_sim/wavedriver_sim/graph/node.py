@@ -10,6 +10,7 @@ void) and starts the node; deactivate, cleanup and shutdown close everything.  A
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import functools
 import gc
 import importlib
@@ -125,6 +126,7 @@ STOP = StopRequest()
 
 def init_process(args: Sequence[str]) -> None:
     """rclpy for a process of graph nodes: stop signals go to :data:`STOP`, not to rclpy's handler."""
+    faulthandler.enable()  # a fatal error in a node (e.g. at interpreter exit) prints every thread's Python stack
     rclpy.init(args=list(args), signal_handler_options=SignalHandlerOptions.NO)
     STOP.install()
 
@@ -376,6 +378,14 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
             return FAILURE
         except KeyboardInterrupt:  # a stop request inside a STOP.interruptible() block of configure
             self.get_logger().info(f"{STOP.signal_name} during configure: not configured")
+            return FAILURE
+        except Exception as exc:
+            if STOP.signal_name is None:
+                raise
+            # the stop's KeyboardInterrupt re-raised by a C/C++ layer as another exception (pybind11 makes it a
+            # RuntimeError): still a stop during configure, not a failure of the node
+            self.get_logger().info(f"{STOP.signal_name} during configure: not configured "
+                                   f"({type(exc).__name__}: {exc})")
             return FAILURE
         self._configured = True
         self._start_diagnostics()
