@@ -138,6 +138,7 @@ def test_report_has_the_convergence_table_of_a_row():
     text = report_markdown([_row(id="a", details={"convergence_table": table})], [], meta)
     lines = text.splitlines()
     start = lines.index("## Numerical convergence (`a`)")
+    assert "| preset | figure | default (pm) | refined (pm) | rel change | condition number | verdict |" in lines
     body = [line for line in lines[start:] if line.startswith("| p |")]
     assert body == ["| p | achromatic | 1283 | 1319 | 0.0277 | 20.9 | converged |",
                     "| p | broadband | – | – | – | – | not sensed |"]

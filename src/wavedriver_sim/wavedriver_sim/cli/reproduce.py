@@ -119,7 +119,8 @@ def report_markdown(rows: Sequence[Row], studies: Sequence[Study], meta: dict[st
             lines += ["", f"## Numerical convergence (`{r.id}`)", "",
                       "Each figure with the default numerics and with every resolution refined; a figure that moves "
                       "by more than the tolerance is unconverged, one with a mode below the SVD cutoff is not sensed.",
-                      "", "| " + " | ".join(table[0]) + " |", "|" + "---|" * len(table[0])]
+                      "", "| " + " | ".join(k.replace("_pm", " (pm)").replace("_", " ") for k in table[0]) + " |",
+                      "|" + "---|" * len(table[0])]
             lines += ["| " + " | ".join(_cell(_fmt(v)) for v in t.values())
                       + " |" for t in table]
     lines += ["", "## Figures", "", "![ours against the paper](ratios.png)", ""]
