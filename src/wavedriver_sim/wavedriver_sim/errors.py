@@ -16,3 +16,12 @@ def require(condition: object, message: str, *args: object) -> None:
     """
     if not condition:
         raise InputError(message.format(*args) if args else message)
+
+
+def number_list(text: str, flag: str) -> tuple[float, ...]:
+    """The comma-separated numbers of a flag's ``text`` in order (blank items skipped); InputError naming
+    ``flag`` if one is not a number."""
+    try:
+        return tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise InputError(f"{flag} expects comma-separated numbers, got {text!r}") from None

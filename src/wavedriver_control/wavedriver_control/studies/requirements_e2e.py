@@ -41,7 +41,7 @@ import numpy as np
 
 from wavedriver_control.model.budget import BudgetParams, discrete_stability, optimize
 from wavedriver_sim.atomic_file import write_text_atomic
-from wavedriver_sim.errors import InputError, require
+from wavedriver_sim.errors import InputError, number_list, require
 from wavedriver_sim.physics.conventions import MODES_PER_SEGMENT
 
 SCENARIO = "default"
@@ -81,10 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _floats(text: str, flag: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(t) for t in text.split(","))
-    except ValueError:
-        raise InputError(f"{flag} expects comma-separated numbers, got {text!r}") from None
+    values = number_list(text, flag)
     require(len(values) > 0 and all(np.isfinite(values)), f"{flag}: no finite values in {text!r}")
     return tuple(sorted(set(values)))
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from wavedriver_sim.batch.engine import add_engine_arguments, point_map
-from wavedriver_sim.errors import require
+from wavedriver_sim.errors import number_list
 from wavedriver_wfs.cli.noise import add_magnitude_sweep_arguments, add_photometry_argument
 from wavedriver_wfs.studies.noise import PM
 from wavedriver_wfs.studies.trade_lgs import DEFAULT_AMPLITUDES, LgsTradeConfig, run_study
@@ -33,10 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> LgsTradeConfig:
     """The study's config from the parsed flags; InputError on a bad value."""
-    try:
-        amplitudes = tuple(float(a) for a in args.chop_amplitudes.split(",") if a.strip())
-    except ValueError:
-        require(False, f"chop-amplitudes must be comma-separated numbers, got {args.chop_amplitudes!r}")
+    amplitudes = number_list(args.chop_amplitudes, "--chop-amplitudes")
     return LgsTradeConfig(frames=args.frames, pixels_per_pupil=args.pixels_per_pupil, mv_min=args.mv_min,
                           mv_max=args.mv_max, mv_step=args.mv_step, seeds=args.seeds, chop_amplitudes=amplitudes,
                           path=args.path, seed=args.seed, photometry=args.photometry)

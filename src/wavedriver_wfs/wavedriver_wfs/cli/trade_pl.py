@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from wavedriver_sim.batch.engine import add_engine_arguments, point_map
-from wavedriver_sim.errors import require
+from wavedriver_sim.errors import number_list, require
 from wavedriver_wfs.cli.noise import add_magnitude_sweep_arguments
 from wavedriver_wfs.lantern.options import add_lantern_arguments, lantern_options
 from wavedriver_wfs.lantern.transfer import METHODS, BPMNumerics, default_numerics
@@ -70,10 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> PlTradeConfig:
     """The study's config from the parsed flags; InputError on a bad value."""
-    try:
-        f_numbers = tuple(float(x) for x in args.f_numbers.split(",") if x.strip())
-    except ValueError:
-        require(False, f"f-numbers must be comma-separated numbers, got {args.f_numbers!r}")
+    f_numbers = number_list(args.f_numbers, "--f-numbers")
     options = lantern_options(args)
     bpm_flags = [f for f, v in (("--bpm-pixel-um", args.bpm_pixel_um), ("--bpm-step-um", args.bpm_step_um),
                                 ("--fine-bpm-pixel-um", args.fine_bpm_pixel_um),
