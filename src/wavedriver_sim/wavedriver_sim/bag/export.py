@@ -50,7 +50,14 @@ import numpy as np
 
 from wavedriver_sim.atomic_file import replace_atomically
 from wavedriver_sim.bag.analysis import bag_manifest, topics_of
-from wavedriver_sim.bag.read import SCENARIO_KEY, SCENARIO_TYPE, BagError, BagReader, scenario_of
+from wavedriver_sim.bag.read import (
+    SCENARIO_KEY,
+    SCENARIO_TYPE,
+    BagError,
+    BagReader,
+    first_of_each_frame,
+    scenario_of,
+)
 from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import manifest as graph_manifest
 from wavedriver_sim.graph.messages import MSG_PACKAGE, typestore
@@ -273,10 +280,7 @@ def _stream(topic: str, msgtype: str, msgs: list, notes: list[str]) -> Stream | 
     else:
         msgs.sort(key=lambda m: int(m.frame))
         frames = np.array([int(m.frame) for m in msgs], dtype=np.int64)
-    keep = np.ones(frames.size, dtype=bool)
-    keep[1:] = np.diff(frames) != 0
-    if not keep.all():
-        notes.append(f"{topic}: {int((~keep).sum())} duplicate frame indices (kept the first)")
+    keep = first_of_each_frame(frames, topic, notes)
     msgs = [m for m, k in zip(msgs, keep) if k]
     frames = frames[keep]
     return Stream(topic, msgtype, frames, np.array([_stamp(m) for m in msgs]), msgs) if msgs else None

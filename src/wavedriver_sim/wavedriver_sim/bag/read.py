@@ -360,6 +360,15 @@ def _header_stamp(msg) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
+def first_of_each_frame(frames: np.ndarray, topic: str, notes: list[str]) -> np.ndarray:
+    """Mask of sorted ``frames`` keeping the first message of each frame index; a note names the duplicates."""
+    keep = np.ones(frames.size, dtype=bool)
+    keep[1:] = np.diff(frames) != 0
+    if not keep.all():
+        notes.append(f"{topic}: {int((~keep).sum())} duplicate frame indices (kept the first)")
+    return keep
+
+
 def _stream(topic: str, msgtype: str, rows: list[tuple[int, float, np.ndarray, np.ndarray | None, str, int]],
             notes: list[str]) -> ModalStream | None:
     """Assemble rows (frame, stamp, values, noiseless, basis, first_mode) into a ModalStream."""
@@ -371,10 +380,7 @@ def _stream(topic: str, msgtype: str, rows: list[tuple[int, float, np.ndarray, n
         rows = [r for r in rows if r[2].size == n_modes]
     rows.sort(key=lambda r: r[0])
     frames = np.array([r[0] for r in rows], dtype=np.int64)
-    keep = np.ones(frames.size, dtype=bool)
-    keep[1:] = np.diff(frames) != 0
-    if not keep.all():
-        notes.append(f"{topic}: {int((~keep).sum())} duplicate frame indices (kept the first)")
+    keep = first_of_each_frame(frames, topic, notes)
     rows = [r for r, k in zip(rows, keep) if k]
     frames = frames[keep]
     gaps = int(frames[-1] - frames[0] + 1 - frames.size)

@@ -1,11 +1,7 @@
 """``wavedriver launch``: validate a scenario, start the node graph, drive its lifecycle, keep the bag.
 
-Every node of the graph manifest runs as its own process (the installed ament executables, as
-``ros2 run`` would start them) or, with ``--composed``, all in one process on one executor.
-Either way the launcher's lifecycle manager configures every node, activates them in the
-manifest's order (recorder first, telescope last), follows ``run_status`` and finally shuts them
-down through the lifecycle_msgs services.  A node that dies or fails stops the graph with a
-message naming it; the recorder is always stopped last so the bag closes.
+The command line only: the plan is :mod:`wavedriver_sim.graph.launch.plan`, how it runs (separate processes or
+``--composed``, the lifecycle, the recorder stopped last) :mod:`wavedriver_sim.graph.launch.runner`.
 """
 from __future__ import annotations
 
