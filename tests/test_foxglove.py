@@ -37,9 +37,8 @@ RESIDUAL = "/telescope/residual"
 FRAME_NS = 10_000_000
 
 
-async def _subscribe(port: int, topic: str, n: int, timeout: float = 40.0) -> tuple[dict, list[tuple[int, bytes]]]:
-    """Connect (retrying while the server starts), subscribe to ``topic`` once advertised, collect
-    ``n`` messages (log time, payload); returns the advertised channel and the messages."""
+async def _connect(port: int, timeout: float):
+    """A Foxglove WebSocket connection to 127.0.0.1:``port``, retried while the server starts."""
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -48,6 +47,14 @@ async def _subscribe(port: int, topic: str, n: int, timeout: float = 40.0) -> tu
         except OSError:
             assert time.monotonic() < deadline, "server never came up"
             await asyncio.sleep(0.1)
+    return ws
+
+
+async def _subscribe(port: int, topic: str, n: int, timeout: float = 40.0) -> tuple[dict, list[tuple[int, bytes]]]:
+    """Connect (retrying while the server starts), subscribe to ``topic`` once advertised, collect
+    ``n`` messages (log time, payload); returns the advertised channel and the messages."""
+    deadline = time.monotonic() + timeout
+    ws = await _connect(port, timeout)
     channel, got = None, []
     async with ws:
         assert ws.subprotocol == SUBPROTOCOL
@@ -159,14 +166,7 @@ class Session:
 async def _drive_playback(port: int, seek_ns: int) -> tuple[Session, list, list]:
     """Play a little, pause, let what is in flight arrive, seek to ``seek_ns`` while paused, resume at twice the
     speed; (the session, the messages after the resume, the connection-graph updates)."""
-    deadline = time.monotonic() + 40
-    while True:
-        try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
-            break
-        except OSError:
-            assert time.monotonic() < deadline, "server never came up"
-            await asyncio.sleep(0.1)
+    ws = await _connect(port, 40.0)
     async with ws:
         s = Session(ws)
         await s.pump(lambda: s.info is not None and RESIDUAL in s.channels)

@@ -18,7 +18,15 @@ import pytest
 
 from conftest import free_port
 from loop_bags import loop_bag, simulated_loop
-from test_gui_browser import CHROMIUM, CHROMIUM_QUIET, DevTools, descendants, interfaces, run_isolated
+from test_gui_browser import (
+    CHROMIUM,
+    CHROMIUM_QUIET,
+    DevTools,
+    descendants,
+    interfaces,
+    run_isolated,
+    stop_process,
+)
 from wavedriver_sim.bag.report import fmt
 from wavedriver_sim.cli.main import main as cli_main
 
@@ -56,11 +64,7 @@ def _open_report(report: Path, profile: Path, shots: Path) -> dict:
         page["namespaces"] = {f"chromium[{p}]": interfaces(p) for p in descendants(browser.pid)}
         return page
     finally:
-        browser.terminate()
-        try:
-            browser.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            browser.kill()
+        stop_process(browser)
 
 
 @pytest.fixture(scope="module")

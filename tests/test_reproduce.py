@@ -171,16 +171,21 @@ def test_cli_bad_input(tmp_path):
     assert proc.returncode == 2 and "--out" in proc.stderr
 
 
-def test_graph_m1_only_row_from_a_real_run(tmp_path, ros_env, monkeypatch):
-    """The graph study's commands (shortened to 20 s) against the rows code: the analysis JSON contract."""
-    study = next(s for s in control_studies() if s.name == "graph-m1-only")
+def _graph_study_rows(name: str, tmp_path, ros_env, monkeypatch) -> list:
+    """A graph study's quick commands with both launches shortened to 20 s, run as reproduce runs them: its rows."""
+    study = next(s for s in control_studies() if s.name == name)
     commands = study.commands(tmp_path, True)
     for launch in (commands[0], commands[2]):
         launch[launch.index("--duration") + 1] = "20"
     for key, value in ros_env.items():
         monkeypatch.setenv(key, value)
     stdouts = tuple(run_command(c, tmp_path / "log.txt") for c in commands)
-    (row,) = study.rows(StudyRun(tmp_path, True, tuple(tuple(c) for c in commands), stdouts))
+    return study.rows(StudyRun(tmp_path, True, tuple(tuple(c) for c in commands), stdouts))
+
+
+def test_graph_m1_only_row_from_a_real_run(tmp_path, ros_env, monkeypatch):
+    """The graph study's commands (shortened to 20 s) against the rows code: the analysis JSON contract."""
+    (row,) = _graph_study_rows("graph-m1-only", tmp_path, ros_env, monkeypatch)
     assert row.id == "graph-m1-only" and row.verdict in ("agrees", "differs")
     assert 20.0 < row.ours < row.details["open_loop_wfe_pm"]  # the loop corrects, bandwidth error remains
     assert row.ours_paper_convention is not None and row.ours_paper_convention != row.ours  # another gain pair
@@ -193,14 +198,7 @@ def test_graph_hbdm_rows_from_a_real_run(tmp_path, ros_env, monkeypatch):
     """The default scenario and its M1-off twin (20 s, the same seed) against the rows code: the pair designed
     as one gives the HBDM-alone residual within 2 % (the split makes them equal), and the HBDM alone follows its
     model on the loop's own frames within 5 %."""
-    study = next(s for s in control_studies() if s.name == "graph-hbdm")
-    commands = study.commands(tmp_path, True)
-    for launch in (commands[0], commands[2]):
-        launch[launch.index("--duration") + 1] = "20"
-    for key, value in ros_env.items():
-        monkeypatch.setenv(key, value)
-    stdouts = tuple(run_command(c, tmp_path / "log.txt") for c in commands)
-    alone, pair = study.rows(StudyRun(tmp_path, True, tuple(tuple(c) for c in commands), stdouts))
+    alone, pair = _graph_study_rows("graph-hbdm", tmp_path, ros_env, monkeypatch)
     assert (alone.id, pair.id) == ("graph-hbdm", "graph-two-stage")
     assert pair.ours == pytest.approx(pair.paper, rel=0.02) and pair.verdict == "agrees"
     assert alone.ours == pytest.approx(alone.details["sampled_model_pm"], rel=0.05)
