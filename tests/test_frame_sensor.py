@@ -7,7 +7,7 @@ import pytest
 from conftest import LANTERN_TEST_NUMERICS
 from wavedriver_wfs.lantern.transfer import BPMNumerics
 from wavedriver_wfs.sensors.base import image_response
-from wavedriver_wfs.sensors.frame import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts
+from wavedriver_wfs.sensors.frame import GAUSSIAN_MIN_COUNTS, FrameSensor, photon_counts, photon_noise
 from wavedriver_wfs.sensors.registry import make_sensor
 from wavedriver_wfs.studies.noise import linear_theory_sigma
 
@@ -77,3 +77,28 @@ def test_single_precision_frame_path_matches_the_double_precision_reconstructor(
     assert noise > 0
     np.testing.assert_allclose(clean, ref_clean, rtol=0, atol=1e-4 * noise + 3e-6 * np.abs(ref_clean).max())
     np.testing.assert_allclose(noisy - clean, ref_noisy - ref_clean, rtol=0, atol=1e-4 * noise)
+
+
+def test_photon_noise_is_the_draw_photon_counts_makes():
+    """The linear path's noise and the general path's counts come from the same calls: one seed, one draw."""
+    expected = np.array([0.5, 50.0, GAUSSIAN_MIN_COUNTS / 2, GAUSSIAN_MIN_COUNTS * 10, 1e9])
+    counts = photon_counts(expected, np.random.default_rng(4))
+    noise = photon_noise(expected, np.random.default_rng(4))
+    np.testing.assert_allclose(expected + noise, counts, rtol=1e-12)
+    assert np.all(counts[:3] == np.round(counts[:3]))
+
+
+@pytest.mark.parametrize("amplitude", [50e-12, 3e-6])  # the linear path / a frame so large the clamp acts
+def test_both_frame_paths_match_the_reconstructor_of_the_detected_counts(zwfs, amplitude):
+    a = amplitude * np.array([1.0, -0.7, 0.4])
+    fraction = zwfs.reference + zwfs.response @ a.astype(np.float32)
+    assert (fraction.min() < 0) == (amplitude > 1e-6)
+    photons = 1e9
+    noisy, clean, counts = zwfs.measure(a, photons, np.random.default_rng(6), return_counts=True)
+    expected = np.clip(zwfs.sensor.reference_image + image_response(zwfs.sensor) @ a, 0.0, None) * photons
+    ref_clean, ref_noisy = zwfs.sensor.reconstructor.reconstruct(np.stack((expected, counts)), photons)
+    noise = np.std(ref_noisy - ref_clean)
+    np.testing.assert_allclose(clean, ref_clean, rtol=0, atol=1e-4 * noise + 3e-6 * np.abs(ref_clean).max())
+    # single precision: 1e-4 of the noise on the linear path, 3e-6 of the signal where the signal is cast too
+    np.testing.assert_allclose(noisy - clean, ref_noisy - ref_clean, rtol=0,
+                               atol=1e-4 * noise + (3e-6 * np.abs(ref_clean).max() if amplitude > 1e-6 else 0.0))

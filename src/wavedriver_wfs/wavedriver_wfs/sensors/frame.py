@@ -13,7 +13,13 @@ fainter pixels draw exact Poisson deviates.  The two large matrices (the image r
 reconstructor's command matrix) are applied in single precision: together they then fit the
 CPU's cache, which halves the frame time, and the products keep a relative precision of about
 1e-6 (the reference image is subtracted in double precision before the command matrix acts on
-the small signal), far below photon noise.
+the small signal), far below photon noise.  For a sensor normalised by the expected photons (every
+sensor but the lantern) the reconstruction is linear in the image, so a frame whose expected image
+has no negative pixel (the clamp at zero inactive: always, for pm residuals) is reconstructed as
+``clean = offset + a G`` (G = R^T C, n_modes x n_modes, and offset = (I_ref - s_ref) C, in double
+precision) and ``noisy = clean + (noise / N) C``: the command matrix then acts on the photon noise
+alone, one vector instead of two images.  The photon draws are the same calls in the same order, so
+a seed gives the same noise either way.
 """
 from __future__ import annotations
 
@@ -52,6 +58,7 @@ class FrameSensor:
                 f"{self.signal_reference.shape}")
         require(self.normalisation in NORMALISATIONS,
                 f"normalisation must be one of {', '.join(NORMALISATIONS)}; got {self.normalisation!r}")
+        self._modal: tuple[np.ndarray, np.ndarray] | None = None  # (offset, G) of the linear path, built on use
 
     @classmethod
     def from_sensor(cls, sensor) -> FrameSensor:
@@ -80,10 +87,12 @@ class FrameSensor:
         coeffs = np.asarray(coeffs, dtype=float)
         require(coeffs.shape == (self.n_modes,), "frame has {} modes, sensor expects {}", coeffs.size, self.n_modes)
         require(photons > 0, "photons per frame must be > 0, got {}", photons)
+        fraction = self.reference + self.response @ coeffs.astype(np.float32)  # expected image / photons
+        if self.normalisation == "photons" and fraction.min() >= 0.0:
+            return self._measure_linear(coeffs, fraction, photons, rng, return_counts)
         images = np.empty((2, self.reference.size))  # the expected counts, then the detected ones
         expected = images[0]
-        np.add(self.reference, self.response @ coeffs.astype(np.float32), out=expected)
-        np.maximum(expected, 0.0, out=expected)
+        np.maximum(fraction, 0.0, out=expected)
         expected *= photons
         if rng is None:
             noiseless = noisy = self._reconstruct(images[:1], photons)[0]
@@ -92,6 +101,22 @@ class FrameSensor:
             counts = photon_counts(expected, rng, out=images[1])
             noiseless, noisy = self._reconstruct(images, photons)
         return (noisy, noiseless, counts) if return_counts else (noisy, noiseless)
+
+    def _measure_linear(self, coeffs: np.ndarray, fraction: np.ndarray, photons: float,
+                        rng: np.random.Generator | None, return_counts: bool):
+        """measure() of a sensor normalised by the photons, for an expected image with no negative pixel."""
+        if self._modal is None:
+            command = self.command_matrix_t.astype(float)
+            self._modal = ((self.reference - self.signal_reference) @ command,
+                           self.response.T.astype(float) @ command)
+        offset, gain = self._modal
+        noiseless = offset + coeffs @ gain
+        expected = fraction * photons
+        if rng is None:
+            return (noiseless, noiseless, expected) if return_counts else (noiseless, noiseless)
+        noise = photon_noise(expected, rng)
+        noisy = noiseless + ((noise / photons).astype(np.float32) @ self.command_matrix_t).astype(float)
+        return (noisy, noiseless, expected + noise) if return_counts else (noisy, noiseless)
 
     def _reconstruct(self, images: np.ndarray, photons: float) -> np.ndarray:
         """The sensor reconstructor's result (n, n_modes), m rms, its VMM in single precision."""
@@ -104,10 +129,22 @@ def photon_counts(expected: np.ndarray, rng: np.random.Generator, out: np.ndarra
 
     ``out``: a float64 array of the same size to draw into (returned).
     """
-    counts = rng.standard_normal(expected.size, out=out)
-    counts *= np.sqrt(expected)
+    counts, faint, detected = _draw(expected, rng, out)
     counts += expected
-    faint = np.flatnonzero(expected < GAUSSIAN_MIN_COUNTS)
-    if faint.size:
-        counts[faint] = rng.poisson(expected[faint])
+    counts[faint] = detected
     return counts
+
+
+def photon_noise(expected: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Detected minus ``expected`` counts of the draw photon_counts makes (the same calls: the same noise)."""
+    noise, faint, detected = _draw(expected, rng, None)
+    noise[faint] = detected - expected[faint]
+    return noise
+
+
+def _draw(expected: np.ndarray, rng: np.random.Generator, out: np.ndarray | None):
+    """(sqrt(expected) x normal deviates, the faint pixels' indices, their Poisson counts)."""
+    deviates = rng.standard_normal(expected.size, out=out)
+    deviates *= np.sqrt(expected)
+    faint = np.flatnonzero(expected < GAUSSIAN_MIN_COUNTS)
+    return deviates, faint, (rng.poisson(expected[faint]) if faint.size else ())
