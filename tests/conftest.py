@@ -57,18 +57,21 @@ def free_port() -> int:
 
 
 def write_bag(path: Path, types: dict[str, str], messages, *, qos: dict | None = None, custom: dict | None = None,
-              **writer_args):
+              writer=None, flush_every: int = 0, **writer_args):
     """A bag written with the project's writer: ``types`` topic -> msgtype (one connection each, in order),
-    ``messages`` (topic, log time ns, CDR bytes), ``qos`` topic -> offered profile, ``custom`` custom_data."""
+    ``messages`` (topic, log time ns, CDR bytes), ``qos`` topic -> offered profile, ``custom`` custom_data;
+    ``writer``: the writer class (BagWriter), ``flush_every``: messages between two ``flush`` calls (0: none)."""
     from wavedriver_sim.bag.write import BagWriter
 
-    with BagWriter(path, **writer_args) as w:
+    with (writer or BagWriter)(path, **writer_args) as w:
         for key, value in (custom or {}).items():
             w.set_custom_data(key, value)
         conns = {topic: w.add_connection(topic, msgtype, offered_qos_profiles=[(qos or {})[topic]] if topic in
                                          (qos or {}) else ()) for topic, msgtype in types.items()}
-        for topic, t_ns, data in messages:
+        for k, (topic, t_ns, data) in enumerate(messages, 1):
             w.write(conns[topic], t_ns, data)
+            if flush_every and k % flush_every == 0:
+                w.flush()
     return w
 
 

@@ -31,6 +31,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from wavedriver_sim.bag.read import CODE_VERSION_KEY, MANIFEST_KEY, SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS, BagWriter
+from wavedriver_sim.bag.write_process import BagWriterProcess
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import require
 from wavedriver_sim.graph import diagnostics, messages
@@ -53,6 +54,8 @@ TABLE = (
           f"'{RECORD_AUTO}' stands for the manifest's recorded-by-default topics of this run"),
     Param("compression", DEFAULT_PRESET, "MCAP chunk compression preset, named as rosbag2's MCAP storage presets: "
           + "; ".join(f"{p.name}: {p.summary}" for p in PRESETS.values()), choices=COMPRESSIONS),
+    Param("bag_writer", "process", "where the MCAP encoding, chunk compression and file writes run: process (a "
+          "child process, on another core) or inline (the recorder's thread)", choices=("process", "inline")),
     Param("done_timeout_s", 5.0, "after the telescope's COMPLETE, steady time to wait for the expected messages, s",
           0.0, 3600.0),
 )
@@ -70,15 +73,15 @@ class RecorderNode(GraphNode):
         require(not self.bag_path.exists(),
                 f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
         self.topics = self.manifest.recording(self.rates, list(self.p["topics"]))
-        self.writer: BagWriter | None = None
+        self.writer: BagWriter | BagWriterProcess | None = None
         self.completed = False
 
     def configure(self) -> None:
         frames = n_frames(self.p)
         self.expected = {}
-        # inline writes: a worker thread costs the lockstep more in GIL hand-offs than overlapping the chunk
-        # compression saves (README, Speed)
-        self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
+        # a child process, not a worker thread: the thread's GIL hand-offs cost more than it saved (docs/decisions.md)
+        kind = BagWriterProcess if self.p["bag_writer"] == "process" else BagWriter
+        self.writer = kind(self.bag_path, compression=self.p["compression"])
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.set_custom_data("wavedriver_bag_compression", self.p["compression"])
@@ -140,6 +143,7 @@ class RecorderNode(GraphNode):
                 self._store_scenario(data)
             elif source.topic == self.status_topic:
                 self._on_status(messages.decode(data, RunStatus.__msgtype__))
+        writer.flush()
         # progress: the newest frame of the closed-loop topic written (the LGS states run ahead of the telescope)
         newest = max((ts for ts, i, _ in batch if self.sources[i].topic == self.progress_topic), default=None)
         if newest is not None:

@@ -309,6 +309,9 @@ class BagWriter:
             raise BagWriteError(f"bag custom data must be str: str, got {type(key).__name__}: {type(value).__name__}")
         self.custom_data[key] = value
 
+    def flush(self) -> None:
+        """Nothing to do: every write is already with the mcap writer (bag.write_process batches until here)."""
+
     def close(self) -> None:
         """Finish the .mcap (summary, footer) and write metadata.yaml; idempotent."""
         if self._writer is None or self._file is None:

@@ -1,0 +1,197 @@
+"""A bag writer in a child process: the recorder's MCAP encoding, chunk compression and file writes on another core.
+
+:class:`BagWriterProcess` has the calls of :class:`~wavedriver_sim.bag.write.BagWriter` the recorder makes
+(``set_custom_data``, ``open``, ``add_connection``, ``write``, ``close``) plus ``flush``; the child
+(``python -m wavedriver_sim.bag.write_process``) runs a ``BagWriter`` on the same calls in the same order, so the
+bag's bytes are the ones an inline writer gives.  ``write`` only appends to a batch; ``flush`` sends the batch
+down a pipe as one pickle (the recorder flushes once per drain), so the lockstep thread pays a pickle and a pipe
+write per batch instead of the mcap writer's Python per message, and no GIL is shared (a worker thread was
+slower: docs/decisions.md).
+
+Failures keep their words: opening, adding a topic and closing wait for the child's answer and raise its
+``BagWriteError``; a write failure in the child (disk full) comes back with the next ``flush`` or ``close``, and so
+does the child's death.  The child ignores SIGINT and SIGTERM (the recorder closes the bag on them); when its pipe
+closes without a ``close`` (the recorder's process was killed), it closes the bag itself, with everything it was
+sent: the bag is then complete, metadata.yaml included.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import select
+import signal
+import struct
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from wavedriver_sim.bag.write import DEFAULT_PRESET, BagWriteError, BagWriter, Connection, Qos
+
+_LENGTH = struct.Struct("!Q")  # each request: its pickle's length, then the pickle
+
+
+class BagWriterProcess:
+    """``BagWriter(path, compression, chunk_size)`` run by a child process (see the module's docstring)."""
+
+    def __init__(self, path: Path | str, compression: str = DEFAULT_PRESET, chunk_size: int | None = None):
+        BagWriter(Path(path), compression, chunk_size)  # the same checks, with the same words, before any child
+        self.path, self.compression, self.chunk_size = Path(path), compression, chunk_size
+        self.custom_data: dict[str, str] = {}
+        self.connections: list[Connection] = []
+        self._batch: list[tuple[int, int, bytes]] = []
+        self._child: Any = None  # the subprocess.Popen, once open
+        self._closed = False
+
+    def __enter__(self) -> BagWriterProcess:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``custom_data`` entry of the metadata (strings only)."""
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise BagWriteError(f"bag custom data must be str: str, got {type(key).__name__}: {type(value).__name__}")
+        self.custom_data[key] = value
+        if self._child is not None:
+            self._send(("custom", key, value))
+
+    def open(self) -> None:
+        """Start the child and create the bag (BagWriteError naming the path if it exists)."""
+        self._child = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+                                       stdout=subprocess.PIPE)
+        self._call(("open", str(self.path), self.compression, self.chunk_size, dict(self.custom_data)))
+
+    def add_connection(self, topic: str, msgtype: str, *, offered_qos_profiles=()) -> Connection:
+        """Register ``topic`` of ``msgtype`` (as BagWriter.add_connection)."""
+        profiles = [Qos.of(p) for p in offered_qos_profiles]
+        cid, digest = self._call(("connection", topic, msgtype, profiles))
+        conn = Connection(cid, topic, msgtype, profiles, digest)
+        self.connections.append(conn)
+        return conn
+
+    def write(self, conn: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        """Append one serialized message to the batch the next ``flush`` sends; timestamp: ns."""
+        if self._child is None or self._closed:
+            raise BagWriteError(f"bag {self.path} is not open")
+        self._batch.append((conn.id, timestamp, data if isinstance(data, bytes) else bytes(data)))
+        conn.msgcount += 1
+
+    def flush(self) -> None:
+        """Send the batch to the child; BagWriteError if the child has failed or died since the last look."""
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._send(("batch", batch))
+        self._check()
+
+    def close(self) -> None:
+        """Send what is left, let the child finish the bag and wait for it; idempotent."""
+        if self._child is None or self._closed:
+            return
+        self.flush()
+        self._closed = True
+        try:
+            self._call(("close",))
+        finally:
+            self._child.stdin.close()
+            self._child.wait()
+
+    # --- the pipe ------------------------------------------------------------------------------
+    def _send(self, request: tuple) -> None:
+        data = pickle.dumps(request, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            self._child.stdin.write(_LENGTH.pack(len(data)))
+            self._child.stdin.write(data)
+            self._child.stdin.flush()
+        except (BrokenPipeError, OSError):
+            self._died()
+
+    def _call(self, request: tuple) -> Any:
+        self._send(request)
+        return self._answer(self._child.stdout.readline())
+
+    def _check(self) -> None:
+        """Raise what the child reported without being asked (a write failure), or its death."""
+        if select.select([self._child.stdout], [], [], 0)[0]:
+            self._answer(self._child.stdout.readline())
+
+    def _answer(self, line: bytes) -> Any:
+        if not line:
+            self._died()
+        answer = json.loads(line)
+        if "error" in answer:
+            self._closed = True
+            raise BagWriteError(answer["error"])
+        return answer["ok"]
+
+    def _died(self):
+        self._closed = True
+        code = self._child.wait()
+        raise BagWriteError(f"writing bag {self.path} failed: its writer process exited with code {code}; "
+                            "messages after the failure are lost")
+
+
+def _read(stream: BinaryIO) -> tuple | None:
+    """The next request, or None at the end of the pipe."""
+    head = stream.read(_LENGTH.size)
+    if len(head) < _LENGTH.size:
+        return None
+    (n,) = _LENGTH.unpack(head)
+    data = stream.read(n)
+    return pickle.loads(data) if len(data) == n else None
+
+
+def serve(requests: BinaryIO, answers: BinaryIO) -> None:
+    """The child's loop: run each request on a BagWriter; answer opens, topics and the close (one JSON line)."""
+    def answer(**value) -> None:
+        answers.write(json.dumps(value).encode() + b"\n")
+        answers.flush()
+
+    writer: Any = None  # the BagWriter, from the first request (open) on
+    by_id: dict[int, Connection] = {}
+    failed = False
+    while (request := _read(requests)) is not None:
+        op, *args = request
+        try:
+            if op == "open":
+                path, compression, chunk_size, custom = args
+                writer = BagWriter(Path(path), compression, chunk_size, custom_data=custom)
+                writer.open()
+                answer(ok=None)
+            elif op == "connection":
+                topic, msgtype, profiles = args
+                conn = writer.add_connection(topic, msgtype, offered_qos_profiles=profiles)
+                by_id[conn.id] = conn
+                answer(ok=[conn.id, conn.type_hash])
+            elif op == "custom":
+                writer.set_custom_data(*args)
+            elif op == "batch" and not failed:
+                for cid, timestamp, data in args[0]:
+                    writer.write(by_id[cid], timestamp, data)
+            elif op == "close":
+                writer.close()
+                answer(ok=None)
+                return
+        except BagWriteError as exc:
+            failed = True
+            answer(error=str(exc))
+            if op in ("open", "close"):
+                return
+    if writer is not None and not failed:  # the recorder's process is gone: finish the bag with what it sent
+        writer.close()
+
+
+def main() -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the recorder closes the bag on a stop; so does its death
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    answers = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print goes to the log, not into the answers
+    serve(sys.stdin.buffer, answers)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
