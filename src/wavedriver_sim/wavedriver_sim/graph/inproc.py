@@ -25,7 +25,10 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separate processes do
-BUDGET_S = 0.01  # steady time one drain may run before the executor gets its turn
+# Steady time one drain may run before the executor gets its turn.  Each turn rebuilds rclpy's wait set over
+# every node's services, timers and subscriptions (about 1 ms for the default graph): 10 ms drains spent 8 % of
+# the composed graph's time there; 50 ms keeps services and stop requests answered within a twentieth of a second.
+BUDGET_S = 0.05
 
 
 class LocalQueue:
