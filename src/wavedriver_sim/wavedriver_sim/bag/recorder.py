@@ -5,10 +5,10 @@ to the manifest topics it records, with each topic's QoS and KEEP_ALL history.  
 are polled (:class:`~wavedriver_sim.graph.rclpy_ext.PolledSubscription`): every
 ``DRAIN_PERIOD_S`` of steady time the recorder takes what they hold and writes it in simulated-time
 order, so no message wakes it.  The writing (MCAP records, chunk compression, file writes) runs in a child
-process by default (``bag_writer: process``, :mod:`wavedriver_sim.bag.write_process`), on the other core.  Every message is logged at its own simulated time: the header
-stamp (every graph type opens with one; rosgraph_msgs/Clock with its time), else the node's
-simulated ROS time, so the bag has one simulated timeline.  The scenario
-also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
+process by default (``bag_writer: process``, :mod:`wavedriver_sim.bag.write_process`), on the other core.
+Every message is logged at its own simulated time: the header stamp (every graph type opens with one;
+rosgraph_msgs/Clock with its time), else the node's simulated ROS time, so the bag has one simulated
+timeline.  The scenario also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
 COMPLETE on ``run_status`` and every recorded topic holds the count the manifest gives for the run
 (or ``done_timeout_s`` of steady time later, with an error naming the short topics), the bag is
 closed and the recorder reports COMPLETE (FAILED, naming them, if messages are missing: the
