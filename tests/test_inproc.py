@@ -110,3 +110,21 @@ def test_latest_queue_keeps_the_newest_sample_only():
     for data in (b"1", b"2", b"3"):
         bus.deliver("/clock", data)
     assert clock.take() == b"3" and clock.take() is None
+
+
+def test_a_reader_matched_outside_gets_the_samples_from_the_next_look_on(monkeypatch):
+    bus, _ = _bus()
+    now = [0.0]
+    monkeypatch.setattr(inproc.time, "monotonic", lambda: now[0])
+    pub = inproc.LocalPublisher(bus, FakePublisher("/w"), durable=False)
+    pub.dds.is_activated = True
+    pub.publish(b"0")
+    pub.dds.outside = 1  # a probe matches
+    now[0] += inproc.MATCHED_RECHECK_S / 2
+    pub.publish(b"1")  # within the recheck interval: the writer was not asked again
+    now[0] += inproc.MATCHED_RECHECK_S
+    pub.publish(b"2")
+    pub.dds.outside = 0  # the probe leaves
+    now[0] += 2 * inproc.MATCHED_RECHECK_S
+    pub.publish(b"3")
+    assert pub.dds.sent == [b"2"]

@@ -23,6 +23,16 @@ def test_open_loop_residual_is_the_frame_averaged_disturbance():
     np.testing.assert_array_equal(out.residual, out.disturbance)
 
 
+def test_every_frame_is_its_own_subframes_mean_across_the_blocks_of_frame_means(monkeypatch):
+    import wavedriver_sim.physics.telescope_model as telescope_model
+
+    monkeypatch.setattr(telescope_model, "FRAMES_PER_MEAN_BLOCK", 7)  # 100 frames: 14 blocks and a short last one
+    model = TelescopeModel(config())
+    for k in range(model.n_frames):
+        out = model.step()
+        np.testing.assert_array_equal(out.disturbance, model.disturbance[10 * k:10 * (k + 1)].mean(axis=0, dtype=float))
+
+
 def test_command_takes_effect_tau_after_the_frame_and_is_held():
     model = TelescopeModel(config())
     model.step()

@@ -8,7 +8,9 @@ the same process directly, in publication order:
   process are bus endpoints (no DDS reader), its publishers keep their DDS writer;
 - a local publisher publishes on DDS too whenever a reader outside the process is matched (a user's probe,
   Foxglove, the launcher's lifecycle manager), and always for a durable (latched) topic, so a late joiner
-  outside still gets the newest sample from the writer's history;
+  outside still gets the newest sample from the writer's history; it asks its DDS writer for matched readers
+  at most every ``MATCHED_RECHECK_S`` of steady time (the question costs about 3 us, a frame asks it for
+  every message), so a reader sees the samples from a few ms after its match on;
 - deliveries are queued and run by a steady timer of the node the bus is attached to, a time budget at a
   time, so the executor still serves timers, services and stop requests between them: a subscriber's
   callback never runs inside the publisher's ``publish``.
@@ -29,6 +31,7 @@ INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separ
 # every node's services, timers and subscriptions (about 1 ms for the default graph): 10 ms drains spent 8 % of
 # the composed graph's time there; 50 ms keeps services and stop requests answered within a twentieth of a second.
 BUDGET_S = 0.05
+MATCHED_RECHECK_S = 0.002  # steady time between two looks at the DDS readers matched outside the process
 
 
 class LocalQueue:
@@ -80,13 +83,21 @@ class LocalPublisher:
         self.bus, self.dds, self.durable = bus, publisher, durable
         self.topic_name: str = publisher.topic_name
         bus.publishers[self.topic_name] = bus.publishers.get(self.topic_name, 0) + 1
+        self._matched, self._recheck_at = False, float("-inf")
 
     def publish(self, data: bytes) -> None:
         if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
             return
         self.bus.deliver(self.topic_name, data, self.durable)
-        if self.durable or self.dds.get_subscription_count():
+        if self.durable or self._matched_outside():
             self.dds.publish(data)
+
+    def _matched_outside(self) -> bool:
+        """Whether a DDS reader is matched (as of MATCHED_RECHECK_S ago at most)."""
+        now = time.monotonic()
+        if now >= self._recheck_at:
+            self._matched, self._recheck_at = self.dds.get_subscription_count() > 0, now + MATCHED_RECHECK_S
+        return self._matched
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.dds, name)

@@ -27,6 +27,7 @@ from wavedriver_sim.physics.conventions import N_TTF
 from wavedriver_sim.physics.disturbances import generate_modal_series
 
 MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
+FRAMES_PER_MEAN_BLOCK = 1000  # base frames whose disturbance means step() computes together (one numpy call)
 CORRECTORS = ("m1", "hbdm")  # what a command topic can drive (the manifest's ``applies``)
 DRIFT_STREAM = 7  # the drift signs' random stream: default_rng((seed, DRIFT_STREAM)), apart from the disturbance's
 
@@ -155,6 +156,7 @@ class TelescopeModel:
         self.m1 = _HeldCommand(c.n_segment_modes)
         self.hbdm = _HeldCommand(c.n_modes)
         self.frame = 0
+        self._means_from, self._means = 0, np.empty((0, c.n_modes))  # frame means of a block of frames
         self._m1_acc = np.zeros(c.n_segment_modes)
         self._ngs_acc = np.zeros(N_TTF)
 
@@ -186,7 +188,7 @@ class TelescopeModel:
         c, k, n = self.config, self.frame, self.n_sub
         # Everything below is linear in the subframe values, so frame means are enough: the
         # residual's mean is the disturbance's minus the correctors' (exact for the ZOH).
-        dist = self.disturbance[k * n:(k + 1) * n].mean(axis=0, dtype=float)
+        dist = self._frame_mean(k)
         m1 = self.m1.mean(k * n, (k + 1) * n)
         residual = dist - (self.hbdm.mean(k * n, (k + 1) * n) if c.hbdm else 0.0)
         residual[:c.n_segment_modes] -= m1
@@ -204,6 +206,15 @@ class TelescopeModel:
                 self._ngs_acc = np.zeros(N_TTF)
         self.frame += 1
         return out
+
+    def _frame_mean(self, k: int) -> np.ndarray:
+        """The disturbance's mean over base frame ``k`` (n_modes,), double precision: from a block of frames
+        whose means one numpy call gives (the same sums, subframe by subframe, as a frame's own mean)."""
+        if not self._means_from <= k < self._means_from + len(self._means):
+            n, last = self.n_sub, min(k + FRAMES_PER_MEAN_BLOCK, self.n_frames)
+            block = self.disturbance[k * n:last * n].reshape(last - k, n, -1)
+            self._means_from, self._means = k, block.mean(axis=1, dtype=float)
+        return self._means[k - self._means_from].copy()
 
     def _apply_at(self, frame_end_sub: int) -> float:
         return frame_end_sub + self.tau_sub
