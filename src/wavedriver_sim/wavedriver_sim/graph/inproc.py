@@ -10,7 +10,7 @@ the same process directly, in publication order:
   Foxglove, the launcher's lifecycle manager), and always for a durable (latched) topic, so a late joiner
   outside still gets the newest sample from the writer's history; it asks its DDS writer for matched readers
   at most every ``MATCHED_RECHECK_S`` of steady time (the question costs about 3 us, a frame asks it for
-  every message), so a reader sees the samples from a few ms after its match on;
+  every message), so a reader sees the samples from at most 10 ms after its match on;
 - deliveries are queued and run by a steady timer of the node the bus is attached to, a time budget at a
   time, so the executor still serves timers, services and stop requests between them: a subscriber's
   callback never runs inside the publisher's ``publish``.
@@ -31,7 +31,7 @@ INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separ
 # every node's services, timers and subscriptions (about 1 ms for the default graph): 10 ms drains spent 8 % of
 # the composed graph's time there; 50 ms keeps services and stop requests answered within a twentieth of a second.
 BUDGET_S = 0.05
-MATCHED_RECHECK_S = 0.002  # steady time between two looks at the DDS readers matched outside the process
+MATCHED_RECHECK_S = 0.01  # steady time between two looks at the DDS readers matched outside the process
 
 
 class LocalQueue:
