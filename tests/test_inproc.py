@@ -128,3 +128,27 @@ def test_a_reader_matched_outside_gets_the_samples_from_the_next_look_on(monkeyp
     now[0] += 2 * inproc.MATCHED_RECHECK_S
     pub.publish(b"3")
     assert pub.dds.sent == [b"2"]
+
+
+def test_a_decoding_subscriber_gets_a_read_only_copy_of_the_published_message():
+    import numpy as np
+
+    from wavedriver_sim.graph import messages
+
+    bus, node = _bus()
+    pub = inproc.LocalPublisher(bus, FakePublisher("/m"), durable=False)
+    pub.dds.is_activated = True
+    raw, decoded = [], []
+    bus.subscribe("/m", raw.append)
+    bus.subscribe("/m", lambda data: pytest.fail("decoded bytes although the message was given"), decoded.append)
+    coefficients = np.arange(4.0)
+    msg = messages.message("wavedriver_msgs/msg/ModalCoefficients")(
+        header=messages.header(10_000_000, "pupil"), frame=3, basis="b", first_mode=0, coefficients=coefficients)
+    pub.publish(messages.encode(msg), msg)
+    coefficients[:] = -1.0  # the publisher goes on with its own array
+    node.callback()
+    (got,) = decoded
+    reference = messages.decode(raw[0], "wavedriver_msgs/msg/ModalCoefficients")
+    np.testing.assert_array_equal(got.coefficients, reference.coefficients)
+    assert np.array_equal(reference.coefficients, np.arange(4.0)) and not got.coefficients.flags.writeable
+    assert (got.frame, got.basis, got.header.stamp.nanosec) == (reference.frame, reference.basis, 10_000_000)

@@ -148,14 +148,14 @@ class HbdmLoop(GraphNode):
                     self.watch_ttf.add(pl.coefficients)
             command = np.concatenate((seg_command, self.ttf_command))
             stamp_ns = round((k + 1) * 1e9 / self.rate_hz)
-            self.pub_cmd.publish(messages.encode(command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command)))
+            self.send(self.pub_cmd, command_msg(stamp_ns, ActuatorCommand.HBDM, k, self.basis, command))
             for m1_frame_done, mean in offload:
-                self.pub_offload.publish(messages.encode(ModalCoefficients(
+                self.send(self.pub_offload, ModalCoefficients(
                     header=messages.header(stamp_ns, "pupil"), frame=m1_frame_done, basis=self.segment_basis,
-                    first_mode=0, coefficients=messages.float64s(mean))))
+                    first_mode=0, coefficients=messages.float64s(mean)))
             telemetry = self.telemetry.add(stamp_ns, k, lgs, command)
             if telemetry is not None:
-                self.pub_tel.publish(messages.encode(telemetry))
+                self.send(self.pub_tel, telemetry)
             self.progress.handled(k, stamp_ns)
             if self.reporting:  # kept until the next report
                 self.watch_seg.add(lgs[:self.n_seg])

@@ -106,16 +106,16 @@ class M1MetrologyLoop(GraphNode):
         command, control_input = self.stage.step(measured, self.offloads.pop(frame, None))
         stamp_ns = stamp_ns_of(msg)
         cmd = command_msg(stamp_ns, ActuatorCommand.M1_SEGMENTS, msg.frame, msg.basis, command)
-        self.pub_cmd.publish(messages.encode(cmd))
+        self.send(self.pub_cmd, cmd)
         meas = WfsMeasurement(header=msg.header, sensor_id="m1_metrology", wfs_type="laser_metrology",
                               frame=msg.frame, basis=msg.basis, first_mode=msg.first_mode,
                               coefficients=messages.float64s(measured), noiseless_coefficients=messages.float64s(truth),
                               photons_per_frame=0.0,
                               exposure_time=1.0 / self.rate_hz, photon_noise=False)
-        self.pub_meas.publish(messages.encode(meas))
+        self.send(self.pub_meas, meas)
         telemetry = self.telemetry.add(stamp_ns, msg.frame, control_input, command)
         if telemetry is not None:
-            self.pub_tel.publish(messages.encode(telemetry))
+            self.send(self.pub_tel, telemetry)
         self.progress.handled(msg.frame, stamp_ns)
         if self.reporting:  # kept until the next report
             self.watch.add(control_input)

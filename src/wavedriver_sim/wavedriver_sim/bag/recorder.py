@@ -188,7 +188,7 @@ class RecorderNode(GraphNode):
         status = RunStatus(header=messages.header(self.get_clock().now().nanoseconds),
                            node=self.get_fully_qualified_name(), state=state, frame=0, n_frames=0, duration=0.0,
                            message=message)
-        self.pub_status.publish(messages.encode(status))
+        self.send(self.pub_status, status)
 
     def close(self) -> None:
         """Write what the subscriptions hold and close the bag (idempotent)."""

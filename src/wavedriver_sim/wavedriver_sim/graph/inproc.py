@@ -2,7 +2,9 @@
 
 With every node of the graph in one process (``launch --composed``), a message from one node to another
 need not cross DDS.  :class:`InProcessBus` hands the CDR bytes a graph publisher sends to the subscribers of
-the same process directly, in publication order:
+the same process directly, in publication order, and with them the message itself where the publisher gives it
+(``GraphNode.send``): a subscriber that wants the decoded message then gets a copy with read-only arrays
+(``messages.frozen``) instead of decoding the bytes:
 
 - a topic whose producers all run in this process is *local*: its subscribers and polled readers in the
   process are bus endpoints (no DDS reader), its publishers keep their DDS writer;
@@ -25,6 +27,8 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
+
+from wavedriver_sim.graph.messages import frozen
 
 INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separate processes do
 # Steady time one drain may run before the executor gets its turn.  Each turn rebuilds rclpy's wait set over
@@ -62,10 +66,12 @@ class LocalQueue:
 
 
 class LocalSubscription:
-    """A subscriber of a local topic: ``callback(cdr_bytes)`` runs from the bus's drain, in publication order."""
+    """A subscriber of a local topic: ``callback(cdr_bytes)`` runs from the bus's drain, in publication order;
+    ``on_message(message)`` instead when the subscriber wants the decoded message and the publisher gave it."""
 
-    def __init__(self, bus: InProcessBus, topic: str, callback: Callable[[bytes], None]):
-        self.bus, self.topic_name, self.callback = bus, topic, callback
+    def __init__(self, bus: InProcessBus, topic: str, callback: Callable[[bytes], None],
+                 on_message: Callable[[Any], None] | None = None):
+        self.bus, self.topic_name, self.callback, self.on_message = bus, topic, callback, on_message
 
     def get_publisher_count(self) -> int:
         return self.bus.publisher_count(self.topic_name)
@@ -85,10 +91,12 @@ class LocalPublisher:
         bus.publishers[self.topic_name] = bus.publishers.get(self.topic_name, 0) + 1
         self._matched, self._recheck_at = False, float("-inf")
 
-    def publish(self, data: bytes) -> None:
+    def publish(self, data: bytes, message: Any = None) -> None:
+        """Send CDR bytes ``data``; ``message``: the rosbags message they encode, for the subscribers in the process
+        that want it (it must not change afterwards: see ``messages.frozen``)."""
         if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
             return
-        self.bus.deliver(self.topic_name, data, self.durable)
+        self.bus.deliver(self.topic_name, data, self.durable, message)
         if self.durable or self._matched_outside():
             self.dds.publish(data)
 
@@ -113,7 +121,7 @@ class InProcessBus:
         self.queues: dict[str, list[LocalQueue]] = {}
         self.publishers: dict[str, int] = {}
         self.latched: dict[str, bytes] = {}
-        self._pending: deque[tuple[Callable[[bytes], None], bytes]] = deque()
+        self._pending: deque[tuple[Callable[[Any], None], Any]] = deque()
         self._timer: Any = None
         self._draining = False
 
@@ -131,8 +139,9 @@ class InProcessBus:
             self._timer.cancel()
 
     # --- endpoints ------------------------------------------------------------------------------
-    def subscribe(self, topic: str, callback: Callable[[bytes], None]) -> LocalSubscription:
-        sub = LocalSubscription(self, topic, callback)
+    def subscribe(self, topic: str, callback: Callable[[bytes], None],
+                  on_message: Callable[[Any], None] | None = None) -> LocalSubscription:
+        sub = LocalSubscription(self, topic, callback, on_message)
         self.subscribers.setdefault(topic, []).append(sub)
         if topic in self.latched:
             self._schedule(callback, self.latched[topic])
@@ -157,15 +166,22 @@ class InProcessBus:
         return len(self.subscribers.get(topic, ())) + len(self.queues.get(topic, ()))
 
     # --- delivery -------------------------------------------------------------------------------
-    def deliver(self, topic: str, data: bytes, durable: bool = False) -> None:
+    def deliver(self, topic: str, data: bytes, durable: bool = False, message: Any = None) -> None:
+        """Queue ``data`` (and ``message``, the rosbags message it encodes, or None) for the topic's endpoints."""
         if durable:
             self.latched[topic] = data
         for q in self.queues.get(topic, ()):
             q.put(data)
+        copy = None
         for sub in self.subscribers.get(topic, ()):
-            self._schedule(sub.callback, data)
+            if message is not None and sub.on_message is not None:
+                if copy is None:
+                    copy = frozen(message)
+                self._schedule(sub.on_message, copy)
+            else:
+                self._schedule(sub.callback, data)
 
-    def _schedule(self, callback: Callable[[bytes], None], data: bytes) -> None:
+    def _schedule(self, callback: Callable[[Any], None], data: Any) -> None:
         if not self._pending and not self._draining and self._timer is not None:
             self._timer.reset()
         self._pending.append((callback, data))

@@ -88,6 +88,21 @@ def decode(data: bytes | memoryview, msgtype: str) -> Any:
     return typestore().deserialize_cdr(data, msgtype)
 
 
+def frozen(msg: Any) -> Any:
+    """A copy of rosbags message ``msg`` whose array fields are read-only copies (its other fields shared): what a
+    subscriber in the same process gets instead of decoding the CDR bytes (a decoded message's arrays are
+    read-only views of the bytes), so the publisher may go on changing its own arrays."""
+    fields = dict(msg.__dict__)
+    for name, value in fields.items():
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+            value.flags.writeable = False
+            fields[name] = value
+    out = object.__new__(type(msg))
+    out.__dict__.update(fields)
+    return out
+
+
 def stamp(stamp_ns: int) -> Any:
     """A builtin_interfaces/Time of ``stamp_ns`` ns."""
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)

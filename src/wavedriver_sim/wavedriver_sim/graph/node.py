@@ -309,18 +309,27 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
             return inproc.LocalPublisher(bus, pub, durable=self.manifest.qos[topic.qos].durability != "volatile")
         return pub
 
+    @staticmethod
+    def send(pub, msg: Any) -> None:
+        """Publish rosbags message ``msg`` on ``pub`` (one of :meth:`publisher`'s) as CDR bytes; a publisher of the
+        in-process bus also hands ``msg`` to the subscribers in the process (``msg`` must not change afterwards)."""
+        if isinstance(pub, inproc.LocalPublisher):
+            pub.publish(messages.encode(msg), msg)
+        else:
+            pub.publish(messages.encode(msg))
+
     def subscribe(self, name: str, callback: Callable, raw: bool = False):
         """Subscription to manifest topic ``name``: the callback gets its :mod:`~wavedriver_sim.graph.messages` message,
         or with ``raw`` the CDR bytes (from the in-process bus for a topic local to a composed process)."""
         topic = self.manifest.topic(name)
-        if not raw:
-            callback = functools.partial(_decoded, callback, topic.msgtype)
+        decoding = callback if raw else functools.partial(_decoded, callback, topic.msgtype)
         bus = self._local(topic)
         if bus is not None:
-            local = bus.subscribe(self.resolve_topic_name(topic.name), callback)
+            local = bus.subscribe(self.resolve_topic_name(topic.name), decoding,
+                                  on_message=None if raw else callback)
             self._endpoints.append((local, 1))
             return local
-        sub = self.create_subscription(message_class(topic.msgtype), topic.name, callback, self.qos(topic), raw=True)
+        sub = self.create_subscription(message_class(topic.msgtype), topic.name, decoding, self.qos(topic), raw=True)
         self._endpoints.append((sub, 1))
         return sub
 

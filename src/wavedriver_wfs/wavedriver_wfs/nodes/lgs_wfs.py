@@ -107,7 +107,7 @@ class LgsWfsNode(GraphNode):
                              noiseless_coefficients=messages.float64s(np.concatenate((seg_clean, ttf_clean))),
                              photons_per_frame=float(photons), exposure_time=self.exposure_s,
                              photon_noise=self.rng is not None)
-        self.pub.publish(messages.encode(msg))
+        self.send(self.pub, msg)
         if self.pub_image is not None:
             self.pub_image.publish(self._image(counts, res.header))
         self.progress.handled(frame, res.header.stamp.sec * 1_000_000_000 + res.header.stamp.nanosec)

@@ -69,7 +69,7 @@ class PlWfsNode(GraphNode):
                              basis=msg.basis, first_mode=msg.first_mode, coefficients=messages.float64s(noisy),
                              noiseless_coefficients=messages.float64s(clean), photons_per_frame=float(self.photons),
                              exposure_time=self.exposure_s, photon_noise=self.rng is not None)
-        self.pub.publish(messages.encode(out))
+        self.send(self.pub, out)
         self.progress.handled(msg.frame, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         if self.reporting:
             self.noise.add(noisy, clean)

@@ -85,7 +85,7 @@ class LgsSpacecraftNode(GraphNode):
                                                                                 throughput=self.throughput)),
                            apparent_magnitude=float(s.lgs_magnitude),
                            tip_tilt_focus=messages.float64s(s.zernike_m))
-            self.pub.publish(messages.encode(msg))
+            self.send(self.pub, msg)
             self.progress.handled(k, round((k + 1) * 1e9 / self.base_rate_hz))
             self.last_state = msg
             self.next_frame += 1

@@ -90,7 +90,7 @@ class TelescopeNode(GraphNode):
                     "hbdm": r.hbdm, "n_frames": self.model.n_frames, "pupil_basis": self.pupil_basis,
                     "segment_basis": self.segment_basis}
         msg = Scenario(header=messages.header(0), name=self.p["scenario_name"], parameters_json=json.dumps(scenario))
-        self.pub_scenario.publish(messages.encode(msg))
+        self.send(self.pub_scenario, msg)
         self._status(RunStatus.STARTING, f"running {self.model.n_frames} frames at {r.base_rate_hz:g} Hz")
         self.get_logger().info(f"graph wired; running {self.model.n_frames} frames at {r.base_rate_hz:g} Hz")
         self._start_timer = self.create_timer(0.0, self._start, clock=steady_clock())
@@ -109,7 +109,7 @@ class TelescopeNode(GraphNode):
                         node=self.get_fully_qualified_name(), state=state, frame=frame,
                         n_frames=self.model.n_frames, duration=self.model.n_frames / self.rates.base_rate_hz,
                         message=message)
-        self.pub_status.publish(messages.encode(msg))
+        self.send(self.pub_status, msg)
 
     def _watchdog(self) -> None:
         if not self.started or self.finished:
@@ -133,20 +133,20 @@ class TelescopeNode(GraphNode):
         for topic, (per, _) in self.commands.items():
             if frames.get(per) is not None:
                 self.waiting[(topic, frames[per])] = self.producers[topic]
-        self.pub_res.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.residual))
+        self.send(self.pub_res, self._modal(out.frame, stamp_ns, self.pupil_basis, out.residual))
         if out.m1_frame is not None:
-            self.pub_m1e.publish(self._modal(out.m1_frame, stamp_ns, self.segment_basis, out.m1_error))
+            self.send(self.pub_m1e, self._modal(out.m1_frame, stamp_ns, self.segment_basis, out.m1_error))
         if out.ngs_frame is not None:
-            self.pub_ngs.publish(self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
-        self.pub_dist.publish(self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
-        self.pub_clock.publish(messages.encode(Clock(clock=messages.stamp(stamp_ns))))
+            self.send(self.pub_ngs, self._modal(out.ngs_frame, stamp_ns, NGS_BASIS, out.ngs_residual, first_mode=2))
+        self.send(self.pub_dist, self._modal(out.frame, stamp_ns, self.pupil_basis, out.disturbance))
+        self.send(self.pub_clock, Clock(clock=messages.stamp(stamp_ns)))
         self.last_progress = time.monotonic()
         self.progress.handled(out.frame, stamp_ns)
 
     @staticmethod
-    def _modal(frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0) -> bytes:
-        return messages.encode(ModalCoefficients(header=messages.header(stamp_ns, "pupil"), frame=frame, basis=basis,
-                                             first_mode=first_mode, coefficients=messages.float64s(coeffs)))
+    def _modal(frame: int, stamp_ns: int, basis: str, coeffs: np.ndarray, first_mode: int = 0):
+        return ModalCoefficients(header=messages.header(stamp_ns, "pupil"), frame=frame, basis=basis,
+                                 first_mode=first_mode, coefficients=messages.float64s(coeffs))
 
     def _on_command(self, topic: str, msg) -> None:
         if self.finished:
