@@ -11,8 +11,8 @@ the same process directly, in publication order, and with them the message itsel
 - a local publisher publishes on DDS too whenever a reader outside the process is matched (a user's probe,
   Foxglove, the launcher's lifecycle manager), and always for a durable (latched) topic, so a late joiner
   outside still gets the newest sample from the writer's history; it asks its DDS writer for matched readers
-  at most every ``MATCHED_RECHECK_S`` of steady time (the question costs about 3 us, a frame asks it for
-  every message), so a reader sees the samples from at most 10 ms after its match on;
+  at most every ``MATCHED_RECHECK_S`` of steady time (a question costs about 3 us: asked at every message, it
+  took 3.7 % of the lockstep), so a reader sees the samples from at most 10 ms after its match on;
 - deliveries are queued and run by a steady timer of the node the bus is attached to, a time budget at a
   time, so the executor still serves timers, services and stop requests between them: a subscriber's
   callback never runs inside the publisher's ``publish``.

@@ -322,14 +322,14 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         """Subscription to manifest topic ``name``: the callback gets its :mod:`~wavedriver_sim.graph.messages` message,
         or with ``raw`` the CDR bytes (from the in-process bus for a topic local to a composed process)."""
         topic = self.manifest.topic(name)
-        decoding = callback if raw else functools.partial(_decoded, callback, topic.msgtype)
+        on_bytes = callback if raw else functools.partial(_decoded, callback, topic.msgtype)
         bus = self._local(topic)
         if bus is not None:
-            local = bus.subscribe(self.resolve_topic_name(topic.name), decoding,
+            local = bus.subscribe(self.resolve_topic_name(topic.name), on_bytes,
                                   on_message=None if raw else callback)
             self._endpoints.append((local, 1))
             return local
-        sub = self.create_subscription(message_class(topic.msgtype), topic.name, decoding, self.qos(topic), raw=True)
+        sub = self.create_subscription(message_class(topic.msgtype), topic.name, on_bytes, self.qos(topic), raw=True)
         self._endpoints.append((sub, 1))
         return sub
 
