@@ -93,9 +93,7 @@ class HbdmLoop(GraphNode):
         self.next_frame = 0
         self.watch_seg, self.watch_ttf = DivergenceWatch(), DivergenceWatch()
         self.strokes = diagnostics.Pending()  # the segment commands since the last report
-        self.stroke_values = [("stroke_rms_pm", float("nan")), ("stroke_peak_pm", float("nan"))]  # of its last window
-        if self.stage.stroke_m > 0:
-            self.stroke_values.append(("at_range_fraction", float("nan")))
+        self.last_strokes = np.zeros((0, self.n_seg))  # the segment commands of the last report window with frames
         self.telemetry = TelemetryWindow("hbdm", [self.seg, self.ttf], self.rate_hz,
                                          telemetry_every(self.rate_hz, p))
         self.pub_cmd = self.publisher("hbdm/command")
@@ -169,14 +167,14 @@ class HbdmLoop(GraphNode):
         diverging = self.watch_seg.diverging or self.watch_ttf.diverging
         stacked = self.strokes.take()
         if stacked:  # a report with no frames since the last one (the run over) repeats the last window's figures
-            x = stacked[0]
-            self.stroke_values = [("stroke_rms_pm", 1e12 * float(np.sqrt(np.mean(x**2)))),
-                                  ("stroke_peak_pm", 1e12 * float(np.max(np.abs(x))))]
-            if self.stage.stroke_m > 0:
-                self.stroke_values.append(("at_range_fraction",
-                                           float(np.mean(np.abs(x) >= self.stage.stroke_m * (1 - 1e-9)))))
+            self.last_strokes = stacked[0]
+        x = self.last_strokes
         values = [*seg, *ttf, ("diverging", diverging), ("m1_compensation", self.stage.compensation),
-                  *self.stroke_values]
+                  ("stroke_rms_pm", 1e12 * float(np.sqrt(np.mean(x**2))) if x.size else float("nan")),
+                  ("stroke_peak_pm", 1e12 * float(np.max(np.abs(x))) if x.size else float("nan"))]
+        if self.stage.stroke_m > 0:
+            values.append(("at_range_fraction", float(np.mean(np.abs(x) >= self.stage.stroke_m * (1 - 1e-9)))
+                           if x.size else float("nan")))
         if diverging:
             which = " and ".join(w for w, d in (("segments", self.watch_seg.diverging),
                                                 ("tip/tilt/focus", self.watch_ttf.diverging)) if d)

@@ -141,6 +141,12 @@ def qos_yaml(profiles: list[Qos]) -> str:
     return to_yaml([p.as_dict() for p in profiles])
 
 
+def check_custom_data(key: Any, value: Any) -> None:
+    """BagWriteError unless a ``custom_data`` entry is str: str (what rosbag2's metadata holds)."""
+    if not isinstance(key, str) or not isinstance(value, str):
+        raise BagWriteError(f"bag custom data must be str: str, got {type(key).__name__}: {type(value).__name__}")
+
+
 # ---- the writer ---------------------------------------------------------------------------
 
 @dataclass
@@ -305,8 +311,7 @@ class BagWriter:
 
     def set_custom_data(self, key: str, value: str) -> None:
         """A ``custom_data`` entry of the metadata (strings only)."""
-        if not isinstance(key, str) or not isinstance(value, str):
-            raise BagWriteError(f"bag custom data must be str: str, got {type(key).__name__}: {type(value).__name__}")
+        check_custom_data(key, value)
         self.custom_data[key] = value
 
     def flush(self) -> None:

@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from wavedriver_sim.bag.write import DEFAULT_PRESET, BagWriteError, BagWriter, Connection, Qos
+from wavedriver_sim.bag.write import DEFAULT_PRESET, BagWriteError, BagWriter, Connection, Qos, check_custom_data
 
 _LENGTH = struct.Struct("!Q")  # each request: its pickle's length, then the pickle
 
@@ -53,8 +53,7 @@ class BagWriterProcess:
 
     def set_custom_data(self, key: str, value: str) -> None:
         """A ``custom_data`` entry of the metadata (strings only)."""
-        if not isinstance(key, str) or not isinstance(value, str):
-            raise BagWriteError(f"bag custom data must be str: str, got {type(key).__name__}: {type(value).__name__}")
+        check_custom_data(key, value)
         self.custom_data[key] = value
         if self._child is not None:
             self._send(("custom", key, value))
