@@ -7,8 +7,9 @@ telescope's own log: time from frame 0 to the last frame), the start-up and shut
 a frame alone (``benchmarks/physics.py``: the nodes' library objects in a plain loop, measured before and
 after the runs) and the graph's overhead (its time per frame over the physics'); with ``--mode both`` the
 two modes alternate run by run.  Each mode also runs without the recorder (``launch --no-record``), the runs
-alternating, for the recording cost (real-time factor recorded / not recorded; ``--no-recording-cost`` skips
-those runs).
+alternating, for the recording cost: the median of the pairs' real-time factor recorded / not recorded, with a
+distribution-free interval of that median (order statistics of the pairs, at least 90 % coverage from 5 pairs
+on; ``--no-recording-cost`` skips those runs).
 ``--json`` prints the figures as one JSON document on stdout (the run-by-run lines go to stderr), with the
 machine and the date: docs/performance.md is written from it.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import re
@@ -158,7 +160,7 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
     # the modes alternate run by run, so a slow spell of the machine falls on both
     runs = [(i, m) for i in range(args.repeat) for m in modes]
     for i, composed in runs:
-        for record in records:
+        for record in (records if i % 2 == 0 else records[::-1]):  # recorded first in one pair, second in the next
             # ABBA order: a drift of the machine's speed within a pair does not favour one tree
             for tree, env in (list(trees.items()) if i % 2 == 0 else list(trees.items())[::-1]):
                 r = run_once(args.scenario, args.duration, composed, extra, record, env)
@@ -197,12 +199,18 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
     if not args.no_recording_cost:
         for tree in trees:
             for composed in modes:
-                with_rec, without = (statistics.mean(factors[(tree, composed, r)]) for r in (True, False))
-                doc.setdefault("recording_cost", []).append({"tree": tree, "mode": _mode(composed),
-                                                             "recorded_over_unrecorded": with_rec / without})
-                say(f"recording cost, {_mode(composed)}{_qualifiers(True, tree, trees)}: real-time factor "
-                    f"{with_rec:.1f}x recorded / {without:.1f}x not = {with_rec / without:.3f} "
-                    f"(mean of {args.repeat})")
+                pairs = [a / b for a, b in zip(factors[(tree, composed, True)], factors[(tree, composed, False)])]
+                ratio, interval = statistics.median(pairs), median_interval(pairs)
+                doc.setdefault("recording_cost", []).append({
+                    "tree": tree, "mode": _mode(composed), "recorded_over_unrecorded": ratio, "pair_ratios": pairs,
+                    "interval": None if interval is None else {"low": interval[0], "high": interval[1],
+                                                               "coverage": interval[2]}})
+                bounds = ("" if interval is None else
+                          f", {100 * interval[2]:.0f} % interval {interval[0]:.3f}-{interval[1]:.3f}, so the cost is "
+                          f"{100 * (1 - interval[1]):.0f}-{100 * (1 - interval[0]):.0f} %")
+                say(f"recording cost, {_mode(composed)}{_qualifiers(True, tree, trees)}: real-time factor recorded / "
+                    f"not = {ratio:.3f} (median of {len(pairs)} pairs{bounds}; pair by pair "
+                    f"{', '.join(f'{p:.2f}' for p in pairs)})")
     if len(trees) > 1:
         reference = list(trees)[1]
         for composed in modes:
@@ -219,6 +227,19 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
             say("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
                 "machine; use --repeat 3 or more)")
     return doc
+
+
+def median_interval(values: list[float], coverage: float = 0.9) -> tuple[float, float, float] | None:
+    """(low, high, achieved coverage): the narrowest order-statistic interval (k-th smallest to k-th largest) that
+    holds the median of the values' distribution with probability >= ``coverage`` whatever that distribution
+    (binomial with p = 1/2); None when ``values`` are too few for that coverage (fewer than 5 for 90 %)."""
+    n, ordered, best = len(values), sorted(values), None
+    for k in range(1, n // 2 + 1):  # [x_(k), x_(n-k+1)] misses the median when fewer than k values lie below it
+        achieved = 1 - 2 * sum(math.comb(n, j) for j in range(k)) / 2 ** n
+        if achieved < coverage:
+            break
+        best = (ordered[k - 1], ordered[n - k], achieved)
+    return best
 
 
 def _mode(composed: bool) -> str:

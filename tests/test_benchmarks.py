@@ -44,8 +44,29 @@ def test_graph_benchmark_json_holds_the_runs_and_the_machine(ros_env):
     recorded, unrecorded = doc["runs"]  # the recording cost: the same mode without the recorder
     assert recorded["mode"] == unrecorded["mode"] == "composed" and recorded["recorded"] and not unrecorded["recorded"]
     assert recorded["real_time_factor"] > recorded["real_time_factor_with_startup"] > 0
-    assert doc["recording_cost"][0]["recorded_over_unrecorded"] > 0
+    (cost,) = doc["recording_cost"]
+    assert cost["recorded_over_unrecorded"] == cost["pair_ratios"][0] == \
+        recorded["real_time_factor"] / unrecorded["real_time_factor"]
+    assert cost["interval"] is None  # one pair says nothing about the median's spread
     # the physics alone (no ROS) costs less than the graph's frame: the overhead is above 1
     physics = doc["physics_ms_per_frame"]["mean"]
     (overhead,) = doc["overhead"]
     assert 0 < physics < recorded["ms_per_frame"] and overhead["graph_over_physics"] > 1
+
+
+def test_median_interval_holds_the_median_as_often_as_it_says(monkeypatch):
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    from graph import median_interval
+
+    assert median_interval([1.0, 2.0, 3.0, 4.0]) is None  # 4 pairs cannot reach 90 %
+    low, high, coverage = median_interval([5.0, 1.0, 4.0, 2.0, 3.0])
+    assert (low, high) == (1.0, 5.0) and coverage == 1 - 2 / 32
+    rng = np.random.default_rng(3)
+    for n in (5, 8, 12):  # a skewed distribution, median log(2): the interval holds it at least as often as claimed
+        hits, claimed = 0, None
+        for _ in range(4000):
+            low, high, claimed = median_interval(list(rng.exponential(size=n)))
+            hits += low <= np.log(2) <= high
+        assert hits / 4000 >= claimed - 0.015
