@@ -144,7 +144,7 @@ def test_a_decoding_subscriber_gets_a_read_only_copy_of_the_published_message():
     coefficients = np.arange(4.0)
     msg = messages.message("wavedriver_msgs/msg/ModalCoefficients")(
         header=messages.header(10_000_000, "pupil"), frame=3, basis="b", first_mode=0, coefficients=coefficients)
-    pub.publish(messages.encode(msg), msg)
+    pub.send(msg)
     coefficients[:] = -1.0  # the publisher goes on with its own array
     node.callback()
     (got,) = decoded
@@ -152,3 +152,37 @@ def test_a_decoding_subscriber_gets_a_read_only_copy_of_the_published_message():
     np.testing.assert_array_equal(got.coefficients, reference.coefficients)
     assert np.array_equal(reference.coefficients, np.arange(4.0)) and not got.coefficients.flags.writeable
     assert (got.frame, got.basis, got.header.stamp.nanosec) == (reference.frame, reference.basis, 10_000_000)
+
+
+def test_a_sent_message_is_encoded_only_for_the_endpoints_that_take_bytes(monkeypatch):
+    import numpy as np
+
+    from wavedriver_sim.graph import messages
+
+    encoded = []
+    monkeypatch.setattr(inproc, "encode", lambda msg: encoded.append(msg) or messages.encode(msg))
+    now = [0.0]
+    monkeypatch.setattr(inproc.time, "monotonic", lambda: now[0])
+    bus, node = _bus()
+    pub = inproc.LocalPublisher(bus, FakePublisher("/m"), durable=False)
+    pub.dds.is_activated = True
+    decoded = []
+    bus.subscribe("/m", lambda data: pytest.fail("bytes to a decoding subscriber"), decoded.append)
+    msg = messages.message("wavedriver_msgs/msg/ModalCoefficients")(
+        header=messages.header(10_000_000, "pupil"), frame=3, basis="b", first_mode=0, coefficients=np.arange(4.0))
+    pub.send(msg)
+    assert encoded == [] and pub.dds.sent == []  # nobody took the bytes: none were made
+    recorder = bus.queue("/m")  # a polled reader (the recorder's) takes bytes
+    pub.send(msg)
+    assert encoded == [msg] and recorder.take_all() == [messages.encode(msg)]
+    recorder.destroy()
+    pub.dds.outside = 1  # a reader outside the process: DDS gets the bytes from the next look on
+    now[0] += inproc.MATCHED_RECHECK_S
+    pub.send(msg)
+    assert len(encoded) == 2 and pub.dds.sent == [messages.encode(msg)]
+    node.callback()
+    assert len(decoded) == 3
+    latched = inproc.LocalPublisher(bus, FakePublisher("/latched"), durable=True)
+    latched.dds.is_activated = True
+    latched.send(msg)  # a durable topic keeps its bytes for late joiners, with or without readers
+    assert len(encoded) == 3 and bus.latched["/latched"] == messages.encode(msg) == latched.dds.sent[0]

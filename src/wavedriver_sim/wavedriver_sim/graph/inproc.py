@@ -4,7 +4,8 @@ With every node of the graph in one process (``launch --composed``), a message f
 need not cross DDS.  :class:`InProcessBus` hands the CDR bytes a graph publisher sends to the subscribers of
 the same process directly, in publication order, and with them the message itself where the publisher gives it
 (``GraphNode.send``): a subscriber that wants the decoded message then gets a copy with read-only arrays
-(``messages.frozen``) instead of decoding the bytes:
+(``messages.frozen``) instead of decoding the bytes, and the message is encoded only when something takes the
+bytes (a polled reader such as the recorder, a raw subscriber, a durable topic or a reader outside):
 
 - a topic whose producers all run in this process is *local*: its subscribers and polled readers in the
   process are bus endpoints (no DDS reader), its publishers keep their DDS writer;
@@ -28,7 +29,7 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from wavedriver_sim.graph.messages import frozen
+from wavedriver_sim.graph.messages import encode, frozen
 
 INPROC_ENV = "WAVEDRIVER_INPROC"  # "0": composed runs deliver over DDS as separate processes do
 # Steady time one drain may run before the executor gets its turn.  Each turn rebuilds rclpy's wait set over
@@ -91,13 +92,24 @@ class LocalPublisher:
         bus.publishers[self.topic_name] = bus.publishers.get(self.topic_name, 0) + 1
         self._matched, self._recheck_at = False, float("-inf")
 
-    def publish(self, data: bytes, message: Any = None) -> None:
-        """Send CDR bytes ``data``; ``message``: the rosbags message they encode, for the subscribers in the process
-        that want it (it must not change afterwards: see ``messages.frozen``)."""
+    def publish(self, data: bytes) -> None:
+        """Send CDR bytes ``data`` (every subscriber in the process gets the bytes)."""
         if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
             return
-        self.bus.deliver(self.topic_name, data, self.durable, message)
+        self.bus.deliver(self.topic_name, data, self.durable)
         if self.durable or self._matched_outside():
+            self.dds.publish(data)
+
+    def send(self, message: Any) -> None:
+        """Send rosbags message ``message`` (it must not change afterwards: see ``messages.frozen``), encoding it only
+        when an endpoint takes the bytes: a polled reader (the recorder), a raw subscriber, the latch of a durable
+        topic, a reader outside."""
+        if not getattr(self.dds, "is_activated", True):
+            return
+        outside = self.durable or self._matched_outside()
+        data = encode(message) if outside or self.bus.wants_bytes(self.topic_name) else None
+        self.bus.deliver(self.topic_name, data, self.durable, message)
+        if outside:
             self.dds.publish(data)
 
     def _matched_outside(self) -> bool:
@@ -162,13 +174,19 @@ class InProcessBus:
     def publisher_count(self, topic: str) -> int:
         return self.publishers.get(topic, 0)
 
+    def wants_bytes(self, topic: str) -> bool:
+        """Whether an endpoint of ``topic`` in the process takes CDR bytes (a polled reader, a raw subscriber)."""
+        return bool(self.queues.get(topic)) or any(s.on_message is None for s in self.subscribers.get(topic, ()))
+
     def subscriber_count(self, topic: str) -> int:
         return len(self.subscribers.get(topic, ())) + len(self.queues.get(topic, ()))
 
     # --- delivery -------------------------------------------------------------------------------
-    def deliver(self, topic: str, data: bytes, durable: bool = False, message: Any = None) -> None:
-        """Queue ``data`` (and ``message``, the rosbags message it encodes, or None) for the topic's endpoints."""
+    def deliver(self, topic: str, data: bytes | None, durable: bool = False, message: Any = None) -> None:
+        """Queue ``data`` (and ``message``, the rosbags message it encodes, or None) for the topic's endpoints;
+        ``data`` may be None only when no endpoint takes bytes (``wants_bytes``) and the topic is not durable."""
         if durable:
+            assert data is not None, "a durable topic latches its bytes"
             self.latched[topic] = data
         for q in self.queues.get(topic, ()):
             q.put(data)

@@ -312,9 +312,10 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
     @staticmethod
     def send(pub, msg: Any) -> None:
         """Publish rosbags message ``msg`` on ``pub`` (one of :meth:`publisher`'s) as CDR bytes; a publisher of the
-        in-process bus also hands ``msg`` to the subscribers in the process (``msg`` must not change afterwards)."""
+        in-process bus hands ``msg`` to the subscribers in the process instead and encodes it only for the endpoints
+        that take bytes (``msg`` must not change afterwards)."""
         if isinstance(pub, inproc.LocalPublisher):
-            pub.publish(messages.encode(msg), msg)
+            pub.send(msg)
         else:
             pub.publish(messages.encode(msg))
 
