@@ -19,6 +19,7 @@ from rclpy.serialization import serialize_message
 
 from conftest import write_bag
 from test_bag_writer import DATA_QOS, QOS, TYPES, _mcap, _messages
+from wavedriver_sim.bag import write_process
 from wavedriver_sim.bag.write import BagWriteError
 from wavedriver_sim.bag.write_process import BagWriterProcess
 
@@ -41,6 +42,22 @@ def test_the_child_writes_the_inline_writers_bytes(tmp_path):
     _bag(child, messages, writer=BagWriterProcess, flush_every=37)
     assert _mcap(child).read_bytes() == _mcap(inline).read_bytes()
     assert (child / "metadata.yaml").read_text() == (inline / "metadata.yaml").read_text()
+
+
+def test_a_child_started_ahead_writes_the_same_bag_and_an_unused_one_ends(tmp_path):
+    import functools
+
+    messages = _cdr(50)
+    inline, early = tmp_path / "inline" / "run", tmp_path / "early" / "run"
+    _bag(inline, messages)
+    child = write_process.spawn()
+    _bag(early, messages, writer=functools.partial(BagWriterProcess, child=child), flush_every=7)
+    assert child.returncode == 0  # the writer took it, and it ended with the bag
+    assert _mcap(early).read_bytes() == _mcap(inline).read_bytes()
+    unused = BagWriterProcess(tmp_path / "never", child=write_process.spawn())
+    spare = unused._spare
+    unused.close()  # never opened: the child is ended, no bag made
+    assert spare.returncode == 0 and not (tmp_path / "never").exists()
 
 
 def test_the_childs_errors_keep_their_words(tmp_path):

@@ -5,7 +5,8 @@ to the manifest topics it records, with each topic's QoS and KEEP_ALL history.  
 are polled (:class:`~wavedriver_sim.graph.rclpy_ext.PolledSubscription`): every
 ``DRAIN_PERIOD_S`` of steady time the recorder takes what they hold and writes it in simulated-time
 order, so no message wakes it.  The writing (MCAP records, chunk compression, file writes) runs in a child
-process by default (``bag_writer: process``, :mod:`wavedriver_sim.bag.write_process`), on the other core.
+process by default (``bag_writer: process``, :mod:`wavedriver_sim.bag.write_process`), on the other core; the
+node starts that process when it is created, so it gets ready while the graph starts rather than in configure.
 Every message is logged at its own simulated time: the header stamp (every graph type opens with one;
 rosgraph_msgs/Clock with its time), else the node's simulated ROS time, so the bag has one simulated
 timeline.  The scenario also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
@@ -30,6 +31,7 @@ from pathlib import Path
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 
+from wavedriver_sim.bag import write_process
 from wavedriver_sim.bag.read import CODE_VERSION_KEY, MANIFEST_KEY, SCENARIO_KEY
 from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS, BagWriter
 from wavedriver_sim.bag.write_process import BagWriterProcess
@@ -76,13 +78,18 @@ class RecorderNode(GraphNode):
         self.topics = self.manifest.recording(self.rates, list(self.p["topics"]))
         self.writer: BagWriter | BagWriterProcess | None = None
         self.completed = False
+        # the writer's child process (not a worker thread: the thread's GIL hand-offs cost more than it saved,
+        # docs/decisions.md), started now: it gets ready while the other nodes start, and configure gives it the bag
+        self.writer_child = write_process.spawn() if self.p["bag_writer"] == "process" else None
 
     def configure(self) -> None:
         frames = n_frames(self.p)
         self.expected = {}
-        # a child process, not a worker thread: the thread's GIL hand-offs cost more than it saved (docs/decisions.md)
-        kind = BagWriterProcess if self.p["bag_writer"] == "process" else BagWriter
-        self.writer = kind(self.bag_path, compression=self.p["compression"])
+        if self.p["bag_writer"] == "process":  # the child started with the node (None after a cleanup)
+            child, self.writer_child = self.writer_child, None
+            self.writer = BagWriterProcess(self.bag_path, compression=self.p["compression"], child=child)
+        else:
+            self.writer = BagWriter(self.bag_path, compression=self.p["compression"])
         self.writer.set_custom_data("wavedriver_bag_timestamps", "log time = publish time = simulated time")
         self.writer.set_custom_data("wavedriver_namespace", self.get_namespace())
         self.writer.set_custom_data("wavedriver_bag_compression", self.p["compression"])
@@ -191,7 +198,10 @@ class RecorderNode(GraphNode):
         self.send(self.pub_status, status)
 
     def close(self) -> None:
-        """Write what the subscriptions hold and close the bag (idempotent)."""
+        """Write what the subscriptions hold and close the bag (idempotent); end an unused writer process."""
+        if self.writer_child is not None:  # never configured
+            self.writer_child, child = None, self.writer_child
+            write_process.discard(child)
         if self.writer is None:
             return
         if STOP.signal_name:

@@ -8,6 +8,10 @@ down a pipe as one pickle (the recorder flushes once per drain), so the lockstep
 write per batch instead of the mcap writer's Python per message, and no GIL is shared (a worker thread was
 slower: docs/decisions.md).
 
+The child can be started ahead of its bag (:func:`spawn`, the recorder does it when the node is created): it
+imports the writer and builds the message typestore (together about 0.4 s) while the graph starts, instead of
+inside the recorder's configure, which then only waits for its answers.
+
 Failures keep their words: opening, adding a topic and closing wait for the child's answer and raise its
 ``BagWriteError``; a write failure in the child (disk full) comes back with the next ``flush`` or ``close``, and so
 does the child's death.  The child ignores SIGINT and SIGTERM (the recorder closes the bag on them); when its pipe
@@ -28,19 +32,34 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from wavedriver_sim.bag.write import DEFAULT_PRESET, BagWriteError, BagWriter, Connection, Qos, check_custom_data
+from wavedriver_sim.graph.messages import typestore
 
 _LENGTH = struct.Struct("!Q")  # each request: its pickle's length, then the pickle
 
 
-class BagWriterProcess:
-    """``BagWriter(path, compression, chunk_size)`` run by a child process (see the module's docstring)."""
+def spawn() -> subprocess.Popen:
+    """A writer child started ahead of its bag (give it to :class:`BagWriterProcess`, or end it with
+    :func:`discard`); it gets ready (imports, typestore) while the caller goes on."""
+    return subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
 
-    def __init__(self, path: Path | str, compression: str = DEFAULT_PRESET, chunk_size: int | None = None):
+
+def discard(child: subprocess.Popen) -> None:
+    """End a child from :func:`spawn` that was given no bag (it exits at the end of its pipe)."""
+    child.communicate()
+
+
+class BagWriterProcess:
+    """``BagWriter(path, compression, chunk_size)`` run by a child process (see the module's docstring);
+    ``child``: one from :func:`spawn` to use (it then belongs to this writer), else ``open`` starts one."""
+
+    def __init__(self, path: Path | str, compression: str = DEFAULT_PRESET, chunk_size: int | None = None,
+                 child: subprocess.Popen | None = None):
         BagWriter(Path(path), compression, chunk_size)  # the same checks, with the same words, before any child
         self.path, self.compression, self.chunk_size = Path(path), compression, chunk_size
         self.custom_data: dict[str, str] = {}
         self.connections: list[Connection] = []
         self._batch: list[tuple[int, int, bytes]] = []
+        self._spare = child  # started, not yet given the bag
         self._child: Any = None  # the subprocess.Popen, once open
         self._closed = False
 
@@ -59,9 +78,8 @@ class BagWriterProcess:
             self._send(("custom", key, value))
 
     def open(self) -> None:
-        """Start the child and create the bag (BagWriteError naming the path if it exists)."""
-        self._child = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
-                                       stdout=subprocess.PIPE)
+        """Start the child (unless one was given) and create the bag (BagWriteError naming the path if it exists)."""
+        self._child, self._spare = self._spare or spawn(), None
         self._call(("open", str(self.path), self.compression, self.chunk_size, dict(self.custom_data)))
 
     def add_connection(self, topic: str, msgtype: str, *, offered_qos_profiles=()) -> Connection:
@@ -88,6 +106,9 @@ class BagWriterProcess:
 
     def close(self) -> None:
         """Send what is left, let the child finish the bag and wait for it; idempotent."""
+        spare, self._spare = self._spare, None
+        if spare is not None:  # never opened
+            discard(spare)
         if self._child is None or self._closed:
             return
         self.flush()
@@ -186,6 +207,7 @@ def serve(requests: BinaryIO, answers: BinaryIO) -> None:
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the recorder closes the bag on a stop; so does its death
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    typestore()  # ready before the first request: the child may have been started ahead of its bag
     answers = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print goes to the log, not into the answers
     serve(sys.stdin.buffer, answers)
