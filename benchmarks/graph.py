@@ -13,7 +13,8 @@ on; ``--no-recording-cost`` skips those runs).
 ``--json`` prints the figures as one JSON document on stdout (the run-by-run lines go to stderr), with the
 machine and the date: docs/performance.md is written from it.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
-shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV: the
+shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV (and the
+pairs' start-up and shutdown differences): the
 machine's speed drifts by tens of percent within minutes, so only runs interleaved like this compare two
 codes.
 """
@@ -223,6 +224,12 @@ def measure(args: argparse.Namespace, extra: list[str], trees: dict[str, dict[st
                                                       "pair_ratios": [a / b for a, b in zip(ours, theirs)]})
                 say(f"{_mode(composed)}{'' if record else ', no recorder'}: this tree / "
                     f"{reference} = {ratio:.2f} (medians; run by run {pairs})")
+                ours_s, theirs_s = (_startups(doc, tree, composed, record) for tree in (THIS, reference))
+                gains = [a - b for a, b in zip(ours_s, theirs_s)]
+                doc["against"][-1]["startup_shutdown_s_pair_differences"] = gains
+                say(f"{_mode(composed)}{'' if record else ', no recorder'}: start-up and shutdown, this tree - "
+                    f"{reference} = {statistics.median(gains):+.2f} s (median; run by run "
+                    f"{', '.join(f'{g:+.2f}' for g in gains)})")
         if args.repeat < 3:  # docs/performance.md: one pair of the same commit gave 0.89
             say("(fewer than 3 pairs: a single pair's ratio scatters by 10 % or more on a busy or virtual "
                 "machine; use --repeat 3 or more)")
@@ -240,6 +247,12 @@ def median_interval(values: list[float], coverage: float = 0.9) -> tuple[float, 
             break
         best = (ordered[k - 1], ordered[n - k], achieved)
     return best
+
+
+def _startups(doc: dict, tree: str, composed: bool, record: bool) -> list[float]:
+    """Start-up and shutdown times (s) of ``tree``'s runs of that mode, in run order."""
+    return [r["startup_shutdown_s"] for r in doc["runs"]
+            if r["tree"] == tree and r["mode"] == _mode(composed) and r["recorded"] == record]
 
 
 def _mode(composed: bool) -> str:
