@@ -13,10 +13,9 @@ on; ``--no-recording-cost`` skips those runs).
 ``--json`` prints the figures as one JSON document on stdout (the run-by-run lines go to stderr), with the
 machine and the date: docs/performance.md is written from it.
 ``--against REV`` also runs the commit REV of this repository (built in a temporary git worktree that
-shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV (and the
-pairs' start-up and shutdown differences): the
-machine's speed drifts by tens of percent within minutes, so only runs interleaved like this compare two
-codes.
+shares this tree's .venv), alternating with this tree run by run (ABBA), and prints this tree / REV and the
+pairs' start-up and shutdown differences: the machine's speed drifts by tens of percent within minutes, so only
+runs interleaved like this compare two codes.
 """
 from __future__ import annotations
 
