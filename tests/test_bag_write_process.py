@@ -68,6 +68,17 @@ def test_the_childs_errors_keep_their_words(tmp_path):
         BagWriterProcess(tmp_path / "a", compression="lz4")
     with BagWriterProcess(tmp_path / "b") as w, pytest.raises(BagWriteError, match="nope_msgs/msg/Missing"):
         w.add_connection("/x", "nope_msgs/msg/Missing")
+    with BagWriterProcess(tmp_path / "c") as w, pytest.raises(BagWriteError, match="/x added twice"):
+        w.add_connection("/x", "std_msgs/msg/Header")
+        w.add_connection("/x", "std_msgs/msg/Header")
+    (tmp_path / "file").write_text("")
+    w = BagWriterProcess(tmp_path / "file" / "bag")
+    w.open()  # the child finds it cannot create the bag: the next sync says so, in the inline writer's words
+    w.add_connection("/x", "std_msgs/msg/Header")
+    with pytest.raises(BagWriteError, match=r"cannot create bag .*file/bag: Not a directory"):
+        w.sync()
+    assert w._child.returncode == 0  # the child has ended
+    w.close()  # and the writer is closed
 
 
 def test_the_childs_death_is_reported_at_the_next_flush(tmp_path):

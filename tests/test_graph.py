@@ -244,6 +244,14 @@ def test_bad_scenario_values_are_refused_before_any_node_starts(tmp_path, ros_en
     assert not (tmp_path / "bag").exists()
 
 
+def test_a_bag_path_under_a_file_is_refused_before_any_node_starts(tmp_path, ros_env):
+    (tmp_path / "notes.txt").write_text("a file, not a folder")
+    run = launch(ros_env, tmp_path / "notes.txt" / "runs" / "bag", "default", timeout=60)
+    assert run.returncode == 2, run.stderr
+    assert f"{tmp_path / 'notes.txt'} is not a folder; choose another --bag" in run.stderr
+    assert "Traceback" not in run.stderr and "ROS_DOMAIN_ID" not in run.stderr
+
+
 def test_a_negative_progress_interval_is_refused_before_any_node_starts(tmp_path, ros_env):
     run = launch(ros_env, tmp_path / "bag", "default", "--progress-every", "-1", timeout=60)
     assert run.returncode == 2

@@ -235,6 +235,14 @@ def test_existing_bag_path_refused(tmp_path, ros_env):
     assert sorted(p.name for p in bag.iterdir()) == ["keep.txt"]
 
 
+def test_a_bag_its_writer_process_cannot_create_fails_the_activation(tmp_path, ros_env):
+    """The child creates the bag after configure returned; the recorder's activation waits for it and refuses."""
+    (tmp_path / "file").write_text("")
+    pub_out, rec_out = _record_until_done(_recorder_cmd(tmp_path / "file" / "bag", 10), ros_env, 1)
+    assert "transition 3 refused" in pub_out, pub_out + rec_out  # TRANSITION_ACTIVATE
+    assert "activate failed: cannot create bag" in rec_out and "Not a directory" in rec_out, rec_out
+
+
 def test_bad_topic_entry_refused(tmp_path, ros_env):
     bag = tmp_path / "never"
     code, out = _finish(_start([sys.executable, "-m", "wavedriver_sim.bag.recorder", "--ros-args",

@@ -2,11 +2,12 @@
 
 Configure opens the bag and subscribes (raw: the CDR bytes from DDS go into the bag unchanged)
 to the manifest topics it records, with each topic's QoS and KEEP_ALL history.  The subscriptions
-are polled (:class:`~wavedriver_sim.graph.rclpy_ext.PolledSubscription`): every
+are polled (:class:`~wavedriver_sim.graph.rclpy_ext.PolledSubscription`): from its activation on, every
 ``DRAIN_PERIOD_S`` of steady time the recorder takes what they hold and writes it in simulated-time
 order, so no message wakes it.  The writing (MCAP records, chunk compression, file writes) runs in a child
 process by default (``bag_writer: process``, :mod:`wavedriver_sim.bag.write_process`), on the other core; the
-node starts that process when it is created, so it gets ready while the graph starts rather than in configure.
+node starts that process when it is created and waits for it only when it activates (a bag the child cannot
+create fails the activation), so its start overlaps the graph's start-up.
 Every message is logged at its own simulated time: the header stamp (every graph type opens with one;
 rosgraph_msgs/Clock with its time), else the node's simulated ROS time, so the bag has one simulated
 timeline.  The scenario also goes into the bag's custom metadata (``wavedriver_scenario``).  Once the telescope reports
@@ -33,13 +34,14 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from wavedriver_sim.bag import write_process
 from wavedriver_sim.bag.read import CODE_VERSION_KEY, MANIFEST_KEY, SCENARIO_KEY
-from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS, BagWriter
+from wavedriver_sim.bag.write import COMPRESSIONS, DEFAULT_PRESET, PRESETS, BagWriteError, BagWriter
 from wavedriver_sim.bag.write_process import BagWriterProcess
 from wavedriver_sim.code_version import code_version
 from wavedriver_sim.errors import require
 from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.manifest import RECORD_AUTO, expected_count
 from wavedriver_sim.graph.node import (
+    FAILURE,
     STOP,
     GraphNode,
     run,
@@ -77,6 +79,7 @@ class RecorderNode(GraphNode):
                 f"recorder.bag_path {self.bag_path} exists already; refusing to overwrite it")
         self.topics = self.manifest.recording(self.rates, list(self.p["topics"]))
         self.writer: BagWriter | BagWriterProcess | None = None
+        self.drain_timer = None
         self.completed = False
         # the writer's child process (not a worker thread: the thread's GIL hand-offs cost more than it saved,
         # docs/decisions.md), started now: it gets ready while the other nodes start, and configure gives it the bag
@@ -122,8 +125,20 @@ class RecorderNode(GraphNode):
         self.pub_status = self.publisher(self.status_topic)
         self.telescope_done_at: float | None = None
         self.final_state: int | None = None  # RunStatus COMPLETE / FAILED once the bag is closed
-        self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path}")
+
+    def on_activate(self, state):
+        if isinstance(self.writer, BagWriterProcess):  # the child has created the bag and registered its topics
+            try:
+                self.writer.sync()
+            except BagWriteError as exc:
+                self.get_logger().error(f"activate failed: {exc}")
+                return FAILURE
+        return super().on_activate(state)
+
+    def activate(self) -> None:
+        if self.drain_timer is None:  # the takes start here: nothing is published before the recorder is active
+            self.drain_timer = self.create_timer(DRAIN_PERIOD_S, self._tick, clock=steady_clock())
 
     # --- recording ------------------------------------------------------------------------
     def _drain(self) -> None:

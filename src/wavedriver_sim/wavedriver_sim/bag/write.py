@@ -141,6 +141,23 @@ def qos_yaml(profiles: list[Qos]) -> str:
     return to_yaml([p.as_dict() for p in profiles])
 
 
+def check_new_bag(path: Path) -> None:
+    """BagWriteError unless ``path`` is free for a new bag."""
+    if path.exists():
+        raise BagWriteError(f"bag {path} exists already; refusing to overwrite it")
+
+
+def connection_type(path: Path, topic: str, msgtype: str, registered) -> tuple[str, str]:
+    """(schema text, RIHS01 hash) of a new topic of ``msgtype`` in bag ``path`` whose topics so far are
+    ``registered``; BagWriteError if the topic is registered already or the type unknown."""
+    if topic in registered:
+        raise BagWriteError(f"bag {path}: topic {topic} added twice")
+    try:
+        return message_definition(msgtype), type_hash(msgtype)
+    except MessageTypeError as exc:
+        raise BagWriteError(f"bag {path}: {exc}") from None
+
+
 def check_custom_data(key: Any, value: Any) -> None:
     """BagWriteError unless a ``custom_data`` entry is str: str (what rosbag2's metadata holds)."""
     if not isinstance(key, str) or not isinstance(value, str):
@@ -250,8 +267,7 @@ class BagWriter:
         """Create the bag directory and its .mcap file (BagWriteError naming the path if it exists)."""
         from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-        if self.path.exists():
-            raise BagWriteError(f"bag {self.path} exists already; refusing to overwrite it")
+        check_new_bag(self.path)
         try:
             self.path.mkdir(parents=True)
             self._file = _UnbufferedFile(self.path / self.mcap_name)
@@ -276,12 +292,7 @@ class BagWriter:
         rosbags Qos or :class:`Qos`.  BagWriteError if the topic is registered already or the type unknown."""
         if self._writer is None:
             raise BagWriteError(f"bag {self.path} is not open")
-        if topic in self._by_topic:
-            raise BagWriteError(f"bag {self.path}: topic {topic} added twice")
-        try:
-            schema, digest = message_definition(msgtype), type_hash(msgtype)
-        except MessageTypeError as exc:
-            raise BagWriteError(f"bag {self.path}: {exc}") from None
+        schema, digest = connection_type(self.path, topic, msgtype, self._by_topic)
         if msgtype not in self._schemas:
             self._schemas[msgtype] = self._writer.register_schema(name=msgtype, encoding=SCHEMA_ENCODING,
                                                                   data=schema.encode())

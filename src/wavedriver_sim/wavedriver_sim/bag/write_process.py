@@ -12,11 +12,13 @@ The child can be started ahead of its bag (:func:`spawn`, the recorder does it w
 imports the writer and builds the message typestore (together about 0.4 s) while the graph starts, instead of
 inside the recorder's configure, which then only waits for its answers.
 
-Failures keep their words: opening, adding a topic and closing wait for the child's answer and raise its
-``BagWriteError``; a write failure in the child (disk full) comes back with the next ``flush`` or ``close``, and so
-does the child's death.  The child ignores SIGINT and SIGTERM (the recorder closes the bag on them); when its pipe
-closes without a ``close`` (the recorder's process was killed), it closes the bag itself, with everything it was
-sent: the bag is then complete, metadata.yaml included.
+Opening and adding topics do not wait for the child: their checks (the path free, the type known, the topic new)
+run in the caller with the inline writer's words, and :meth:`BagWriterProcess.sync` waits until the child has
+done them (the recorder syncs when it activates, so a child still starting delays nothing before).  Failures keep
+their words: the child's (cannot create the bag, disk full) come back with the next ``sync``, ``flush`` or
+``close``, and so does its death.  The child ignores SIGINT and SIGTERM (the recorder closes the bag on them);
+when its pipe closes without a ``close`` (the recorder's process was killed), it closes the bag itself, with
+everything it was sent: the bag is then complete, metadata.yaml included.
 """
 from __future__ import annotations
 
@@ -31,7 +33,16 @@ import sys
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from wavedriver_sim.bag.write import DEFAULT_PRESET, BagWriteError, BagWriter, Connection, Qos, check_custom_data
+from wavedriver_sim.bag.write import (
+    DEFAULT_PRESET,
+    BagWriteError,
+    BagWriter,
+    Connection,
+    Qos,
+    check_custom_data,
+    check_new_bag,
+    connection_type,
+)
 from wavedriver_sim.graph.messages import typestore
 
 _LENGTH = struct.Struct("!Q")  # each request: its pickle's length, then the pickle
@@ -78,17 +89,29 @@ class BagWriterProcess:
             self._send(("custom", key, value))
 
     def open(self) -> None:
-        """Start the child (unless one was given) and create the bag (BagWriteError naming the path if it exists)."""
+        """Start the child (unless one was given) and have it create the bag, without waiting (:meth:`sync`):
+        BagWriteError at once if the path exists, from ``sync`` if the child cannot create it."""
+        check_new_bag(self.path)
         self._child, self._spare = self._spare or spawn(), None
-        self._call(("open", str(self.path), self.compression, self.chunk_size, dict(self.custom_data)))
+        self._send(("open", str(self.path), self.compression, self.chunk_size, dict(self.custom_data)))
 
     def add_connection(self, topic: str, msgtype: str, *, offered_qos_profiles=()) -> Connection:
-        """Register ``topic`` of ``msgtype`` (as BagWriter.add_connection)."""
+        """Register ``topic`` of ``msgtype`` (as BagWriter.add_connection: its errors at once), without waiting."""
+        if self._child is None or self._closed:
+            raise BagWriteError(f"bag {self.path} is not open")
+        _, digest = connection_type(self.path, topic, msgtype, {c.topic for c in self.connections})
         profiles = [Qos.of(p) for p in offered_qos_profiles]
-        cid, digest = self._call(("connection", topic, msgtype, profiles))
-        conn = Connection(cid, topic, msgtype, profiles, digest)
+        conn = Connection(len(self.connections) + 1, topic, msgtype, profiles, digest)  # the child's key for it
+        self._send(("connection", conn.id, topic, msgtype, profiles))
         self.connections.append(conn)
         return conn
+
+    def sync(self) -> None:
+        """Wait until the child has done what it was sent (the bag created, its topics registered); BagWriteError
+        with the child's words if it could not."""
+        if self._child is None or self._closed:
+            raise BagWriteError(f"bag {self.path} is not open")
+        self._call(("sync",))
 
     def write(self, conn: Connection, timestamp: int, data: bytes | memoryview) -> None:
         """Append one serialized message to the batch the next ``flush`` sends; timestamp: ns."""
@@ -98,7 +121,10 @@ class BagWriterProcess:
         conn.msgcount += 1
 
     def flush(self) -> None:
-        """Send the batch to the child; BagWriteError if the child has failed or died since the last look."""
+        """Send the batch to the child; BagWriteError if the child has failed or died since the last look (once:
+        the writer is closed after it)."""
+        if self._closed:
+            return
         if self._batch:
             batch, self._batch = self._batch, []
             self._send(("batch", batch))
@@ -143,15 +169,28 @@ class BagWriterProcess:
             self._died()
         answer = json.loads(line)
         if "error" in answer:
-            self._closed = True
+            self._end()
             raise BagWriteError(answer["error"])
         return answer["ok"]
 
     def _died(self):
+        """The pipe broke: raise the child's last error if it gave one before it ended, else its exit code."""
+        errors = [json.loads(line)["error"] for line in self._end().splitlines() if b'"error"' in line]
+        if errors:
+            raise BagWriteError(errors[-1])
+        raise BagWriteError(f"writing bag {self.path} failed: its writer process exited with code "
+                            f"{self._child.returncode}; messages after the failure are lost")
+
+    def _end(self) -> bytes:
+        """Close the pipe, wait for the child to end and return what it answered unasked meanwhile."""
         self._closed = True
-        code = self._child.wait()
-        raise BagWriteError(f"writing bag {self.path} failed: its writer process exited with code {code}; "
-                            "messages after the failure are lost")
+        try:
+            self._child.stdin.close()
+        except OSError:  # a broken pipe's unsent bytes
+            pass
+        rest = self._child.stdout.read()
+        self._child.wait()
+        return rest
 
 
 def _read(stream: BinaryIO) -> tuple | None:
@@ -165,7 +204,8 @@ def _read(stream: BinaryIO) -> tuple | None:
 
 
 def serve(requests: BinaryIO, answers: BinaryIO) -> None:
-    """The child's loop: run each request on a BagWriter; answer opens, topics and the close (one JSON line)."""
+    """The child's loop: run each request on a BagWriter; answer a sync, the close and every error (one JSON
+    line each)."""
     def answer(**value) -> None:
         answers.write(json.dumps(value).encode() + b"\n")
         answers.flush()
@@ -180,12 +220,11 @@ def serve(requests: BinaryIO, answers: BinaryIO) -> None:
                 path, compression, chunk_size, custom = args
                 writer = BagWriter(Path(path), compression, chunk_size, custom_data=custom)
                 writer.open()
-                answer(ok=None)
             elif op == "connection":
-                topic, msgtype, profiles = args
-                conn = writer.add_connection(topic, msgtype, offered_qos_profiles=profiles)
-                by_id[conn.id] = conn
-                answer(ok=[conn.id, conn.type_hash])
+                key, topic, msgtype, profiles = args
+                by_id[key] = writer.add_connection(topic, msgtype, offered_qos_profiles=profiles)
+            elif op == "sync":
+                answer(ok=None)
             elif op == "custom":
                 writer.set_custom_data(*args)
             elif op == "batch" and not failed:

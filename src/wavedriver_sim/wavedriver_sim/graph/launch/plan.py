@@ -85,6 +85,9 @@ class Plan:
             stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
             self.bag = Path(args.bag or Path("bags") / f"{self.scenario.name}-{stamp}").resolve()
             require(not self.bag.exists(), f"bag path {self.bag} already exists; choose another --bag")
+            folder = next((p for p in self.bag.parents if p.exists()), None)  # the nearest that exists
+            require(folder is None or folder.is_dir(),
+                    f"bag path {self.bag}: {folder} is not a folder; choose another --bag")
         self.nodes = [n.name for n in self.manifest.active_nodes(self.scenario.rates, record=self.bag is not None)]
         self.clock = self.manifest.role("clock").name        # owns the frames: activated last, reports COMPLETE
         self.recorder = self.manifest.role("recorder").name  # writes the bag: stopped last
