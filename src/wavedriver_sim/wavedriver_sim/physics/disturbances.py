@@ -192,9 +192,9 @@ def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, 
         power = np.broadcast_to((shape[band] * df).sum(axis=0), (n_modes,))
     scale = np.divide(wfe, np.sqrt(power), out=np.zeros(n_modes), where=power > 0.0)
     spec *= scale[None, :]
-    from scipy import fft  # here, not at module level (see target_psd)
-
-    return fft.irfft(spec, n=n_samples, axis=0, workers=-1)  # one transform per mode, on every core
+    # numpy's pocketfft, one core: importing scipy.fft (its threads) costs about 0.3 s of every node process's
+    # start-up, more than its second core saves below a few minutes of simulated time (docs/decisions.md)
+    return np.fft.irfft(spec, n=n_samples, axis=0)
 
 
 def frame_average(series, subframes: int) -> np.ndarray:
