@@ -160,3 +160,13 @@ def test_bad_subframes_and_lines():
         d.deterministic_components(10, DT, 1, lines=[d.VibrationLine(60.0, 1e-12)])
     with pytest.raises(InputError, match="alpha"):
         d.psd_shape(1.0, 1.0, 0.0)
+
+
+@pytest.mark.parametrize("n", [6000, 6001])
+def test_the_one_core_and_the_threaded_fft_give_the_same_series(monkeypatch, n):
+    """numpy's and scipy.fft's inverse transforms (the threshold between them is a speed choice) agree bit for bit."""
+    series = {}
+    for threshold in (n + 1, n):  # numpy's, then scipy's
+        monkeypatch.setattr(d, "THREADED_FFT_MIN_SAMPLES", threshold)
+        series[threshold] = d.generate_modal_series(114, n, DT, 1e-10, 1.0, -2.0, rng=np.random.default_rng(4))
+    np.testing.assert_array_equal(series[n + 1], series[n])

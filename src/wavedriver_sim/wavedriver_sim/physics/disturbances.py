@@ -51,6 +51,11 @@ import numpy as np
 from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.physics.conventions import BAND_MIN_HZ
 
+# Series shorter than this go through numpy's inverse FFT on one core, longer ones through scipy.fft's on every
+# core: the same pocketfft, bitwise the same result; importing scipy.fft costs about 0.3 s of a node's start-up,
+# which its second core wins back only from about 2e5 samples on (docs/decisions.md).
+THREADED_FFT_MIN_SAMPLES = 200_000
+
 PSD_FORMS = ("gui", "knee")
 NORMALISATIONS = ("realisation", "expectation")
 
@@ -192,9 +197,11 @@ def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, 
         power = np.broadcast_to((shape[band] * df).sum(axis=0), (n_modes,))
     scale = np.divide(wfe, np.sqrt(power), out=np.zeros(n_modes), where=power > 0.0)
     spec *= scale[None, :]
-    # numpy's pocketfft, one core: importing scipy.fft (its threads) costs about 0.3 s of every node process's
-    # start-up, more than its second core saves below a few minutes of simulated time (docs/decisions.md)
-    return np.fft.irfft(spec, n=n_samples, axis=0)
+    if n_samples < THREADED_FFT_MIN_SAMPLES:
+        return np.fft.irfft(spec, n=n_samples, axis=0)
+    from scipy import fft  # here, not at module level (see target_psd)
+
+    return fft.irfft(spec, n=n_samples, axis=0, workers=-1)  # one transform per mode, on every core
 
 
 def frame_average(series, subframes: int) -> np.ndarray:
