@@ -172,16 +172,22 @@ def test_a_sent_message_is_encoded_only_for_the_endpoints_that_take_bytes(monkey
         header=messages.header(10_000_000, "pupil"), frame=3, basis="b", first_mode=0, coefficients=np.arange(4.0))
     pub.send(msg)
     assert encoded == [] and pub.dds.sent == []  # nobody took the bytes: none were made
-    recorder = bus.queue("/m")  # a polled reader (the recorder's) takes bytes
+    recorder = bus.queue("/m", messages=True)  # the recorder's queue holds the message, a read-only copy
     pub.send(msg)
-    assert encoded == [msg] and recorder.take_all() == [messages.encode(msg)]
+    (held,) = recorder.take_all()
+    assert encoded == [] and held is not msg and not held.coefficients.flags.writeable
+    assert messages.encode(held) == messages.encode(msg)
     recorder.destroy()
+    reader = bus.queue("/m")  # a polled reader of bytes gets them
+    pub.send(msg)
+    assert encoded == [msg] and reader.take_all() == [messages.encode(msg)]
+    reader.destroy()
     pub.dds.outside = 1  # a reader outside the process: DDS gets the bytes from the next look on
     now[0] += inproc.MATCHED_RECHECK_S
     pub.send(msg)
     assert len(encoded) == 2 and pub.dds.sent == [messages.encode(msg)]
     node.callback()
-    assert len(decoded) == 3
+    assert len(decoded) == 4
     latched = inproc.LocalPublisher(bus, FakePublisher("/latched"), durable=True)
     latched.dds.is_activated = True
     latched.send(msg)  # a durable topic keeps its bytes for late joiners, with or without readers

@@ -109,7 +109,7 @@ class RecorderNode(GraphNode):
             silent = topic.role == "diagnostics" and not self.p["diagnostics_period_s"]
             sub = self.polled_subscription(
                 topic.name, SubscriptionEventCallbacks(incompatible_qos=self._incompatible_for(name)),
-                minimum=0 if silent else 1)
+                minimum=0 if silent else 1, messages=True)
             self.sources.append(_Source(sub, name, conn, topic.name, messages.starts_with_stamp(topic.msgtype)))
             self.counts[name] = self.bytes[name] = 0
             count = expected_count(topic, frames, self.rates, self.p)
@@ -151,6 +151,9 @@ class RecorderNode(GraphNode):
             samples = source.sub.take_all()
             if not samples:
                 continue
+            # in a composed process, what was sent as a message: encoded here, a take's in one loop (the same code
+            # over and over: about half the time an encoding takes between the frames' other work)
+            samples = [s if isinstance(s, bytes) else messages.encode(s) for s in samples]
             if source.stamped:
                 batch += [(messages.cdr_leading_stamp_ns(data), i, data) for data in samples]
             else:

@@ -5,7 +5,8 @@ need not cross DDS.  :class:`InProcessBus` hands the CDR bytes a graph publisher
 the same process directly, in publication order, and with them the message itself where the publisher gives it
 (``GraphNode.send``): a subscriber that wants the decoded message then gets a copy with read-only arrays
 (``messages.frozen``) instead of decoding the bytes, and the message is encoded only when something takes the
-bytes (a polled reader such as the recorder, a raw subscriber, a durable topic or a reader outside):
+bytes (a polled reader of bytes, a raw subscriber, a durable topic or a reader outside; the recorder's queues
+hold the message and it encodes each take's in one loop, 20 ms later):
 
 - a topic whose producers all run in this process is *local*: its subscribers and polled readers in the
   process are bus endpoints (no DDS reader), its publishers keep their DDS writer;
@@ -41,20 +42,21 @@ MATCHED_RECHECK_S = 0.01  # steady time between two looks at the DDS readers mat
 
 class LocalQueue:
     """A polled reader of a local topic (the recorder's, the clock's): samples wait here until taken.
-    ``latest``: only the newest sample is kept (the clock, depth 1)."""
+    ``latest``: only the newest sample is kept (the clock, depth 1); ``messages``: a sample sent as a message is
+    held as that message (a copy with read-only arrays) for the taker to encode, else samples are CDR bytes."""
 
-    def __init__(self, bus: InProcessBus, topic: str, latest: bool = False):
-        self.bus, self.topic_name, self.latest = bus, topic, latest
-        self._samples: deque[bytes] = deque(maxlen=1 if latest else None)
+    def __init__(self, bus: InProcessBus, topic: str, latest: bool = False, messages: bool = False):
+        self.bus, self.topic_name, self.latest, self.messages = bus, topic, latest, messages
+        self._samples: deque[Any] = deque(maxlen=1 if latest else None)
 
-    def put(self, data: bytes) -> None:
+    def put(self, data: Any) -> None:
         self._samples.append(data)
 
-    def take(self) -> bytes | None:
+    def take(self) -> Any:
         """The oldest sample held (the newest, for ``latest``), or None."""
         return self._samples.popleft() if self._samples else None
 
-    def take_all(self) -> list[bytes]:
+    def take_all(self) -> list[Any]:
         out = list(self._samples)
         self._samples.clear()
         return out
@@ -102,8 +104,8 @@ class LocalPublisher:
 
     def send(self, message: Any) -> None:
         """Send rosbags message ``message`` (it must not change afterwards: see ``messages.frozen``), encoding it only
-        when an endpoint takes the bytes: a polled reader (the recorder), a raw subscriber, the latch of a durable
-        topic, a reader outside."""
+        when an endpoint takes the bytes now: a polled reader of bytes, a raw subscriber, the latch of a durable
+        topic, a reader outside (the recorder's queues hold the message and it encodes them in its takes)."""
         if not getattr(self.dds, "is_activated", True):
             return
         outside = self.durable or self._matched_outside()
@@ -159,8 +161,8 @@ class InProcessBus:
             self._schedule(callback, self.latched[topic])
         return sub
 
-    def queue(self, topic: str, latest: bool = False) -> LocalQueue:
-        q = LocalQueue(self, topic, latest)
+    def queue(self, topic: str, latest: bool = False, messages: bool = False) -> LocalQueue:
+        q = LocalQueue(self, topic, latest, messages)
         self.queues.setdefault(topic, []).append(q)
         if topic in self.latched:
             q.put(self.latched[topic])
@@ -175,8 +177,10 @@ class InProcessBus:
         return self.publishers.get(topic, 0)
 
     def wants_bytes(self, topic: str) -> bool:
-        """Whether an endpoint of ``topic`` in the process takes CDR bytes (a polled reader, a raw subscriber)."""
-        return bool(self.queues.get(topic)) or any(s.on_message is None for s in self.subscribers.get(topic, ()))
+        """Whether an endpoint of ``topic`` in the process takes CDR bytes (a polled reader of bytes, a raw
+        subscriber)."""
+        return any(not q.messages for q in self.queues.get(topic, ())) or \
+            any(s.on_message is None for s in self.subscribers.get(topic, ()))
 
     def subscriber_count(self, topic: str) -> int:
         return len(self.subscribers.get(topic, ())) + len(self.queues.get(topic, ()))
@@ -188,9 +192,14 @@ class InProcessBus:
         if durable:
             assert data is not None, "a durable topic latches its bytes"
             self.latched[topic] = data
-        for q in self.queues.get(topic, ()):
-            q.put(data)
         copy = None
+        for q in self.queues.get(topic, ()):
+            if message is not None and q.messages:
+                if copy is None:
+                    copy = frozen(message)
+                q.put(copy)
+            else:
+                q.put(data)
         for sub in self.subscribers.get(topic, ()):
             if message is not None and sub.on_message is not None:
                 if copy is None:

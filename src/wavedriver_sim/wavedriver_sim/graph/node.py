@@ -334,16 +334,17 @@ class GraphNode(rclpy_ext.ClockOnDemand, LifecycleNode):
         self._endpoints.append((sub, 1))
         return sub
 
-    def polled_subscription(self, name: str, event_callbacks=None,
-                            minimum: int = 1) -> PolledSubscription | inproc.LocalQueue:
+    def polled_subscription(self, name: str, event_callbacks=None, minimum: int = 1,
+                            messages: bool = False) -> PolledSubscription | inproc.LocalQueue:
         """KEEP_ALL subscription to manifest topic ``name`` that the node takes from (raw CDR): its samples wait
         in the reader, none dropped, until :meth:`PolledSubscription.take_all` (in the in-process bus's queue for
-        a topic local to a composed process).  Activation waits for ``minimum`` publishers (and every compatible
+        a topic local to a composed process; with ``messages`` that queue holds what was sent as a message as
+        the message, for the node to encode).  Activation waits for ``minimum`` publishers (and every compatible
         one on the graph)."""
         topic = self.manifest.topic(name)
         bus = self._local(topic)
         if bus is not None:
-            queue = bus.queue(self.resolve_topic_name(topic.name))
+            queue = bus.queue(self.resolve_topic_name(topic.name), messages=messages)
             self._endpoints.append((queue, minimum))
             return queue
         sub = PolledSubscription(self, message_class(topic.msgtype), topic.name, keep_all(self.qos(topic)),
