@@ -9,8 +9,7 @@ write per batch instead of the mcap writer's Python per message, and no GIL is s
 slower: docs/decisions.md).
 
 The child can be started ahead of its bag (:func:`spawn`, the recorder does it when the node is created): it
-imports the writer and builds the message typestore (together about 0.4 s) while the graph starts, instead of
-inside the recorder's configure, which then only waits for its answers.
+imports the writer and builds the message typestore (together about 0.4 s) while the graph starts.
 
 Opening and adding topics do not wait for the child: their checks (the path free, the type known, the topic new)
 run in the caller with the inline writer's words, and :meth:`BagWriterProcess.sync` waits until the child has
