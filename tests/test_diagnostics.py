@@ -126,10 +126,11 @@ def test_the_bag_holds_the_diagnostics_by_default_at_their_simulated_stamps(live
 
 
 def test_a_residual_that_runs_away_is_flagged_diverging(tmp_path, ros_env):
-    """The HBDM alone on a fast segment drift it cannot hold (100 pm range): its residual runs away.  30 s
+    """The HBDM alone on a fast segment drift it cannot hold (100 pm range): its residual runs away.  60 s
     simulated: a window is a report period of wall time, so on a fast machine the first (best) window already
-    holds the saturation's start (0.5 s); the residual then has to grow well past 10x that window's rms."""
-    run = launch(ros_env, tmp_path / "bag", "default", "--duration", "30", "--composed", *FAST_NGS, *PERIOD,
+    holds the saturation's start (0.5 s); the residual then has to grow well past 10x that window's rms (at 20x
+    real time, windows of 270 pm rms at first and 4100 pm at 30 s: too close to 10x for 30 s runs)."""
+    run = launch(ros_env, tmp_path / "bag", "default", "--duration", "60", "--composed", *FAST_NGS, *PERIOD,
                  "--set", "m1_metrology_loop.mode=off", "--set", "/**.hbdm_stroke_pm=100",
                  "--set", "telescope.segment_drift_pm_per_s=200")
     assert run.returncode == 0, run.stderr
