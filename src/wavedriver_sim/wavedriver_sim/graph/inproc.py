@@ -96,20 +96,20 @@ class LocalPublisher:
 
     def publish(self, data: bytes) -> None:
         """Send CDR bytes ``data`` (every subscriber in the process gets the bytes)."""
-        if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
-            return
-        self.bus.deliver(self.topic_name, data, self.durable)
-        if self.durable or self._matched_outside():
-            self.dds.publish(data)
+        self._send(data, None)
 
     def send(self, message: Any) -> None:
         """Send rosbags message ``message`` (it must not change afterwards: see ``messages.frozen``), encoding it only
         when an endpoint takes the bytes now: a polled reader of bytes, a raw subscriber, the latch of a durable
         topic, a reader outside (the recorder's queues hold the message and it encodes them in its takes)."""
-        if not getattr(self.dds, "is_activated", True):
+        self._send(None, message)
+
+    def _send(self, data: bytes | None, message: Any) -> None:
+        if not getattr(self.dds, "is_activated", True):  # as rclpy's LifecyclePublisher: nothing before activation
             return
         outside = self.durable or self._matched_outside()
-        data = encode(message) if outside or self.bus.wants_bytes(self.topic_name) else None
+        if data is None and (outside or self.bus.wants_bytes(self.topic_name)):
+            data = encode(message)
         self.bus.deliver(self.topic_name, data, self.durable, message)
         if outside:
             self.dds.publish(data)
@@ -192,18 +192,14 @@ class InProcessBus:
         if durable:
             assert data is not None, "a durable topic latches its bytes"
             self.latched[topic] = data
-        copy = None
-        for q in self.queues.get(topic, ()):
-            if message is not None and q.messages:
-                if copy is None:
-                    copy = frozen(message)
-                q.put(copy)
-            else:
-                q.put(data)
-        for sub in self.subscribers.get(topic, ()):
-            if message is not None and sub.on_message is not None:
-                if copy is None:
-                    copy = frozen(message)
+        queues, subscribers = self.queues.get(topic, ()), self.subscribers.get(topic, ())
+        # one read-only copy of the message for every endpoint that takes messages
+        takers = any(q.messages for q in queues) or any(s.on_message is not None for s in subscribers)
+        copy = frozen(message) if message is not None and takers else None
+        for q in queues:
+            q.put(copy if copy is not None and q.messages else data)
+        for sub in subscribers:
+            if copy is not None and sub.on_message is not None:
                 self._schedule(sub.on_message, copy)
             else:
                 self._schedule(sub.callback, data)
