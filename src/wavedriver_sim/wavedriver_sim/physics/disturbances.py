@@ -207,16 +207,17 @@ def generate_modal_series(n_modes: int, n_samples: int, dt: float, wfe_rms, f0, 
 def frame_average(series, subframes: int) -> np.ndarray:
     """Mean over consecutive groups of ``subframes`` samples: (n_frames, n_modes).
 
-    ``series`` is (n_samples, n_modes) (or 1-D); n_samples must be a multiple of subframes.
+    ``series`` is (n_samples, n_modes) (or 1-D); n_samples must be a multiple of subframes.  The means are
+    double precision whatever the series' (a float32 series is not copied to float64 first).
     """
     _count("subframes", subframes, 1)
-    x = np.asarray(series, dtype=float)
+    x = np.asarray(series)
     squeeze = x.ndim == 1
     x = x[:, None] if squeeze else x
     require(x.ndim == 2, f"series must be (n_samples, n_modes), got shape {x.shape}")
     require(x.shape[0] % subframes == 0 and x.shape[0] > 0,
             f"series length {x.shape[0]} must be a positive multiple of subframes={subframes}")
-    out = x.reshape(x.shape[0] // subframes, subframes, x.shape[1]).mean(axis=1)
+    out = x.reshape(x.shape[0] // subframes, subframes, x.shape[1]).mean(axis=1, dtype=float)
     return out[:, 0] if squeeze else out
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from wavedriver_sim.errors import require
 from wavedriver_sim.physics.conventions import N_TTF
-from wavedriver_sim.physics.disturbances import generate_modal_series
+from wavedriver_sim.physics.disturbances import frame_average, generate_modal_series
 
 MODES_PER_BATCH = 16  # modes synthesised together (bounds the start-up memory)
 FRAMES_PER_MEAN_BLOCK = 1000  # base frames whose disturbance means step() computes together (one numpy call)
@@ -212,8 +212,7 @@ class TelescopeModel:
         whose means one numpy call gives (the same sums, subframe by subframe, as a frame's own mean)."""
         if not self._means_from <= k < self._means_from + len(self._means):
             n, last = self.n_sub, min(k + FRAMES_PER_MEAN_BLOCK, self.n_frames)
-            block = self.disturbance[k * n:last * n].reshape(last - k, n, -1)
-            self._means_from, self._means = k, block.mean(axis=1, dtype=float)
+            self._means_from, self._means = k, frame_average(self.disturbance[k * n:last * n], n)
         return self._means[k - self._means_from].copy()
 
     def _apply_at(self, frame_end_sub: int) -> float:
