@@ -252,6 +252,14 @@ def test_a_bag_path_under_a_file_is_refused_before_any_node_starts(tmp_path, ros
     assert "Traceback" not in run.stderr and "ROS_DOMAIN_ID" not in run.stderr
 
 
+def test_a_bag_folder_that_cannot_be_created_is_refused_before_any_node_starts(tmp_path, ros_env):
+    run = launch(ros_env, Path("/proc/wavedriver-test/runs/bag"), "default", timeout=60)  # no folder is made in /proc
+    assert run.returncode == 2, run.stderr
+    assert "bag path /proc/wavedriver-test/runs/bag: cannot create its folder /proc/wavedriver-test/runs" in run.stderr
+    assert "choose another --bag" in run.stderr
+    assert "Traceback" not in run.stderr and "ROS_DOMAIN_ID" not in run.stderr
+
+
 def test_a_negative_progress_interval_is_refused_before_any_node_starts(tmp_path, ros_env):
     run = launch(ros_env, tmp_path / "bag", "default", "--progress-every", "-1", timeout=60)
     assert run.returncode == 2

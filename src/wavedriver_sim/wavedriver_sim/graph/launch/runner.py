@@ -19,6 +19,7 @@ from pathlib import Path
 
 import yaml
 
+from wavedriver_sim.errors import InputError
 from wavedriver_sim.graph import dds_env
 from wavedriver_sim.graph.launch.plan import ParamFileDumper, Plan, claim_domain_id, executable
 from wavedriver_sim.graph.launch.supervisor import STOP_GRACE_S, NodeDied, Supervisor, stop_requested
@@ -122,11 +123,15 @@ def drive(plan: Plan, sup: Supervisor, mgr, process_of: dict[str, str]) -> int:
 
 def run(args: argparse.Namespace) -> int:
     plan = Plan(args)
+    if plan.bag is not None:
+        try:
+            plan.bag.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # permission denied, a read-only file system, ...
+            raise InputError(f"bag path {plan.bag}: cannot create its folder {plan.bag.parent} ({exc.strerror}); "
+                             "choose another --bag") from None
     run_dir = Path(tempfile.mkdtemp(prefix="wavedriver-run-"))
     params_file = run_dir / "params.yaml"
     params_file.write_text(yaml.dump(plan.param_file(), Dumper=ParamFileDumper, sort_keys=False))
-    if plan.bag is not None:
-        plan.bag.parent.mkdir(parents=True, exist_ok=True)
     domain_id, _domain_lock = claim_domain_id(plan.namespace)  # held until this process exits
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)  # the lifecycle manager's own node
     dds_env.apply_defaults(os.environ)
