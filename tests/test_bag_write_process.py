@@ -66,6 +66,8 @@ def test_the_childs_errors_keep_their_words(tmp_path):
         BagWriterProcess(tmp_path / "there").open()
     with pytest.raises(BagWriteError, match="lz4"):  # refused before any child starts
         BagWriterProcess(tmp_path / "a", compression="lz4")
+    with pytest.raises(BagWriteError, match="chunk_size 512 B is below 1024 B"):
+        BagWriterProcess(tmp_path / "a", chunk_size=512)
     with BagWriterProcess(tmp_path / "b") as w, pytest.raises(BagWriteError, match="nope_msgs/msg/Missing"):
         w.add_connection("/x", "nope_msgs/msg/Missing")
     with BagWriterProcess(tmp_path / "c") as w, pytest.raises(BagWriteError, match="/x added twice"):

@@ -158,6 +158,18 @@ def connection_type(path: Path, topic: str, msgtype: str, registered) -> tuple[s
         raise BagWriteError(f"bag {path}: {exc}") from None
 
 
+def check_options(compression: str, chunk_size: int | None) -> tuple[Preset, int]:
+    """(the preset, the chunk size in B) of a writer's ``compression`` and ``chunk_size`` (None: the preset's);
+    BagWriteError naming a bad one."""
+    if compression not in COMPRESSIONS:
+        raise BagWriteError(f"bag compression {compression!r} is not one of {', '.join(COMPRESSIONS)}")
+    preset = PRESETS[compression]
+    size = preset.chunk_size if chunk_size is None else chunk_size
+    if size < 1024:
+        raise BagWriteError(f"bag chunk_size {size} B is below 1024 B")
+    return preset, size
+
+
 def check_custom_data(key: Any, value: Any) -> None:
     """BagWriteError unless a ``custom_data`` entry is str: str (what rosbag2's metadata holds)."""
     if not isinstance(key, str) or not isinstance(value, str):
@@ -245,13 +257,7 @@ class BagWriter:
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
-        if self.compression not in COMPRESSIONS:
-            raise BagWriteError(f"bag compression {self.compression!r} is not one of {', '.join(COMPRESSIONS)}")
-        self.preset = PRESETS[self.compression]
-        if self.chunk_size is None:
-            self.chunk_size = self.preset.chunk_size
-        if self.chunk_size < 1024:
-            raise BagWriteError(f"bag chunk_size {self.chunk_size} B is below 1024 B")
+        self.preset, self.chunk_size = check_options(self.compression, self.chunk_size)
         self._writer: Any = None  # mcap.writer.Writer while open
         self._file: _UnbufferedFile | None = None
         self._span = _Span()

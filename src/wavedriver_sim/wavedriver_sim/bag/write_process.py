@@ -40,6 +40,7 @@ from wavedriver_sim.bag.write import (
     Qos,
     check_custom_data,
     check_new_bag,
+    check_options,
     connection_type,
 )
 from wavedriver_sim.graph.messages import typestore
@@ -64,7 +65,7 @@ class BagWriterProcess:
 
     def __init__(self, path: Path | str, compression: str = DEFAULT_PRESET, chunk_size: int | None = None,
                  child: subprocess.Popen | None = None):
-        BagWriter(Path(path), compression, chunk_size)  # the same checks, with the same words, before any child
+        check_options(compression, chunk_size)  # the inline writer's checks and words, before any child
         self.path, self.compression, self.chunk_size = Path(path), compression, chunk_size
         self.custom_data: dict[str, str] = {}
         self.connections: list[Connection] = []
