@@ -3,6 +3,7 @@ recorder's process is killed (read back with the official mcap reader)."""
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -76,6 +77,9 @@ def test_the_childs_errors_keep_their_words(tmp_path):
     (tmp_path / "file").write_text("")
     w = BagWriterProcess(tmp_path / "file" / "bag")
     w.open()  # the child finds it cannot create the bag: the next sync says so, in the inline writer's words
+    assert select.select([w._child.stdout], [], [], 30)[0]  # it has answered the open
+    time.sleep(0.3)
+    assert w._child.poll() is None  # and waits for the sync, so what is sent meanwhile is not a broken pipe
     w.add_connection("/x", "std_msgs/msg/Header")
     with pytest.raises(BagWriteError, match=r"cannot create bag .*file/bag: Not a directory"):
         w.sync()

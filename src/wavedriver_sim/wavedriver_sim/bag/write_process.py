@@ -215,11 +215,14 @@ def serve(requests: BinaryIO, answers: BinaryIO) -> None:
     failed = False
     while (request := _read(requests)) is not None:
         op, *args = request
+        if writer is None and op not in ("open", "sync", "close"):  # the open failed and said so
+            continue
         try:
             if op == "open":
                 path, compression, chunk_size, custom = args
-                writer = BagWriter(Path(path), compression, chunk_size, custom_data=custom)
-                writer.open()
+                bag = BagWriter(Path(path), compression, chunk_size, custom_data=custom)
+                bag.open()
+                writer = bag
             elif op == "connection":
                 key, topic, msgtype, profiles = args
                 by_id[key] = writer.add_connection(topic, msgtype, offered_qos_profiles=profiles)
@@ -231,13 +234,14 @@ def serve(requests: BinaryIO, answers: BinaryIO) -> None:
                 for cid, timestamp, data in args[0]:
                     writer.write(by_id[cid], timestamp, data)
             elif op == "close":
-                writer.close()
+                if writer is not None:
+                    writer.close()
                 answer(ok=None)
                 return
-        except BagWriteError as exc:
+        except BagWriteError as exc:  # the recorder reads it at its next sync, flush or close
             failed = True
             answer(error=str(exc))
-            if op in ("open", "close"):
+            if op == "close":
                 return
     if writer is not None and not failed:  # the recorder's process is gone: finish the bag with what it sent
         writer.close()
