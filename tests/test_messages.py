@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -48,3 +50,26 @@ def test_schema_text_is_the_installed_msg_with_its_dependencies():
     assert "\nMSG: std_msgs/Header\n" in text and "\nMSG: builtin_interfaces/Time\n" in text
     with pytest.raises(messages.MessageTypeError, match="nope_msgs/msg/Missing"):
         messages.message_definition("nope_msgs/msg/Missing")
+
+
+def test_a_message_type_is_its_class_once_used():
+    """MessageType builds the class's messages and forwards its constants; an unknown type fails on first use."""
+    lazy = messages.MessageType("wavedriver_msgs/msg/ActuatorCommand")
+    cls = messages.message("wavedriver_msgs/msg/ActuatorCommand")
+    assert lazy.HBDM == cls.HBDM and lazy.__msgtype__ == cls.__msgtype__
+    fields = dict(header=messages.header(2_000_000_000, "pupil"), actuator=lazy.HBDM, frame=3, basis="b",
+                  first_mode=0, command=messages.float64s([1.0, 2.0]))
+    built = lazy(**fields)
+    assert type(built) is cls
+    assert messages.encode(built) == messages.encode(cls(**fields))
+    missing = messages.MessageType("wavedriver_msgs/msg/Missing")  # naming it is not using it
+    with pytest.raises(KeyError):
+        missing(header=None)
+
+
+def test_the_launchers_parameter_tables_do_not_build_the_typestore():
+    """The launcher imports every node module for its parameter table; their message types wait for first use."""
+    code = ("import sys; from wavedriver_sim.graph import manifest; manifest.load().tables(); "
+            "print(sorted(m for m in sys.modules if m.startswith('rosbags')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -55,7 +55,7 @@ from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
 from wavedriver_sim.physics.telescope_model import N_TTF, basis_names
 
-ModalCoefficients = messages.message("wavedriver_msgs/msg/ModalCoefficients")
+ModalCoefficients = messages.MessageType("wavedriver_msgs/msg/ModalCoefficients")
 
 
 class HbdmLoop(GraphNode):

@@ -24,8 +24,8 @@ from wavedriver_sim.errors import InputError, require
 from wavedriver_sim.graph import diagnostics, messages
 from wavedriver_sim.graph.params import Param
 
-ActuatorCommand = messages.message("wavedriver_msgs/msg/ActuatorCommand")
-LoopTelemetry = messages.message("wavedriver_msgs/msg/LoopTelemetry")
+ActuatorCommand = messages.MessageType("wavedriver_msgs/msg/ActuatorCommand")
+LoopTelemetry = messages.MessageType("wavedriver_msgs/msg/LoopTelemetry")
 
 __all__ = ["IDENTIFY_FRAMES", "ActuatorCommand", "DivergenceWatch", "FileParam", "LoopController", "TelemetryWindow",
            "command_msg", "controller_params", "controller_values", "load_nn", "loop_timing", "runtime_gains",

@@ -40,7 +40,7 @@ from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.scenario import n_segment_modes, telemetry_every
 
 SEED_OFFSET = 101  # this node's random stream: seed + SEED_OFFSET
-WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
+WfsMeasurement = messages.MessageType("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class M1MetrologyLoop(GraphNode):

@@ -51,7 +51,7 @@ from wavedriver_sim.graph.params import Param
 from wavedriver_sim.graph.rclpy_ext import PolledSubscription
 from wavedriver_sim.graph.scenario import n_frames
 
-RunStatus = messages.message("wavedriver_msgs/msg/RunStatus")
+RunStatus = messages.MessageType("wavedriver_msgs/msg/RunStatus")
 DRAIN_PERIOD_S = 0.02  # steady time between two takes of everything the subscriptions hold
 TABLE = (
     Param("bag_path", "", "directory of the rosbag2 bag to create (must not exist yet)"),

@@ -78,6 +78,34 @@ def message(msgtype: str) -> type:
     return typestore().types[msgtype]
 
 
+class MessageType:
+    """The rosbags dataclass of ``msgtype`` (pkg/msg/Type), looked up on first use: calling it builds a message,
+    its other attributes (constants, ``__msgtype__``) are the class's.  A node module names its types with it at
+    import without building the typestore, so the launcher, which imports the node modules only for their
+    parameter tables, does not build it (0.1-0.2 s)."""
+
+    __slots__ = ("msgtype", "_cls")
+
+    def __init__(self, msgtype: str):
+        self.msgtype = msgtype
+        self._cls: type | None = None
+
+    def resolve(self) -> type:
+        """The dataclass (KeyError if the typestore has no such type)."""
+        if self._cls is None:
+            self._cls = message(self.msgtype)
+        return self._cls
+
+    def __call__(self, **fields: Any) -> Any:
+        return (self._cls or self.resolve())(**fields)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.resolve(), name)
+
+    def __repr__(self) -> str:
+        return f"MessageType({self.msgtype!r})"
+
+
 def encode(msg: Any) -> bytes:
     """CDR bytes (little endian) of rosbags message ``msg``."""
     return bytes(typestore().serialize_cdr(msg, msg.__msgtype__))

@@ -33,8 +33,8 @@ TABLE = (
     Param("publish_image", False, "also publish the segment sensor's detector image (counts) on lgs_wfs/image"),
 )
 SEED_OFFSET = 201
-Image = messages.message("sensor_msgs/msg/Image")
-WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
+Image = messages.MessageType("sensor_msgs/msg/Image")
+WfsMeasurement = messages.MessageType("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class LgsWfsNode(GraphNode):

@@ -31,7 +31,7 @@ TABLE = (
     Param("photon_noise", True, "apply Poisson noise"),
 )
 SEED_OFFSET = 301
-WfsMeasurement = messages.message("wavedriver_msgs/msg/WfsMeasurement")
+WfsMeasurement = messages.MessageType("wavedriver_msgs/msg/WfsMeasurement")
 
 
 class PlWfsNode(GraphNode):

@@ -37,8 +37,8 @@ TABLE = (
     Param("lookahead_frames", 10, "states published ahead of the telescope's next M1 frame", 1, 400),
 )
 SEED_OFFSET = 401
-LgsState = messages.message("wavedriver_msgs/msg/LgsState")
-Vector3 = messages.message("geometry_msgs/msg/Vector3")
+LgsState = messages.MessageType("wavedriver_msgs/msg/LgsState")
+Vector3 = messages.MessageType("geometry_msgs/msg/Vector3")
 
 
 def _vec(v):

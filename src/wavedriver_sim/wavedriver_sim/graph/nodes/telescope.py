@@ -25,10 +25,10 @@ from wavedriver_sim.graph.scenario import n_segment_modes
 from wavedriver_sim.physics.telescope_model import TelescopeConfig, TelescopeModel, basis_names
 
 NGS_BASIS = "zernike_noll"  # coefficients of Noll 2, 3, 4 (first_mode 2)
-Clock = messages.message("rosgraph_msgs/msg/Clock")
-ModalCoefficients = messages.message("wavedriver_msgs/msg/ModalCoefficients")
-RunStatus = messages.message("wavedriver_msgs/msg/RunStatus")
-Scenario = messages.message("wavedriver_msgs/msg/Scenario")
+Clock = messages.MessageType("rosgraph_msgs/msg/Clock")
+ModalCoefficients = messages.MessageType("wavedriver_msgs/msg/ModalCoefficients")
+RunStatus = messages.MessageType("wavedriver_msgs/msg/RunStatus")
+Scenario = messages.MessageType("wavedriver_msgs/msg/Scenario")
 STATUS_EVERY_S = 1.0  # simulated time between RUNNING statuses
 
 
