@@ -4,12 +4,12 @@
   registered from their ``.msg`` files (the installed ``share/wavedriver_msgs/msg`` when
   ``ament_index_python`` finds it, else ``src/wavedriver_msgs/msg`` of this repository).  The nodes, the
   recorder, the bag readers and Foxglove all use this one.
-- The nodes build their messages with :func:`message` and publish :func:`encode`'s bytes (rclpy
-  publishes bytes as they are); their subscriptions take the CDR bytes and :func:`decode` them.  This
-  skips rclpy's per-field conversion between its Python messages and C structs (docs/performance.md).
-  The bytes are standard CDR, so any ROS 2 client reads them as the usual types.  float64[] fields
-  decode to read-only numpy views; set them with :func:`float64s`, as the encoder writes an array's
-  bytes whatever its dtype.
+- The nodes build their messages with :func:`message`'s classes (named at import with :class:`MessageType`,
+  looked up on first use) and publish :func:`encode`'s bytes (rclpy publishes bytes as they are); their
+  subscriptions take the CDR bytes and :func:`decode` them.  This skips rclpy's per-field conversion between
+  its Python messages and C structs (docs/performance.md).  The bytes are standard CDR, so any ROS 2 client
+  reads them as the usual types.  float64[] fields decode to read-only numpy views; set them with
+  :func:`float64s`, as the encoder writes an array's bytes whatever its dtype.
 - :func:`message_definition` and :func:`type_hash`: a type's ``ros2msg`` schema text and RIHS01 hash, as
   rosbag2 stores them in a bag and Foxglove advertises them.
 """
