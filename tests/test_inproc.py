@@ -154,6 +154,28 @@ def test_a_decoding_subscriber_gets_a_read_only_copy_of_the_published_message():
     assert (got.frame, got.basis, got.header.stamp.nanosec) == (reference.frame, reference.basis, 10_000_000)
 
 
+def test_an_endpoint_removed_no_longer_asks_for_bytes_or_copies(monkeypatch):
+    import numpy as np
+
+    from wavedriver_sim.graph import messages
+
+    encoded, copies = [], []
+    monkeypatch.setattr(inproc, "encode", lambda msg: encoded.append(msg) or messages.encode(msg))
+    monkeypatch.setattr(inproc, "frozen", lambda msg: copies.append(msg) or messages.frozen(msg))
+    bus, _ = _bus()
+    pub = inproc.LocalPublisher(bus, FakePublisher("/m"), durable=False)
+    pub.dds.is_activated = True
+    msg = messages.message("wavedriver_msgs/msg/ModalCoefficients")(
+        header=messages.header(10_000_000, "pupil"), frame=3, basis="b", first_mode=0, coefficients=np.arange(4.0))
+    reader, recorder = bus.queue("/m"), bus.queue("/m", messages=True)
+    pub.send(msg)
+    assert len(encoded) == len(copies) == 1
+    reader.destroy()
+    recorder.destroy()
+    pub.send(msg)
+    assert len(encoded) == len(copies) == 1  # nobody left to take either
+
+
 def test_a_sent_message_is_encoded_only_for_the_endpoints_that_take_bytes(monkeypatch):
     import numpy as np
 

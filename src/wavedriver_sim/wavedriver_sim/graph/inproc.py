@@ -135,6 +135,8 @@ class InProcessBus:
         self.queues: dict[str, list[LocalQueue]] = {}
         self.publishers: dict[str, int] = {}
         self.latched: dict[str, bytes] = {}
+        self._wants_bytes: set[str] = set()  # topics with an endpoint taking CDR bytes (kept by _index)
+        self._takes_messages: set[str] = set()  # topics with an endpoint taking messages
         self._pending: deque[tuple[Callable[[Any], None], Any]] = deque()
         self._timer: Any = None
         self._draining = False
@@ -157,6 +159,7 @@ class InProcessBus:
                   on_message: Callable[[Any], None] | None = None) -> LocalSubscription:
         sub = LocalSubscription(self, topic, callback, on_message)
         self.subscribers.setdefault(topic, []).append(sub)
+        self._index(topic)
         if topic in self.latched:
             self._schedule(callback, self.latched[topic])
         return sub
@@ -164,6 +167,7 @@ class InProcessBus:
     def queue(self, topic: str, latest: bool = False, messages: bool = False) -> LocalQueue:
         q = LocalQueue(self, topic, latest, messages)
         self.queues.setdefault(topic, []).append(q)
+        self._index(topic)
         if topic in self.latched:
             q.put(self.latched[topic])
         return q
@@ -172,6 +176,18 @@ class InProcessBus:
         table: dict = self.subscribers if isinstance(endpoint, LocalSubscription) else self.queues
         if endpoint in table.get(endpoint.topic_name, []):
             table[endpoint.topic_name].remove(endpoint)
+            self._index(endpoint.topic_name)
+
+    def _index(self, topic: str) -> None:
+        """Note which kinds of sample ``topic``'s endpoints take (asked at every message, changed with them)."""
+        takes = {q.messages for q in self.queues.get(topic, ())} | \
+            {s.on_message is not None for s in self.subscribers.get(topic, ())}  # True: messages, False: bytes
+        self._wants_bytes.discard(topic)
+        self._takes_messages.discard(topic)
+        if False in takes:
+            self._wants_bytes.add(topic)
+        if True in takes:
+            self._takes_messages.add(topic)
 
     def publisher_count(self, topic: str) -> int:
         return self.publishers.get(topic, 0)
@@ -179,8 +195,7 @@ class InProcessBus:
     def wants_bytes(self, topic: str) -> bool:
         """Whether an endpoint of ``topic`` in the process takes CDR bytes (a polled reader of bytes, a raw
         subscriber)."""
-        return any(not q.messages for q in self.queues.get(topic, ())) or \
-            any(s.on_message is None for s in self.subscribers.get(topic, ()))
+        return topic in self._wants_bytes
 
     def subscriber_count(self, topic: str) -> int:
         return len(self.subscribers.get(topic, ())) + len(self.queues.get(topic, ()))
@@ -194,8 +209,7 @@ class InProcessBus:
             self.latched[topic] = data
         queues, subscribers = self.queues.get(topic, ()), self.subscribers.get(topic, ())
         # one read-only copy of the message for every endpoint that takes messages
-        takers = any(q.messages for q in queues) or any(s.on_message is not None for s in subscribers)
-        copy = frozen(message) if message is not None and takers else None
+        copy = frozen(message) if message is not None and topic in self._takes_messages else None
         for q in queues:
             q.put(copy if copy is not None and q.messages else data)
         for sub in subscribers:
