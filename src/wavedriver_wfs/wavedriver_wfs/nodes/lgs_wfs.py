@@ -109,7 +109,7 @@ class LgsWfsNode(GraphNode):
                              photon_noise=self.rng is not None)
         self.send(self.pub, msg)
         if self.pub_image is not None:
-            self.pub_image.publish(self._image(counts, res.header))
+            self.send(self.pub_image, self._image(counts, res.header))
         self.progress.handled(frame, res.header.stamp.sec * 1_000_000_000 + res.header.stamp.nanosec)
         if self.reporting:  # by reference: reduced at the next report
             self.noise_seg.add(seg_noisy, seg_clean)
@@ -122,13 +122,12 @@ class LgsWfsNode(GraphNode):
                                     ("sigma_n_segments_pm", 1e12 * self.noise_seg.rms),
                                     ("sigma_n_ttf_pm", 1e12 * self.noise_ttf.rms)]
 
-    def _image(self, counts: np.ndarray, header) -> bytes:
+    def _image(self, counts: np.ndarray, header):
         """Detector counts as a 32FC1 image (the sensor's panels side by side)."""
         panels = self.segments.sensor.image_panels(counts)
         frame = np.hstack([np.asarray(p, dtype=np.float32) for p in panels])
-        return messages.encode(Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1",
-                                 is_bigendian=0, step=4 * frame.shape[1],
-                                 data=frame.reshape(-1).view(np.uint8)))
+        return Image(header=header, height=frame.shape[0], width=frame.shape[1], encoding="32FC1", is_bigendian=0,
+                     step=4 * frame.shape[1], data=frame.reshape(-1).view(np.uint8))
 
 
 def main(argv=None) -> int:
